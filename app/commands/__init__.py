@@ -1,0 +1,1 @@
+"""One module per ``toolaware`` command (see :mod:`app.cli`)."""

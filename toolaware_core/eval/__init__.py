@@ -1,0 +1,1 @@
+"""Evaluation: scenarios, benchmark runners and reports."""
