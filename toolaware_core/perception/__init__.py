@@ -1,0 +1,1 @@
+"""Perception: voxelizer, encoder-decoder with occupancy memory, body/tool safety critics, training."""
