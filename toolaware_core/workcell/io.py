@@ -192,5 +192,6 @@ def workcell_hash(wc: Workcell) -> str:
     data.pop("name", None)
     data["control"].pop("mode", None)
     data["tool"].pop("default", None)
+    data.pop("scene_obstacles", None)  # live-scene only: a model does not learn them
     text = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]

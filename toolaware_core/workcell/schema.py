@@ -227,6 +227,32 @@ class FixtureConfig:
 
 
 @dataclass(frozen=True)
+class SceneObstacle:
+    """An obstacle placed by the user (e.g. in the studio) for the live scene, not for training.
+
+    The live simulation puts it into the MuJoCo scene; it moves with constant ``velocity`` in the
+    world frame. Training keeps drawing obstacles from :class:`ObstacleRandomization`.
+    """
+
+    shape: ShapeName = "box"
+    """``box`` (size = edge lengths) or ``cylinder`` (size = (diameter, diameter, height))."""
+    pose: Pose = field(default_factory=lambda: Pose((0.5, 0.3, 0.15)))
+    """T_world_obstacle: pose of the shape's centre at t = 0 [m, rad]."""
+    size: Vec3 = (0.1, 0.1, 0.3)
+    """Dimensions [m] (see ``shape``); each > 0."""
+    velocity: Vec3 = (0.0, 0.0, 0.0)
+    """Constant linear velocity of the centre, world frame [m/s]."""
+
+    def __post_init__(self) -> None:
+        if self.shape not in ("box", "cylinder"):
+            raise WorkcellError("shape", self.shape, "'box' or 'cylinder'")
+        _positive("size", self.size)
+        if self.shape == "cylinder" and abs(self.size[0] - self.size[1]) > 1e-9:
+            raise WorkcellError("size", self.size, "a cylinder's size as (diameter, diameter, height)")
+        _finite("velocity", self.velocity)
+
+
+@dataclass(frozen=True)
 class TargetSampling:
     """Where training and evaluation draw end-effector targets, in the robot base frame."""
 
@@ -402,6 +428,8 @@ class Workcell:
     """Speed constraints."""
     control: ControlConfig = field(default_factory=ControlConfig)
     """Control rate and critic threshold."""
+    scene_obstacles: tuple[SceneObstacle, ...] = ()
+    """Obstacles placed by the user for the live scene (optional; training ignores them)."""
     source_dir: str = field(default="", compare=False, repr=False)
     """Folder of the YAML file this came from (resolves relative URDF paths); not saved."""
 
