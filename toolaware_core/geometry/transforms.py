@@ -6,11 +6,12 @@ Convention (URDF): R = Rz(yaw) @ Ry(pitch) @ Rx(roll). ``T_a_b`` maps points in 
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def rpy_to_matrix(rpy: np.ndarray | tuple[float, ...]) -> np.ndarray:
+def rpy_to_matrix(rpy: ArrayLike) -> np.ndarray:
     """Rotation matrix (3, 3) from roll, pitch, yaw [rad]."""
-    r, p, y = (float(v) for v in rpy)
+    r, p, y = (float(v) for v in np.asarray(rpy, float).reshape(3))
     cr, sr = np.cos(r), np.sin(r)
     cp, sp = np.cos(p), np.sin(p)
     cy, sy = np.cos(y), np.sin(y)
@@ -37,7 +38,7 @@ def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
-def make_transform(xyz: np.ndarray | tuple[float, ...], rpy: np.ndarray | tuple[float, ...]) -> np.ndarray:
+def make_transform(xyz: ArrayLike, rpy: ArrayLike) -> np.ndarray:
     """Homogeneous transform (4, 4) from translation [m] and rpy [rad]."""
     T = np.eye(4)
     T[:3, :3] = rpy_to_matrix(rpy)

@@ -10,14 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from toolaware_core.geometry.transforms import make_transform
-
-if TYPE_CHECKING:
-    from toolaware_core.robot.model import RobotModel
 
 
 @dataclass(frozen=True)
@@ -65,40 +61,59 @@ def _resolve_mesh(filename: str, urdf_dir: Path) -> Path:
     return p if p.is_absolute() else urdf_dir / p
 
 
-def capsules_from_urdf(urdf_path: Path) -> list[Capsule]:
-    """Capsules of every link's collision elements (falls back to visual meshes)."""
-    import trimesh
-    import yourdfpy
+def capsule_from_primitive(link: str, T: np.ndarray, kind: str, dims: dict) -> Capsule:
+    """Capsule of one URDF primitive (``cylinder``, ``sphere`` or ``box``) placed at T in its link."""
+    if kind == "cylinder":
+        return _from_axis(link, T, float(dims["length"]) / 2, float(dims["radius"]))
+    if kind == "sphere":
+        return _from_axis(link, T, 0.0, float(dims["radius"]))
+    if kind == "box":
+        size = np.asarray(dims["size"], float)
+        k = int(np.argmax(size))
+        rot = np.eye(4)
+        if k != 2:  # put the longest edge on z
+            rot = make_transform((0, 0, 0), (np.pi / 2, 0, 0) if k == 1 else (0, np.pi / 2, 0))
+        r = float(np.linalg.norm(np.delete(size, k)) / 2)
+        return _from_axis(link, T @ rot, max(size[k] / 2 - r, 0.0), r)
+    raise ValueError(f"unsupported primitive {kind!r}")
 
-    urdf = yourdfpy.URDF.load(
-        str(urdf_path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False
-    )
+
+def capsules_from_urdf(urdf_path: Path) -> list[Capsule]:
+    """Capsules of every link's collision elements (visual elements where a link has none).
+
+    Primitives are converted exactly as :func:`capsule_from_primitive` does; meshes are loaded with
+    trimesh and fitted with :func:`fit_capsule_to_points`.
+    """
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(urdf_path).getroot()
     out: list[Capsule] = []
-    for link in urdf.robot.links:
-        elements = link.collisions or link.visuals
-        for el in elements:
-            T = el.origin if el.origin is not None else np.eye(4)
-            g = el.geometry
-            if g.cylinder is not None:
-                out.append(_from_axis(link.name, T, g.cylinder.length / 2, g.cylinder.radius))
-            elif g.sphere is not None:
-                out.append(_from_axis(link.name, T, 0.0, g.sphere.radius))
-            elif g.box is not None:
-                size = np.asarray(g.box.size, float)
-                k = int(np.argmax(size))
-                rot = np.eye(4)
-                if k != 2:  # put the longest edge on z
-                    rot = make_transform((0, 0, 0), (np.pi / 2, 0, 0) if k == 1 else (0, np.pi / 2, 0))
-                others = np.delete(size, k)
-                r = float(np.linalg.norm(others) / 2)
-                out.append(_from_axis(link.name, T @ rot, max(size[k] / 2 - r, 0.0), r))
-            elif g.mesh is not None:
-                mesh: trimesh.Trimesh = trimesh.load(  # type: ignore[assignment]
-                    str(_resolve_mesh(g.mesh.filename, urdf_path.parent)), force="mesh"
-                )
-                scale = np.asarray(g.mesh.scale if g.mesh.scale is not None else 1.0, float)
+    for lk in root.findall("link"):
+        name = lk.get("name", "")
+        for el in lk.findall("collision") or lk.findall("visual"):
+            o = el.find("origin")
+            T = np.eye(4)
+            if o is not None:
+                xyz = [float(v) for v in o.get("xyz", "0 0 0").split()]
+                rpy = [float(v) for v in o.get("rpy", "0 0 0").split()]
+                T = make_transform(xyz, rpy)
+            g = el.find("geometry")
+            if g is None or len(g) == 0:
+                continue
+            shape = g[0]
+            if shape.tag == "mesh":
+                import trimesh
+
+                fn = _resolve_mesh(shape.get("filename", ""), urdf_path.parent)
+                mesh: trimesh.Trimesh = trimesh.load(str(fn), force="mesh")  # type: ignore[assignment]
+                scale = np.array([float(v) for v in shape.get("scale", "1 1 1").split()])
                 pts = (np.asarray(mesh.vertices) * scale) @ T[:3, :3].T + T[:3, 3]
-                out.append(fit_capsule_to_points(link.name, pts))
+                out.append(fit_capsule_to_points(name, pts))
+            else:
+                dims: dict = {}
+                for k, v in shape.attrib.items():
+                    dims[k] = [float(x) for x in v.split()] if k == "size" else float(v)
+                out.append(capsule_from_primitive(name, T, shape.tag, dims))
     return out
 
 
@@ -125,25 +140,3 @@ def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndar
             elif t > 1:
                 t, s = 1.0, np.clip((b - c) / a, 0, 1)
     return float(np.linalg.norm((p0 + d1 * s) - (q0 + d2 * t)))
-
-
-def self_collision_pairs(robot: RobotModel) -> list[tuple[int, int]]:
-    """Capsule pairs to check for self-collision.
-
-    Excluded, as a setup assistant would: capsules of the same or adjacent links (parent-child in
-    the kinematic tree, fixed joints merged) and pairs that already touch at the home configuration.
-    """
-    model = robot.model
-    frame_joint = {f.name: int(f.parentJoint) for f in model.frames}
-    seg = robot.capsule_segments(robot.q_home)
-    pairs = []
-    for i, ci in enumerate(robot.capsules):
-        for j in range(i + 1, len(robot.capsules)):
-            cj = robot.capsules[j]
-            ji, jj = frame_joint[ci.link], frame_joint[cj.link]
-            if ji == jj or model.parents[ji] == jj or model.parents[jj] == ji:
-                continue
-            if segment_distance(seg[i, 0], seg[i, 1], seg[j, 0], seg[j, 1]) <= ci.radius + cj.radius:
-                continue
-            pairs.append((i, j))
-    return pairs

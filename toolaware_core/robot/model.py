@@ -1,6 +1,7 @@
-"""The robot of a workcell: URDF, pinocchio model, limits, collision capsules.
+"""The robot of a workcell for the runtime: a :class:`KinematicChain` plus a pinocchio model.
 
 Kinematics here are in the robot base frame; ``T_world_base`` places the base in the world.
+Training code that must run without pinocchio uses :func:`toolaware_core.robot.chain.load_chain`.
 """
 
 from __future__ import annotations
@@ -12,54 +13,28 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from toolaware_core.errors import RobotModelError, WorkcellError
-from toolaware_core.geometry.transforms import make_transform
-from toolaware_core.robot.capsules import Capsule, capsules_from_urdf, self_collision_pairs
+from toolaware_core.errors import RobotModelError
+from toolaware_core.robot.capsules import Capsule, capsules_from_urdf
+from toolaware_core.robot.chain import KinematicChain, builtin_urdf_path, load_chain
 from toolaware_core.workcell.checks import resolve_urdf_path
 from toolaware_core.workcell.schema import Workcell
 
-DESCRIPTIONS = Path(__file__).parent / "descriptions"
-
-BUILTIN_HOME = {
-    "indy7": (0.0, 0.0, -np.pi / 2, 0.0, -np.pi / 2, 0.0),
-    "ur5e": (0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0),
-}
-"""Home configurations of the built-in robots [rad]."""
-
-BUILTIN_FLANGE = "flange"
-
-
-def builtin_urdf_path(name: str) -> Path:
-    """Path of a built-in URDF shipped as package data."""
-    return DESCRIPTIONS / f"{name}.urdf"
+__all__ = ["RobotModel", "builtin_urdf_path", "load_robot"]
 
 
 @dataclass
 class RobotModel:
-    """Kinematic and collision model of one arm (pinocchio underneath).
+    """Kinematic and collision model of one arm (pinocchio for FK, Jacobians and IK).
 
     Attributes:
         urdf_path: the URDF it was built from.
-        model: the pinocchio model (base frame = URDF root).
-        joint_names: names of the actuated joints, in configuration order.
-        q_lower, q_upper: position limits (nq,) [rad].
-        dq_max: speed limits (nq,) [rad/s].
-        q_home: home configuration (nq,) [rad].
-        ee_frame: name of the flange frame.
-        T_world_base: (4, 4) pose of the base in the world.
-        capsules: collision capsules, each in its link's frame.
+        chain: the pinocchio-free description (limits, capsules, placements).
+        model: the pinocchio model (base frame = URDF root), limits replaced by the chain's.
     """
 
     urdf_path: Path
+    chain: KinematicChain
     model: pin.Model
-    joint_names: list[str]
-    q_lower: np.ndarray
-    q_upper: np.ndarray
-    dq_max: np.ndarray
-    q_home: np.ndarray
-    ee_frame: str
-    T_world_base: np.ndarray
-    capsules: list[Capsule]
     data: pin.Data = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -68,7 +43,47 @@ class RobotModel:
     @property
     def nq(self) -> int:
         """Number of joints."""
-        return int(self.model.nq)
+        return self.chain.nq
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Actuated joints in configuration order."""
+        return self.chain.joint_names
+
+    @property
+    def q_lower(self) -> np.ndarray:
+        """Lower position limits (nq,) [rad]."""
+        return self.chain.q_lower
+
+    @property
+    def q_upper(self) -> np.ndarray:
+        """Upper position limits (nq,) [rad]."""
+        return self.chain.q_upper
+
+    @property
+    def dq_max(self) -> np.ndarray:
+        """Speed limits (nq,) [rad/s]."""
+        return self.chain.dq_max
+
+    @property
+    def q_home(self) -> np.ndarray:
+        """Home configuration (nq,) [rad]."""
+        return self.chain.q_home
+
+    @property
+    def ee_frame(self) -> str:
+        """Name of the flange frame."""
+        return self.chain.ee_frame
+
+    @property
+    def T_world_base(self) -> np.ndarray:
+        """(4, 4) pose of the base in the world."""
+        return self.chain.T_world_base
+
+    @property
+    def capsules(self) -> list[Capsule]:
+        """Collision capsules, each in its link's frame."""
+        return self.chain.capsules
 
     @cached_property
     def ee_frame_id(self) -> int:
@@ -83,7 +98,7 @@ class RobotModel:
     @cached_property
     def self_collision_pairs(self) -> list[tuple[int, int]]:
         """Capsule index pairs checked for self-collision (non-adjacent, apart at home)."""
-        return self_collision_pairs(self)
+        return self.chain.self_collision_pairs()
 
     def fk(self, q: np.ndarray, frame: str | None = None) -> np.ndarray:
         """T_base_frame (4, 4) of one frame (default: the flange) at configuration q [rad]."""
@@ -118,67 +133,16 @@ def load_robot(wc: Workcell) -> RobotModel:
         WorkcellError: a field of ``wc.robot`` does not fit the robot description.
         RobotModelError: the URDF cannot be parsed.
     """
-    cfg = wc.robot
-    urdf = resolve_urdf_path(wc) or builtin_urdf_path(cfg.model)
+    urdf = resolve_urdf_path(wc) or builtin_urdf_path(wc.robot.model)
+    chain = load_chain(wc, capsules_from_urdf(urdf))
     try:
         model = pin.buildModelFromUrdf(str(urdf))
     except Exception as e:  # pinocchio raises plain RuntimeError/ValueError
         raise RobotModelError(f"cannot parse URDF {urdf}: {e}") from e
-    if model.nq != model.nv:
-        raise RobotModelError(f"{urdf}: only revolute/prismatic joints are supported (nq != nv)")
-    joint_names = [model.names[i] for i in range(1, model.njoints)]
-    q_lower = np.array(model.lowerPositionLimit, float)
-    q_upper = np.array(model.upperPositionLimit, float)
-    dq_max = np.array(model.velocityLimit, float)
-    for k, ov in enumerate(cfg.limit_overrides):
-        if ov.joint not in joint_names:
-            raise WorkcellError(f"robot.limit_overrides[{k}].joint", ov.joint, f"one of {joint_names}")
-        j = joint_names.index(ov.joint)
-        if ov.lower is not None:
-            q_lower[j] = ov.lower
-        if ov.upper is not None:
-            q_upper[j] = ov.upper
-        if ov.velocity is not None:
-            dq_max[j] = ov.velocity
-        if q_lower[j] >= q_upper[j]:
-            raise WorkcellError(
-                f"robot.limit_overrides[{k}]",
-                {"joint": ov.joint, "lower": float(q_lower[j]), "upper": float(q_upper[j])},
-                "lower < upper after applying the override",
-            )
-    if np.any(dq_max <= 0) or not np.all(np.isfinite(dq_max)):
-        raise RobotModelError(f"{urdf}: every joint needs a positive finite velocity limit")
-    model.lowerPositionLimit = q_lower
-    model.upperPositionLimit = q_upper
-    model.velocityLimit = dq_max
-    if cfg.home:
-        q_home = np.array(cfg.home, float)
-    elif cfg.model in BUILTIN_HOME:
-        q_home = np.array(BUILTIN_HOME[cfg.model], float)
-    else:
-        q_home = np.clip(np.zeros(model.nq), q_lower, q_upper)
-    if q_home.shape != (model.nq,):
-        raise WorkcellError("robot.home", list(q_home), f"{model.nq} joint angles [rad]")
-    if np.any(q_home < q_lower) or np.any(q_home > q_upper):
-        raise WorkcellError(
-            "robot.home", list(q_home), f"angles within the joint limits {list(zip(q_lower, q_upper))}"
-        )
-    ee = cfg.ee_frame or BUILTIN_FLANGE
-    if not model.existFrame(ee):
-        names = [f.name for f in model.frames]
-        raise WorkcellError("robot.ee_frame", ee, f"a frame of the URDF: {names}")
-    capsules = capsules_from_urdf(urdf)
-    if not capsules:
-        raise RobotModelError(f"{urdf}: no collision geometry found on any link")
-    return RobotModel(
-        urdf_path=urdf,
-        model=model,
-        joint_names=joint_names,
-        q_lower=q_lower,
-        q_upper=q_upper,
-        dq_max=dq_max,
-        q_home=q_home,
-        ee_frame=ee,
-        T_world_base=make_transform(cfg.base.xyz, cfg.base.rpy),
-        capsules=capsules,
-    )
+    names = [model.names[i] for i in range(1, model.njoints)]
+    if model.nq != model.nv or names != chain.joint_names:
+        raise RobotModelError(f"{urdf}: only revolute joints are supported (got {names})")
+    model.lowerPositionLimit = chain.q_lower.copy()
+    model.upperPositionLimit = chain.q_upper.copy()
+    model.velocityLimit = chain.dq_max.copy()
+    return RobotModel(urdf_path=urdf, chain=chain, model=model)
