@@ -13,6 +13,7 @@ terminated so it does not keep writing into a job the records call finished.
 
 from __future__ import annotations
 
+import builtins
 import contextlib
 import os
 import secrets
@@ -121,8 +122,8 @@ class JobManager:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
-        self._listeners: list[Callable[[JobRecord], None]] = []
-        self.recovered: list[JobRecord] = []
+        self._listeners: builtins.list[Callable[[JobRecord], None]] = []
+        self.recovered: builtins.list[JobRecord] = []
         """Records found ``running`` at start-up (now ``interrupted``)."""
         for rec in self.store.mark_interrupted():
             self.recovered.append(rec)
@@ -247,7 +248,7 @@ class JobManager:
             raise JobNotFound(job_id)
         return rec
 
-    def list(self, status: str | None = None) -> list[JobRecord]:
+    def list(self, status: str | None = None) -> builtins.list[JobRecord]:
         """Every record, oldest first (optionally of one status)."""
         return self.store.list(status)
 
@@ -276,12 +277,12 @@ class JobManager:
             data = f.read(max(0, int(limit)))
         return data.decode("utf-8", errors="replace"), offset + len(data), size
 
-    def artifacts(self, job_id: str) -> list[dict[str, Any]]:
+    def artifacts(self, job_id: str) -> builtins.list[dict[str, Any]]:
         """Files in the job directory: declared artifacts first (with their kind), then the others."""
         rec = self.get(job_id)
         base = (self.runs_root / rec.id).resolve()
         declared = {a["path"]: a["kind"] for a in rec.artifacts}
-        out: list[dict[str, Any]] = []
+        out: builtins.list[dict[str, Any]] = []
         files = sorted(p for p in base.rglob("*") if p.is_file() and p.resolve().is_relative_to(base))
         for p in files:
             rel = p.relative_to(base).as_posix()
@@ -300,11 +301,11 @@ class JobManager:
             )
         return p
 
-    def workcell_names(self) -> list[str]:
+    def workcell_names(self) -> builtins.list[str]:
         """Stems of the YAML files in the workcells root."""
         return sorted(p.stem for p in Path(self.config.workcells_root).glob("*.yaml"))
 
-    def workcell_in_use(self, name: str) -> list[str]:
+    def workcell_in_use(self, name: str) -> builtins.list[str]:
         """Ids of queued or running jobs that use workcell ``name``."""
         return [r.id for r in self.store.list() if r.workcell == name and r.status in ACTIVE_STATUSES]
 

@@ -7,6 +7,7 @@ Logs and artifacts are plain files under ``runs/<job id>/``; the database holds 
 
 from __future__ import annotations
 
+import builtins
 import json
 import sqlite3
 import threading
@@ -170,7 +171,7 @@ class JobStore:
             row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
         return None if row is None else _row_to_record(row)
 
-    def list(self, status: str | None = None, limit: int = 1000) -> list[JobRecord]:
+    def list(self, status: str | None = None, limit: int = 1000) -> builtins.list[JobRecord]:
         """Records in submission order (oldest first), optionally of one status."""
         with self._lock:
             if status is None:
@@ -181,7 +182,7 @@ class JobStore:
                 ).fetchall()
         return [_row_to_record(r) for r in rows]
 
-    def mark_interrupted(self, now: float | None = None) -> list[JobRecord]:
+    def mark_interrupted(self, now: float | None = None) -> builtins.list[JobRecord]:
         """Mark every ``running`` record ``interrupted`` (called when a manager starts).
 
         Returns the records as they were before the change (their pids tell which processes may
