@@ -1,0 +1,113 @@
+"""Puts the studio together: one viser server, one :class:`WorkcellEditor`, three tabs.
+
+The GUI thread only edits the workcell and sends commands. The live loop (physics, perception,
+control) runs in the runtime's own thread; a render thread of the live panel copies its latest
+snapshot into the scene at a fixed rate. Training runs as a child process under the job manager.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from app.studio.configure_panel import ConfigurePanel
+from app.studio.editor import WorkcellEditor
+from app.studio.scene import WorkcellScene
+from toolaware_core.workcell import load_workcell
+from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+
+@dataclass(frozen=True)
+class StudioConfig:
+    """How the studio starts."""
+
+    workcell: Path = DEFAULT_WORKCELL_PATH
+    """Workcell YAML loaded at start."""
+    host: str = "127.0.0.1"
+    """Interface to bind; loopback by default (nothing outside this machine can connect)."""
+    port: int = 8080
+    """TCP port of the web app."""
+    render_hz: float = 30.0
+    """Rate at which the live panel pushes the latest snapshot to the browser [Hz]."""
+    live: bool = True
+    """Build the Live panel (needs the runtime, ``toolaware_core.sim``)."""
+    train: bool = True
+    """Build the Train panel (needs the job manager, ``toolaware_core.jobs``)."""
+    runs_dir: Path | None = None
+    """Where training jobs keep their records (default: the job manager's ``runs/``)."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Options passed through to the live panel (e.g. ``scenario``)."""
+
+
+class Studio:
+    """The running studio. ``close()`` stops the live loop, the jobs and the server."""
+
+    def __init__(self, config: StudioConfig) -> None:
+        self.config = config
+        self.server = viser.ViserServer(
+            host=config.host, port=config.port, label="Toolaware Studio", verbose=False
+        )
+        self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        self.editor = WorkcellEditor(load_workcell(config.workcell), path=config.workcell)
+        self.scene = WorkcellScene(self.server)
+        ws = self.editor.workcell.workspace.pose.xyz
+        self.server.initial_camera.look_at = ws
+        self.server.initial_camera.position = (ws[0] + 1.6, ws[1] - 1.5, ws[2] + 1.1)
+        tabs = self.server.gui.add_tab_group()
+        self.configure = ConfigurePanel(
+            self.server, tabs.add_tab("Configure", viser.Icon.TOOL), self.editor, self.scene
+        )
+        self.live: Any = None
+        self.train: Any = None
+        if config.live:
+            from app.studio.live_panel import LivePanel
+
+            self.live = LivePanel(
+                self.server,
+                tabs.add_tab("Live", viser.Icon.PLAYER_PLAY),
+                self.editor,
+                self.scene,
+                render_hz=config.render_hz,
+                **config.extra,
+            )
+        if config.train:
+            from app.studio.train_panel import TrainPanel
+
+            self.train = TrainPanel(
+                self.server,
+                tabs.add_tab("Train", viser.Icon.SCHOOL),
+                self.editor,
+                runs_dir=config.runs_dir,
+                on_use_model=self.live.use_model if self.live is not None else None,
+            )
+        self._closed = threading.Event()
+
+    @property
+    def url(self) -> str:
+        """Address to open in a browser."""
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    def wait(self, max_seconds: float | None = None) -> None:
+        """Block the calling thread until :meth:`close` or ``max_seconds`` [s] (None: forever)."""
+        deadline = None if max_seconds is None else time.monotonic() + max_seconds
+        while not self._closed.is_set():
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return
+            self._closed.wait(0.5 if left is None else min(0.5, left))
+
+    def close(self) -> None:
+        """Stop everything the studio started."""
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        if self.live is not None:
+            self.live.close()
+        if self.train is not None:
+            self.train.close()
+        self.server.stop()
