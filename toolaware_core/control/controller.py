@@ -1,0 +1,384 @@
+"""The tool-aware runtime controller (paper, System Overview).
+
+One tick (:meth:`ToolAwareController.compute`):
+
+1. check the inputs (finite numbers, a fresh cloud) - a fault holds the last safe command;
+2. voxelize the cloud into the workspace grid;
+3. run the perception model on (voxels, previous occupancy, proprioception) -> latent, occupancy,
+   V_body, V_tool; the policy maps (latent, proprio) to a joint residual a;
+4. the switch: V = max(V_body, V_tool) in Protective mode (the tool box counts as body), V = V_body in
+   Engage mode (the tool may touch). If V < ``control.critic_threshold`` the iterative IK refines toward
+   the target from the seed q + a (precision); otherwise q + a is used directly (evasion);
+5. limits: the command moves at most ``joint_speed_fraction * dq_max`` per joint and ``ee_speed`` at
+   the flange from the last command, and stays inside the position limits.
+
+Mode, tool box and target may change on any tick; they enter the proprioception of that tick.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from toolaware_core.control.inputs import (
+    Branch,
+    ControlCommand,
+    ControlInput,
+    Diagnostics,
+    FaultCode,
+    ModeName,
+)
+from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinematics
+from toolaware_core.control.limits import StepLimiter
+from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
+from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, build_proprio
+from toolaware_core.perception.voxelizer import Backend, Voxelizer, voxelize_torch
+from toolaware_core.workcell.io import workcell_hash
+from toolaware_core.workcell.schema import ToolBox, Workcell
+
+MODES: tuple[ModeName, ...] = ("engage", "protective")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Options of :class:`ToolAwareController`."""
+
+    device: str = "cpu"
+    """Torch device of the voxelizer (torch backend) and the networks: ``cpu`` or ``cuda``."""
+    voxel_backend: Backend = "warp"
+    """Voxelizer on the CPU: ``warp`` (fastest), ``numpy`` or ``torch``; on CUDA torch is used."""
+    critic_threshold: float | None = None
+    """Switch threshold; None takes ``workcell.control.critic_threshold`` (paper: 0.8)."""
+    drop_nonfinite_points: bool = False
+    """True drops NaN/inf points (some cameras mark invalid pixels so); False treats them as a fault."""
+    torch_threads: int | None = 1
+    """torch.set_num_threads at construction (one core, as measured); None leaves it."""
+
+
+def _load_bundle(bundle: object, workcell: Workcell) -> object:
+    """A ModelBundle from a path or an object, checked against the workcell hash."""
+    if isinstance(bundle, (str, Path)):
+        from toolaware_core.perception.bundle import ModelBundle  # type: ignore[import-not-found]
+
+        return ModelBundle.load(Path(bundle), workcell)
+    got = getattr(bundle, "workcell_hash", None)
+    want = workcell_hash(workcell)
+    if got != want:
+        raise BundleError(
+            f"model bundle workcell_hash: got {got!r}; allowed: {want!r} (the hash of workcell "
+            f"{workcell.name!r}); train a bundle for this workcell or load the matching workcell"
+        )
+    return bundle
+
+
+def _untrained(workcell: Workcell) -> object:
+    try:
+        from toolaware_core.perception.bundle import ModelBundle
+    except ImportError as e:  # pragma: no cover - until issue 4 lands
+        raise ToolawareError(
+            "ToolAwareController needs a perception model: pass bundle=<path or ModelBundle> or "
+            "perception=<module with forward(voxels, prev_occ, proprio)>"
+        ) from e
+    return ModelBundle.untrained(workcell)
+
+
+class ToolAwareController:
+    """The learned-critic switch between IK refinement and the RL policy, with limits and faults.
+
+    Args:
+        workcell: the cell (grid, limits, threshold, cloud age, tool and mode at start).
+        bundle: a ModelBundle, a path to one, or None (an untrained bundle, for plumbing).
+        perception: a perception model to use instead of the bundle's (forward signature of
+            ``PerceptionModel``); tests pass small fakes.
+        policy: a policy with ``act(latent, proprio, deterministic=True)``; None takes the bundle's,
+            and without one the residual is zero (the RL branch then stops the arm).
+        robot: a RobotModel (pinocchio) or KinematicChain (numpy); None loads the workcell's robot.
+        config: options.
+
+    Raises:
+        BundleError: the bundle was made for another workcell (its hash differs).
+    """
+
+    name = "ours"
+
+    def __init__(
+        self,
+        workcell: Workcell,
+        bundle: object | str | Path | None = None,
+        *,
+        perception: Any = None,
+        policy: Any = None,
+        robot: object | None = None,
+        config: ControllerConfig | None = None,
+    ) -> None:
+        self.cfg = config or ControllerConfig()
+        if self.cfg.torch_threads is not None:
+            torch.set_num_threads(self.cfg.torch_threads)
+        self.workcell = workcell
+        self.device = torch.device(self.cfg.device)
+        if perception is None:
+            b = _load_bundle(bundle, workcell) if bundle is not None else _untrained(workcell)
+            perception = b.perception  # type: ignore[attr-defined]
+            if policy is None:
+                policy = getattr(b, "policy", None)
+        elif bundle is not None:
+            _load_bundle(bundle, workcell)
+        self.perception = perception.to(self.device).eval() if hasattr(perception, "to") else perception
+        self.policy = policy.to(self.device).eval() if hasattr(policy, "to") else policy
+        if robot is None:
+            robot = _load_runtime_robot(workcell)
+        self.kin: RuntimeKinematics = runtime_kinematics(robot)
+        chain = self.kin.chain
+        self.nq = chain.nq
+        self.dt = workcell.dt
+        self.threshold = (
+            self.cfg.critic_threshold
+            if self.cfg.critic_threshold is not None
+            else workcell.control.critic_threshold
+        )
+        self.limiter = StepLimiter(
+            chain.q_lower,
+            chain.q_upper,
+            chain.dq_max * workcell.limits.joint_speed_fraction,
+            self.dt,
+            ee_speed=workcell.limits.ee_speed,
+        )
+        self.grid_shape = workcell.grid_shape
+        self._cuda = self.device.type == "cuda"
+        self.voxelizer = Voxelizer.for_workcell(workcell, "torch" if self._cuda else self.cfg.voxel_backend)
+        self.tool_box: ToolBox = workcell.tool.default
+        self.mode: ModeName = workcell.control.mode
+        self._q_hist: np.ndarray = np.tile(chain.q_home, (JOINT_HISTORY, 1))
+        self._prev_occ = torch.zeros((1, *self.grid_shape), device=self.device)
+        self._last_cmd: np.ndarray | None = None
+        self._occ_np = np.zeros(self.grid_shape, np.float32)
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Clear the occupancy memory, the joint history and the last command; start from q (nq,) [rad]."""
+        q0 = self.kin.chain.q_home if q is None else np.asarray(q, float)
+        self._q_hist = np.tile(q0, (JOINT_HISTORY, 1))
+        self._prev_occ = torch.zeros((1, *self.grid_shape), device=self.device)
+        self._occ_np = np.zeros(self.grid_shape, np.float32)
+        self._last_cmd = q0.copy() if np.all(np.isfinite(q0)) else None
+
+    def set_mode(self, mode: ModeName) -> None:
+        """Switch the interaction mode (``engage`` or ``protective``)."""
+        if mode not in MODES:
+            raise ToolawareError(f"mode: got {mode!r}; allowed: {list(MODES)}")
+        self.mode = mode
+
+    def set_tool(self, tool_box: ToolBox) -> None:
+        """Change the tool box on the flange."""
+        self.tool_box = tool_box
+
+    # ------------------------------------------------------------------ API
+    def step(
+        self,
+        points: np.ndarray | None = None,
+        q: np.ndarray | None = None,
+        dq: np.ndarray | None = None,
+        T_base_target: np.ndarray | None = None,
+        tool_box: ToolBox | None = None,
+        mode: ModeName | None = None,
+        stamp: float | None = None,
+        *,
+        depth: np.ndarray | None = None,
+        camera: str | None = None,
+        now: float | None = None,
+    ) -> ControlCommand:
+        """One tick from keyword inputs (see :class:`ControlInput`); ``depth`` (H, W) [m] may replace
+        ``points``, unprojected with the workcell camera ``camera`` (default: the first)."""
+        if q is None or T_base_target is None:
+            raise ToolawareError("step: q and T_base_target are required")
+        if depth is not None:
+            from toolaware_core.perception.voxelizer import depth_to_points
+
+            cams = {c.name: c for c in self.workcell.cameras}
+            cam = cams.get(camera or self.workcell.cameras[0].name)
+            if cam is None:
+                raise ToolawareError(f"step camera: got {camera!r}; allowed: {sorted(cams)}")
+            points = depth_to_points(depth, cam)
+        inp = ControlInput(
+            q=np.asarray(q, float),
+            dq=np.zeros_like(q, dtype=float) if dq is None else np.asarray(dq, float),
+            T_base_target=np.asarray(T_base_target, float),
+            points=points,
+            stamp=stamp,
+            now=now,
+            tool_box=tool_box,
+            mode=mode,
+        )
+        return self.compute(inp)
+
+    def compute(self, inp: ControlInput) -> ControlCommand:
+        """One control tick (the :class:`~toolaware_core.control.inputs.Controller` protocol)."""
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        # --- commands that change the state (validated first, they may come from a GUI)
+        if inp.mode is not None:
+            self.set_mode(inp.mode)
+        if inp.tool_box is not None:
+            self.tool_box = inp.tool_box
+        q = inp.q
+        if q.shape != (self.nq,):
+            raise ControllerFault(f"q: got shape {q.shape}; allowed: ({self.nq},) joint angles [rad]")
+        if self._last_cmd is None and np.all(np.isfinite(q)):
+            self._last_cmd = q.copy()
+        fault = self._check(inp)
+        if fault is not None:
+            return self._hold(fault[0], fault[1], timings, t0)
+        points = np.asarray(inp.points, np.float32).reshape(-1, 3)
+        if self.cfg.drop_nonfinite_points:
+            points = points[np.all(np.isfinite(points), axis=1)]
+        # --- perception
+        t = time.perf_counter()
+        if self._cuda:
+            vox = voxelize_torch(torch.as_tensor(points, device=self.device), self.voxelizer.spec)[None]
+        else:
+            vox = torch.from_numpy(self.voxelizer(points))[None]
+        timings["voxelize_ms"] = (time.perf_counter() - t) * 1e3
+        t = time.perf_counter()
+        self._q_hist = np.concatenate([q[None], self._q_hist[:-1]], axis=0)
+        T_base_ee = self.kin.fk(q)
+        proprio = self._proprio(T_base_ee, inp.T_base_target)
+        with torch.inference_mode():
+            out = self.perception(vox, self._prev_occ, proprio)
+            occ = torch.sigmoid(out.occ_logits)
+            self._prev_occ = occ
+            if self.policy is not None:
+                a_t = self.policy.act(out.latent, proprio, deterministic=True)
+            else:
+                a_t = torch.zeros((1, self.nq))
+            vals = torch.stack([out.v_body.reshape(-1)[0], out.v_tool.reshape(-1)[0]]).cpu().numpy()
+            a = a_t.reshape(-1).double().cpu().numpy()
+        v_body, v_tool = float(vals[0]), float(vals[1])
+        timings["inference_ms"] = (time.perf_counter() - t) * 1e3
+        self._occ_np = occ[0].float().cpu().numpy()
+        # --- the switch
+        v = max(v_body, v_tool) if self.mode == "protective" else v_body
+        q_policy = q + a
+        branch: Branch = "rl"
+        ik_err = float("nan")
+        t = time.perf_counter()
+        if not np.all(np.isfinite(q_policy)):
+            return self._hold("non_finite_input", "the policy returned NaN or infinity", timings, t0)
+        if v < self.threshold:
+            branch = "ik"
+            q_goal, ok, ik_err = self.kin.ik(inp.T_base_target, q_policy)
+            timings["ik_ms"] = (time.perf_counter() - t) * 1e3
+            if not ok:
+                return self._hold(
+                    "ik_failure",
+                    f"IK refinement did not reach the target (position error {ik_err:.3g} m); "
+                    "the target may be unreachable",
+                    timings,
+                    t0,
+                    v_body=v_body,
+                    v_tool=v_tool,
+                    v=v,
+                )
+        else:
+            q_goal = q_policy
+            timings["ik_ms"] = 0.0
+        # --- limits
+        t = time.perf_counter()
+        assert self._last_cmd is not None
+        q_des = self.limiter(self._last_cmd, q_goal, self.kin.jac_lin)
+        self._last_cmd = q_des
+        timings["limits_ms"] = (time.perf_counter() - t) * 1e3
+        timings["total_ms"] = (time.perf_counter() - t0) * 1e3
+        diag = Diagnostics(
+            branch=branch,
+            v_body=v_body,
+            v_tool=v_tool,
+            v=v,
+            timings=timings,
+            occupancy=self._occ_np,
+            ik_pos_err=ik_err,
+            mode=self.mode,
+        )
+        return ControlCommand(q_des=q_des.copy(), hold=False, diag=diag)
+
+    # ------------------------------------------------------------------ internals
+    def _check(self, inp: ControlInput) -> tuple[FaultCode, str] | None:
+        for name in ("q", "dq", "T_base_target"):
+            arr = getattr(inp, name)
+            if not np.all(np.isfinite(arr)):
+                return "non_finite_input", f"{name} contains NaN or infinity"
+        tb = self.tool_box
+        if not (all(math.isfinite(x) for x in tb.size) and all(math.isfinite(x) for x in tb.offset)):
+            return "non_finite_input", "tool_box contains NaN or infinity"
+        if inp.points is None or inp.stamp is None:
+            return "no_cloud", "no point cloud (or no stamp) has arrived"
+        now = time.monotonic() if inp.now is None else inp.now
+        age = now - inp.stamp
+        if not math.isfinite(age):
+            return "non_finite_input", "stamp or now is NaN or infinity"
+        if age > self.workcell.control.max_cloud_age_s:
+            return (
+                "stale_cloud",
+                f"point cloud age {age:.3f} s > control.max_cloud_age_s = {self.workcell.control.max_cloud_age_s} s",
+            )
+        if not self.cfg.drop_nonfinite_points and not np.all(np.isfinite(inp.points)):
+            return "non_finite_input", "points contain NaN or infinity"
+        return None
+
+    def _proprio(self, T_base_ee: np.ndarray, T_base_target: np.ndarray) -> torch.Tensor:
+        f = torch.float32
+        mode = MODE_PROTECTIVE if self.mode == "protective" else MODE_ENGAGE
+        p = build_proprio(
+            torch.as_tensor(self._q_hist[None], dtype=f),
+            torch.as_tensor(T_base_ee[None], dtype=f),
+            torch.as_tensor(T_base_target[None], dtype=f),
+            torch.as_tensor([self.tool_box.size], dtype=f),
+            torch.as_tensor([self.tool_box.offset], dtype=f),
+            torch.tensor([mode], dtype=f),
+        )
+        return p.to(self.device)
+
+    def _hold(
+        self,
+        fault: FaultCode,
+        message: str,
+        timings: dict[str, float],
+        t0: float,
+        v_body: float = float("nan"),
+        v_tool: float = float("nan"),
+        v: float = float("nan"),
+    ) -> ControlCommand:
+        """The safe command: the last command sent (a position target that does not advance)."""
+        if self._last_cmd is None:
+            raise ControllerFault(f"{fault}: {message}; and no safe command to hold (no finite q seen yet)")
+        q_des = self._last_cmd.copy()
+        timings["total_ms"] = (time.perf_counter() - t0) * 1e3
+        diag = Diagnostics(
+            branch="hold",
+            v_body=v_body,
+            v_tool=v_tool,
+            v=v,
+            timings=timings,
+            occupancy=self._occ_np,
+            fault=fault,
+            fault_message=message,
+            mode=self.mode,
+        )
+        return ControlCommand(q_des=q_des, hold=True, diag=diag)
+
+
+def _load_runtime_robot(workcell: Workcell) -> object:
+    """The pinocchio RobotModel when pinocchio is installed, else the numpy KinematicChain."""
+    try:
+        from toolaware_core.robot.model import load_robot
+
+        return load_robot(workcell)
+    except ImportError:  # pragma: no cover - GPU box
+        from toolaware_core.robot.chain import load_chain
+
+        return load_chain(workcell)

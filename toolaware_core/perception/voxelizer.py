@@ -1,0 +1,239 @@
+"""Point cloud -> occupancy grid of the workspace box (numpy, torch and warp variants).
+
+A point p (world frame) falls in voxel ``idx = floor((R_world_ws^T (p - t_world_ws) + size/2) / res)``
+(the inverse of the voxel-centre rule of ``docs/interfaces.md``). Points outside the box and
+non-finite points are dropped. A voxel is occupied (1.0) when it holds at least ``min_points`` points.
+
+All three backends give the same grid (tests compare them with a brute-force loop); ``warp`` is the
+fastest on the CPU for camera-sized clouds (one 640 x 480 frame), ``torch`` runs on CUDA.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.geometry.transforms import make_transform
+
+if TYPE_CHECKING:
+    import torch
+
+    from toolaware_core.workcell.schema import CameraConfig, Workcell
+
+Backend = Literal["numpy", "torch", "warp"]
+BACKENDS: tuple[Backend, ...] = ("numpy", "torch", "warp")
+
+
+@dataclass(frozen=True)
+class VoxelGridSpec:
+    """Geometry of the workspace grid."""
+
+    T_world_workspace: np.ndarray
+    """(4, 4) pose of the workspace box centre in the world."""
+    size: tuple[float, float, float]
+    """Box edge lengths [m]."""
+    resolution: float
+    """Voxel edge length [m]."""
+    shape: tuple[int, int, int]
+    """Grid shape (nx, ny, nz)."""
+
+    @staticmethod
+    def from_workcell(wc: Workcell) -> VoxelGridSpec:
+        """The grid of ``wc.workspace``."""
+        ws = wc.workspace
+        return VoxelGridSpec(make_transform(ws.pose.xyz, ws.pose.rpy), ws.size, ws.resolution, ws.grid_shape)
+
+    def voxel_centres(self) -> np.ndarray:
+        """(nx, ny, nz, 3) voxel centres, world frame [m]."""
+        axes = [(-s / 2 + (np.arange(n) + 0.5) * self.resolution) for s, n in zip(self.size, self.shape)]
+        g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        R, t = self.T_world_workspace[:3, :3], self.T_world_workspace[:3, 3]
+        return g @ R.T + t
+
+
+def voxelize_numpy(points: np.ndarray, spec: VoxelGridSpec, min_points: int = 1) -> np.ndarray:
+    """Reference voxelization: (N, 3) world points -> (nx, ny, nz) float32 occupancy in {0, 1}."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    R, t = spec.T_world_workspace[:3, :3], spec.T_world_workspace[:3, 3]
+    local = (pts - t) @ R + np.asarray(spec.size) / 2
+    with np.errstate(invalid="ignore"):
+        f = np.floor(local / spec.resolution)
+    shape = np.asarray(spec.shape)
+    ok = np.all(np.isfinite(f), axis=1) & np.all(f >= 0, axis=1) & np.all(f < shape, axis=1)
+    idx = f[ok].astype(np.int64)
+    flat = (idx[:, 0] * shape[1] + idx[:, 1]) * shape[2] + idx[:, 2]
+    counts = np.bincount(flat, minlength=int(np.prod(shape)))
+    return (counts >= min_points).astype(np.float32).reshape(spec.shape)
+
+
+def voxelize_torch(points: torch.Tensor, spec: VoxelGridSpec, min_points: int = 1) -> torch.Tensor:
+    """Torch voxelization on the points' device: (N, 3) -> (nx, ny, nz) float32 occupancy."""
+    import torch
+
+    dev, dt = points.device, points.dtype
+    T = torch.as_tensor(spec.T_world_workspace, dtype=dt, device=dev)
+    half = torch.as_tensor(spec.size, dtype=dt, device=dev) / 2
+    local = (points.reshape(-1, 3) - T[:3, 3]) @ T[:3, :3] + half
+    f = torch.floor(local / spec.resolution)
+    shape = torch.as_tensor(spec.shape, device=dev)
+    ok = torch.isfinite(f).all(dim=1) & (f >= 0).all(dim=1) & (f < shape).all(dim=1)
+    idx = f[ok].long()
+    flat = (idx[:, 0] * spec.shape[1] + idx[:, 1]) * spec.shape[2] + idx[:, 2]
+    n = spec.shape[0] * spec.shape[1] * spec.shape[2]
+    counts = torch.bincount(flat, minlength=n)
+    return (counts >= min_points).to(torch.float32).reshape(spec.shape)
+
+
+_WARP_KERNEL = None
+
+
+def _warp_kernel():  # noqa: ANN202 - a warp kernel object
+    """Build (once) the warp scatter kernel; imports warp lazily (it prints on init)."""
+    global _WARP_KERNEL
+    if _WARP_KERNEL is not None:
+        return _WARP_KERNEL
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+
+    @wp.kernel
+    def voxel_count(
+        points: wp.array(dtype=wp.vec3),  # type: ignore[valid-type]
+        R_ws_world: wp.mat33,
+        t_world_ws: wp.vec3,
+        half: wp.vec3,
+        inv_res: float,
+        nx: int,
+        ny: int,
+        nz: int,
+        counts: wp.array(dtype=wp.int32),  # type: ignore[valid-type]
+    ) -> None:
+        i = wp.tid()
+        local = R_ws_world * (points[i] - t_world_ws) + half
+        fx = local[0] * inv_res
+        fy = local[1] * inv_res
+        fz = local[2] * inv_res
+        # Written so that NaN fails every comparison and is dropped.
+        if fx >= 0.0 and fx < float(nx) and fy >= 0.0 and fy < float(ny) and fz >= 0.0 and fz < float(nz):
+            wp.atomic_add(counts, (int(fx) * ny + int(fy)) * nz + int(fz), 1)
+
+    @wp.kernel
+    def voxel_mark(
+        points: wp.array(dtype=wp.vec3),  # type: ignore[valid-type]
+        R_ws_world: wp.mat33,
+        t_world_ws: wp.vec3,
+        half: wp.vec3,
+        inv_res: float,
+        nx: int,
+        ny: int,
+        nz: int,
+        grid: wp.array(dtype=wp.uint8),  # type: ignore[valid-type]
+    ) -> None:
+        # min_points == 1: a plain store (every writer writes 1, so the race is benign), no atomics.
+        i = wp.tid()
+        local = R_ws_world * (points[i] - t_world_ws) + half
+        fx = local[0] * inv_res
+        fy = local[1] * inv_res
+        fz = local[2] * inv_res
+        if fx >= 0.0 and fx < float(nx) and fy >= 0.0 and fy < float(ny) and fz >= 0.0 and fz < float(nz):
+            grid[(int(fx) * ny + int(fy)) * nz + int(fz)] = wp.uint8(1)
+
+    _WARP_KERNEL = (voxel_count, voxel_mark)
+    return _WARP_KERNEL
+
+
+class Voxelizer:
+    """Reusable voxelizer for one workspace grid.
+
+    Args:
+        spec: the grid (``VoxelGridSpec.from_workcell(wc)``).
+        backend: ``warp`` (CPU, fastest), ``numpy`` (reference) or ``torch`` (any device).
+        min_points: points a voxel needs to count as occupied.
+    """
+
+    def __init__(self, spec: VoxelGridSpec, backend: Backend = "warp", min_points: int = 1) -> None:
+        if backend not in BACKENDS:
+            raise ToolawareError(f"voxelizer backend: got {backend!r}; allowed: {list(BACKENDS)}")
+        if min_points < 1:
+            raise ToolawareError(f"voxelizer min_points: got {min_points}; allowed: an integer >= 1")
+        self.spec = spec
+        self.backend: Backend = backend
+        self.min_points = min_points
+        self._counts = None
+        if backend == "warp":
+            import warp as wp
+
+            count_k, mark_k = _warp_kernel()
+            self._wp = wp
+            n = int(np.prod(spec.shape))
+            if min_points == 1:
+                self._kernel = mark_k
+                self._counts = wp.zeros(n, dtype=wp.uint8, device="cpu")
+            else:
+                self._kernel = count_k
+                self._counts = wp.zeros(n, dtype=wp.int32, device="cpu")
+            R, t = spec.T_world_workspace[:3, :3], spec.T_world_workspace[:3, 3]
+            self._R = wp.mat33(*R.T.astype(np.float32).ravel())
+            self._t = wp.vec3(*t.astype(np.float32))
+            self._half = wp.vec3(*(np.asarray(spec.size, np.float32) / 2))
+
+    @staticmethod
+    def for_workcell(wc: Workcell, backend: Backend = "warp", min_points: int = 1) -> Voxelizer:
+        """A voxelizer of ``wc``'s workspace grid."""
+        return Voxelizer(VoxelGridSpec.from_workcell(wc), backend, min_points)
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) world points [m] -> (nx, ny, nz) float32 occupancy in {0, 1}."""
+        if self.backend == "numpy":
+            return voxelize_numpy(points, self.spec, self.min_points)
+        if self.backend == "torch":
+            import torch
+
+            t = torch.as_tensor(np.asarray(points, np.float32).reshape(-1, 3))
+            return voxelize_torch(t, self.spec, self.min_points).numpy()
+        return self._warp(points)
+
+    def _warp(self, points: np.ndarray) -> np.ndarray:
+        wp = self._wp
+        pts = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
+        counts = self._counts
+        assert counts is not None
+        counts.zero_()
+        if len(pts):
+            arr = wp.array(pts, dtype=wp.vec3, device="cpu", copy=False)
+            nx, ny, nz = self.spec.shape
+            wp.launch(
+                self._kernel,
+                dim=len(pts),
+                inputs=[arr, self._R, self._t, self._half, 1.0 / self.spec.resolution, nx, ny, nz, counts],
+                device="cpu",
+            )
+        c = counts.numpy()
+        return (c >= self.min_points).astype(np.float32).reshape(self.spec.shape)
+
+
+def depth_to_points(depth: np.ndarray, camera: CameraConfig) -> np.ndarray:
+    """Unproject a depth image into world points.
+
+    Args:
+        depth: (H, W) float depth along the optical z axis [m]; 0 or negative marks no return.
+        camera: the camera (pose T_world_camera, intrinsics from its fov or ``intrinsics``).
+
+    Returns:
+        (M, 3) float32 world points of the pixels with depth > 0 (NaN/inf depths are kept, as NaN
+        points, so the controller can flag them).
+    """
+    d = np.asarray(depth, np.float32)
+    w, h = camera.resolution
+    if d.shape != (h, w):
+        raise ToolawareError(f"depth shape: got {d.shape}; allowed: ({h}, {w}) for camera {camera.name!r}")
+    fx, fy, cx, cy = camera.focal_lengths()
+    v, u = np.nonzero(~(d <= 0))  # keeps NaN pixels
+    z = d[v, u]
+    pc = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
+    T = make_transform(camera.pose.xyz, camera.pose.rpy)
+    return (pc @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32)).astype(np.float32)
