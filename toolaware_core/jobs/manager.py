@@ -292,13 +292,16 @@ class JobManager:
         return out
 
     def artifact_path(self, job_id: str, rel: str) -> Path:
-        """The file ``rel`` of a job, refused when it leaves the job directory or does not exist."""
+        """The file ``rel`` of a job.
+
+        Raises:
+            JobParamError: the path leaves the job directory.
+            FileNotFoundError: no such file in it.
+        """
         base = self.job_dir(job_id)
         p = inside(base, rel, "path")
         if not p.is_file():
-            raise JobParamError(
-                "path", rel, f"one of the job's files: {[a['path'] for a in self.artifacts(job_id)]}"
-            )
+            raise FileNotFoundError(f"job {job_id!r} has no file {rel!r}; see its artifacts list")
         return p
 
     def workcell_names(self) -> builtins.list[str]:
