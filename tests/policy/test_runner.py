@@ -1,0 +1,85 @@
+"""The training loop on a small reaching world: logging, checkpoint/resume, and that it learns."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from toolaware_core.perception.features import proprio_dim
+from toolaware_core.policy.config import P3OConfig
+from toolaware_core.policy.observer import PerceptionMemory
+from toolaware_core.policy.runner import CHECKPOINT_NAME, train_policy
+from toolaware_core.workcell import Workcell
+
+from .reach_world import ReachWorld, TinyPerception
+
+
+def _setup(wc: Workcell, n: int = 16) -> tuple[ReachWorld, PerceptionMemory]:
+    torch.manual_seed(0)
+    world = ReachWorld(wc, n, episode_steps=40)
+    perc = PerceptionMemory(TinyPerception(proprio_dim(6)), n, wc.grid_shape, "cpu")
+    return world, perc
+
+
+def _cfg(**kw: object) -> P3OConfig:
+    base: dict[str, object] = dict(
+        num_envs=16, num_steps=16, num_minibatches=2, num_epochs=2, actor_hidden=(32, 32),
+        critic_hidden=(32, 32), save_interval=2, budget_minutes=5.0,
+    )  # fmt: skip
+    base.update(kw)
+    return P3OConfig(**base)  # type: ignore[arg-type]
+
+
+def test_train_logs_checkpoints_and_resumes(tiny_workcell: Workcell, tmp_path: Path) -> None:
+    world, perc = _setup(tiny_workcell)
+    seen: list[int] = []
+    res = train_policy(world, perc, tiny_workcell, _cfg(), tmp_path, max_iterations=3, show_progress=False,
+                       on_iteration=lambda it, s: seen.append(it))  # fmt: skip
+    assert res.iterations == 3 and res.env_steps == 3 * 16 * 16 and seen == [1, 2, 3]
+    for key in (
+        "cost_rate/collision",
+        "kappa/tool_violation",
+        "train/kl",
+        "perf/steps_per_s",
+        "reward/position",
+    ):
+        assert key in res.metrics
+    assert (tmp_path / CHECKPOINT_NAME).exists()
+    assert list((tmp_path / "tb").glob("events.out.tfevents.*"))
+    ck = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=False)
+    assert ck["iteration"] == 3
+    # a "killed" run resumes: two more iterations from iteration 3, same weights at the start
+    seen.clear()
+    world2, perc2 = _setup(tiny_workcell)
+    res2 = train_policy(world2, perc2, tiny_workcell, _cfg(), tmp_path, max_iterations=5, show_progress=False,
+                        on_iteration=lambda it, s: seen.append(it))  # fmt: skip
+    assert seen == [4, 5] and res2.env_steps == 5 * 16 * 16
+    # kappa follows the schedule across the resume: kappa(4) = 1.02 ** 4
+    assert res2.metrics["kappa/collision"] == pytest.approx(1.02**4)
+
+
+def test_progress_lines_are_parseable(
+    tiny_workcell: Workcell, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from toolaware_core.jobs.progress import ProgressUpdate, parse_line
+
+    world, perc = _setup(tiny_workcell)
+    train_policy(world, perc, tiny_workcell, _cfg(), tmp_path, max_iterations=2, show_progress=False)
+    lines = [parse_line(x) for x in capsys.readouterr().out.splitlines()]
+    ups = [u for u in lines if isinstance(u, ProgressUpdate)]
+    assert len(ups) == 2 and ups[-1].fraction == pytest.approx(1.0)
+    assert ups[-1].metrics["policy_iteration"] == 2
+
+
+@pytest.mark.slow
+def test_training_improves_tracking(tiny_workcell: Workcell, tmp_path: Path) -> None:
+    world, perc = _setup(tiny_workcell, 32)
+    cfg = _cfg(num_envs=32, num_steps=20, imitation_iterations=10, num_epochs=4)
+    hist: list[float] = []
+    train_policy(world, perc, tiny_workcell, cfg, tmp_path, max_iterations=10, show_progress=False,
+                 on_iteration=lambda it, s: hist.append(s["reward/position"]))  # fmt: skip
+    # reward = -position error [m]; a near-zero initial policy barely moves, the trained one tracks
+    first, last = sum(hist[:3]) / 3, sum(hist[-3:]) / 3
+    assert last > first + 0.03, (first, last)

@@ -1,0 +1,85 @@
+"""The frozen perception model with its occupancy memory, as the policy sees it in a batched world.
+
+Each control tick the model gets the current voxels, its own previous occupancy prediction (the memory
+that keeps occluded space) and the proprio vector; the memory of an env is cleared when its episode
+ends. The model is frozen (eval mode, no gradients) during policy training, as in the paper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import torch
+
+
+class PerceptionLike(Protocol):
+    """What :class:`PerceptionMemory` needs of a perception model (``toolaware_core.perception.PerceptionModel``)."""
+
+    latent_dim: int
+
+    def __call__(self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor) -> Any:
+        """Returns an object with ``latent (N, L)``, ``occ_logits (N, nx, ny, nz)``, ``v_body``, ``v_tool`` (N,)."""
+        ...
+
+
+@dataclass
+class Perceived:
+    """What the frozen perception says about the current observation."""
+
+    latent: torch.Tensor
+    """(N, L) latent vector."""
+    v_body: torch.Tensor
+    """(N,) body safety critic in [0, 1]."""
+    v_tool: torch.Tensor
+    """(N,) tool safety critic in [0, 1]."""
+    occupancy: torch.Tensor
+    """(N, nx, ny, nz) predicted obstacle probabilities (the next tick's memory)."""
+
+
+class PerceptionMemory:
+    """Runs a frozen perception model tick by tick and keeps each env's occupancy memory.
+
+    Args:
+        model: the perception model (moved to eval mode; its parameters are not trained here).
+        num_envs: N.
+        grid_shape: (nx, ny, nz).
+        device: where the memory lives.
+        initial_occupancy: value of the memory at an episode start (probability).
+    """
+
+    def __init__(
+        self,
+        model: PerceptionLike,
+        num_envs: int,
+        grid_shape: tuple[int, int, int],
+        device: torch.device | str,
+        initial_occupancy: float = 0.0,
+    ) -> None:
+        self.model = model
+        if isinstance(model, torch.nn.Module):
+            model.eval()
+            for p in model.parameters():
+                p.requires_grad_(False)
+        self.initial_occupancy = float(initial_occupancy)
+        self.memory = torch.full((num_envs, *grid_shape), self.initial_occupancy, device=device)
+
+    @property
+    def latent_dim(self) -> int:
+        """Latent size L of the model."""
+        return int(self.model.latent_dim)
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Clear the memory of the envs where mask (N,) is true (all when None)."""
+        if mask is None:
+            self.memory.fill_(self.initial_occupancy)
+        else:
+            self.memory[mask] = self.initial_occupancy
+
+    @torch.no_grad()
+    def observe(self, voxels: torch.Tensor, proprio: torch.Tensor) -> Perceived:
+        """One tick: run the model on (voxels (N, nx, ny, nz), memory, proprio (N, P)) and update the memory."""
+        out = self.model(voxels, self.memory, proprio)
+        occ = torch.sigmoid(out.occ_logits)
+        self.memory = occ
+        return Perceived(out.latent, out.v_body, out.v_tool, occ)

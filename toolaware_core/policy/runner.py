@@ -1,0 +1,391 @@
+"""The P3O training loop on the batched world (CPU or CUDA), with checkpoints and resume.
+
+Read top to bottom: build (policy, optimizer, storage) -> maybe resume -> for each iteration: a rollout
+of ``num_steps`` ticks in ``num_envs`` worlds (frozen perception -> policy -> ``q_des = q + a`` ->
+world step), GAE for the reward and each cost, ``num_epochs`` x ``num_minibatches`` P3O updates, then
+TensorBoard scalars, a ``PROGRESS`` line and, every ``save_interval`` iterations, a checkpoint that a
+killed run resumes from (the world restarts from a fresh reset; the networks, normalizer, optimizer,
+learning rate, kappa schedule and counters continue).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+from tqdm import tqdm
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.jobs.progress import emit_progress
+from toolaware_core.policy.actor_critic import Policy
+from toolaware_core.policy.config import COST_NAMES, P3OConfig
+from toolaware_core.policy.observer import Perceived, PerceptionMemory
+from toolaware_core.policy.p3o import gaussian_kl, kappa_schedule, log_prob, p3o_policy_loss
+from toolaware_core.policy.storage import RolloutStorage
+from toolaware_core.workcell.schema import Workcell
+
+CHECKPOINT_NAME = "policy_ckpt.pt"
+"""File name of the resumable checkpoint inside the run directory."""
+
+
+class WorldLike(Protocol):
+    """The part of ``toolaware_core.world.BatchedWorld`` that training uses (docs/interfaces.md)."""
+
+    num_envs: int
+    chain: Any
+    kin: Any
+
+    def reset(self, seed: int | None = None) -> Any:
+        """First observations (WorldObs)."""
+        ...
+
+    def step(self, q_des: torch.Tensor) -> Any:
+        """Advance one control tick (StepOutput)."""
+        ...
+
+    def nominal_action(self) -> torch.Tensor:
+        """q_des (N, nq) of the nominal differential IK."""
+        ...
+
+
+def action_scale_for(workcell: Workcell, dq_max: torch.Tensor, cfg: P3OConfig) -> torch.Tensor:
+    """Residual bound per joint (nq,) [rad per tick] = action_scale * joint_speed_fraction * dq_max * dt."""
+    return cfg.action_scale * workcell.limits.joint_speed_fraction * dq_max.float() * workcell.dt
+
+
+def make_policy(workcell: Workcell, chain: Any, latent_dim: int, proprio_dim: int, cfg: P3OConfig) -> Policy:
+    """A fresh policy for a workcell's robot (chain: KinematicChain)."""
+    scale = action_scale_for(workcell, torch.as_tensor(chain.dq_max), cfg)
+    return Policy(latent_dim, proprio_dim, scale, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std)
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train_policy` returns."""
+
+    policy: Policy
+    """The trained policy (on the training device)."""
+    iterations: int
+    """Total iterations done (including earlier, resumed ones)."""
+    env_steps: int
+    """Total environment transitions collected (T * N per iteration)."""
+    wall_s: float
+    """Seconds spent in this call."""
+    metrics: dict[str, float] = field(default_factory=dict)
+    """Last iteration's logged scalars."""
+
+
+def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # atomic: a kill never leaves a half-written checkpoint
+
+
+def train_policy(
+    world: WorldLike,
+    perception: PerceptionMemory,
+    workcell: Workcell,
+    cfg: P3OConfig,
+    run_dir: Path | str,
+    *,
+    device: torch.device | str = "cpu",
+    resume: bool = True,
+    max_iterations: int | None = None,
+    show_progress: bool = True,
+    on_iteration: Callable[[int, dict[str, float]], None] | None = None,
+    progress_span: tuple[float, float] = (0.0, 1.0),
+) -> TrainResult:
+    """Train the evasion policy with P3O; returns the policy and counters.
+
+    Args:
+        world: the batched world (``cfg.num_envs`` envs on ``device``).
+        perception: the frozen perception model with its memory.
+        workcell: the cell (limits, dt).
+        cfg: hyperparameters.
+        run_dir: where the checkpoint and TensorBoard logs go (``run_dir/tb``).
+        device: training device.
+        resume: continue from ``run_dir/policy_ckpt.pt`` if it exists.
+        max_iterations: total iterations to reach (default ``cfg.max_iterations``); the time budget
+            ``cfg.budget_minutes`` may end the call earlier.
+        show_progress: tqdm bar on stderr.
+        on_iteration: called after each iteration with (iteration, scalars).
+        progress_span: the share of a whole job this phase covers, for ``PROGRESS`` lines.
+    """
+    device = torch.device(device)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = run_dir / CHECKPOINT_NAME
+    total_iters = int(max_iterations if max_iterations is not None else cfg.max_iterations)
+    budget_s = cfg.budget_minutes * 60.0
+    t_start = time.perf_counter()
+    torch.manual_seed(cfg.seed)
+
+    obs = world.reset(seed=cfg.seed)
+    N, nq = obs.q.shape
+    if N != cfg.num_envs:
+        raise ToolawareError(f"world has {N} envs but the config says num_envs={cfg.num_envs}")
+    policy = make_policy(workcell, world.chain, perception.latent_dim, obs.proprio.shape[1], cfg).to(device)
+    optimizer = torch.optim.Adam(policy.ac.parameters(), lr=cfg.learning_rate)
+    lr = cfg.learning_rate
+    start_iter, env_steps = 0, 0
+    if resume and ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
+        policy.load_state_dict(ck["policy"])
+        optimizer.load_state_dict(ck["optimizer"])
+        start_iter, env_steps, lr = int(ck["iteration"]), int(ck["env_steps"]), float(ck["lr"])
+        for g in optimizer.param_groups:
+            g["lr"] = lr
+    q_lower = torch.as_tensor(world.chain.q_lower, dtype=torch.float32, device=device)
+    q_upper = torch.as_tensor(world.chain.q_upper, dtype=torch.float32, device=device)
+    storage = RolloutStorage(cfg.num_steps, N, policy.obs_dim, nq, len(COST_NAMES), device)
+    cost_limits_j = torch.tensor(cfg.cost_limits, device=device) / (
+        1.0 - cfg.gamma
+    )  # d_i = rate_i / (1 - gamma)
+    gen = torch.Generator().manual_seed(cfg.seed + start_iter)
+    writer = _summary_writer(run_dir / "tb")
+
+    perception.reset()
+    feat = perception.observe(obs.voxels, obs.proprio)
+    ep_return = torch.zeros(N, device=device)
+    ep_len = torch.zeros(N, device=device)
+    bar = tqdm(
+        total=max(0, total_iters - start_iter), desc="policy (P3O)", disable=not show_progress, unit="it"
+    )
+    it = start_iter
+    scalars: dict[str, float] = {}
+    while it < total_iters:
+        t_iter = time.perf_counter()
+        kappa = kappa_schedule(it, cfg).to(device)
+        w_imitation = cfg.imitation_coef * max(0.0, 1.0 - it / max(1, cfg.imitation_iterations))
+        sums: dict[str, float] = {}
+        finished_returns: list[torch.Tensor] = []
+        finished_lens: list[torch.Tensor] = []
+        # ---------------- rollout: buffers (num_steps, num_envs, ...) ----------------
+        storage.clear()
+        with torch.no_grad():
+            for _t in range(cfg.num_steps):
+                raw = policy.raw_obs(feat.latent, obs.proprio)
+                policy.normalizer.update(raw)
+                o = policy.normalizer(raw)
+                dist = policy.ac.distribution(o)
+                u = dist.sample()
+                value, cost_values = policy.ac.values(o)
+                q_nominal = world.nominal_action()
+                u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
+                q_des = torch.minimum(torch.maximum(obs.q + policy.to_residual(u), q_lower), q_upper)
+                out = world.step(q_des)
+                reward = out.reward.float()
+                costs = out.costs.float()
+                timeouts = out.timeouts.float()
+                # Time-out bootstrap (rsl_rl): r_t += gamma * V(s_t) on truncation, for the reward and the costs.
+                reward_b = reward + cfg.gamma * value * timeouts
+                costs_b = costs + cfg.gamma * cost_values * timeouts[:, None]
+                storage.add(
+                    o, u, log_prob(dist, u), dist.mean, dist.stddev, reward_b, costs_b, out.dones,
+                    value, cost_values, u_nominal,
+                )  # fmt: skip
+                _accumulate(sums, out, costs)
+                ep_return += reward
+                ep_len += 1
+                done = out.dones.bool()
+                if bool(done.any()):
+                    finished_returns.append(ep_return[done].clone())
+                    finished_lens.append(ep_len[done].clone())
+                    ep_return[done] = 0.0
+                    ep_len[done] = 0.0
+                    perception.reset(done)
+                obs = out.obs
+                feat = perception.observe(obs.voxels, obs.proprio)
+            last_o = policy.obs(feat.latent, obs.proprio)
+            last_value, last_cost_values = policy.ac.values(last_o)
+        storage.compute_returns(last_value, last_cost_values, cfg.gamma, cfg.lam)
+        t_collect = time.perf_counter() - t_iter
+        # J_Ci: the batch mean of the cost critics' targets (discounted cost-to-go of visited states).
+        j_costs = storage.cost_returns.mean(dim=(0, 1))
+
+        # ---------------- update: num_epochs x num_minibatches ----------------
+        stats = _update(policy, optimizer, storage, cfg, kappa, j_costs, cost_limits_j, w_imitation, lr, gen)
+        lr = stats.pop("lr")
+        it += 1
+        env_steps += cfg.batch_size
+        dt_iter = time.perf_counter() - t_iter
+        steps = float(cfg.num_steps * N)
+        scalars = {f"reward/{k}": v / steps for k, v in sums.items() if k.startswith("r_")}
+        scalars = {k.replace("reward/r_", "reward/"): v for k, v in scalars.items()}
+        for i, name in enumerate(COST_NAMES):
+            scalars[f"cost_rate/{name}"] = sums.get(f"c_{name}", 0.0) / steps
+            scalars[f"kappa/{name}"] = float(kappa[i])
+            scalars[f"j_cost/{name}"] = float(j_costs[i])
+        scalars["reward/total"] = sums.get("reward", 0.0) / steps
+        scalars["track/within_1cm"] = sums.get("within_1cm", 0.0) / steps
+        if finished_returns:
+            scalars["episode/return"] = float(torch.cat(finished_returns).mean())
+            scalars["episode/length"] = float(torch.cat(finished_lens).mean())
+        scalars.update({f"train/{k}": v for k, v in stats.items()})
+        scalars["train/lr"] = lr
+        scalars["train/imitation_weight"] = w_imitation
+        scalars["perf/steps_per_s"] = steps / dt_iter
+        scalars["perf/collect_s"] = t_collect
+        scalars["perf/update_s"] = dt_iter - t_collect
+        if writer is not None and it % cfg.log_interval == 0:
+            for k, v in scalars.items():
+                writer.add_scalar(k, v, env_steps)
+        elapsed = time.perf_counter() - t_start
+        out_of_time = elapsed >= budget_s
+        if it % cfg.save_interval == 0 or it >= total_iters or out_of_time:
+            _save_checkpoint(
+                ckpt_path,
+                {
+                    "iteration": it,
+                    "env_steps": env_steps,
+                    "lr": lr,
+                    "policy": policy.state_dict(),
+                    "policy_hparams": policy.hparams,
+                    "optimizer": optimizer.state_dict(),
+                    "config": cfg.to_dict(),
+                },
+            )
+        bar.update(1)
+        bar.set_postfix(
+            r=f"{scalars['reward/total']:.2f}",
+            coll=f"{scalars['cost_rate/collision']:.4f}",
+            kl=f"{stats['kl']:.4f}",
+            sps=f"{scalars['perf/steps_per_s']:.0f}",
+        )
+        if it % cfg.log_interval == 0:
+            lo, hi = progress_span
+            frac = max((it - start_iter) / max(1, total_iters - start_iter), elapsed / budget_s)
+            frac = min(1.0, frac)
+            emit_progress(
+                lo + (hi - lo) * frac,
+                eta_s=max(0.0, min(budget_s - elapsed, dt_iter * (total_iters - it))),
+                metrics={
+                    "policy_iteration": it,
+                    "env_steps": env_steps,
+                    "reward": scalars["reward/total"],
+                    "collision_rate": scalars["cost_rate/collision"],
+                    "tool_violation_rate": scalars["cost_rate/tool_violation"],
+                    "steps_per_s": scalars["perf/steps_per_s"],
+                },
+                message="policy",
+            )
+        if on_iteration is not None:
+            on_iteration(it, scalars)
+        if out_of_time:
+            break
+    bar.close()
+    if writer is not None:
+        writer.flush()
+        writer.close()
+    return TrainResult(policy, it, env_steps, time.perf_counter() - t_start, scalars)
+
+
+def _accumulate(sums: dict[str, float], out: Any, costs: torch.Tensor) -> None:
+    """Add this tick's per-term rewards, costs and tracking to the iteration sums (N-summed)."""
+    sums["reward"] = sums.get("reward", 0.0) + float(out.reward.sum())
+    for k, v in out.rewards.items():
+        sums[f"r_{k}"] = sums.get(f"r_{k}", 0.0) + float(v.sum())
+    c = costs.sum(0)
+    for i, name in enumerate(COST_NAMES):
+        sums[f"c_{name}"] = sums.get(f"c_{name}", 0.0) + float(c[i])
+    o = out.obs
+    err = (o.T_base_ee[:, :3, 3] - o.T_base_target[:, :3, 3]).norm(dim=-1)
+    sums["within_1cm"] = sums.get("within_1cm", 0.0) + float((err < 0.01).sum())
+
+
+def _update(
+    policy: Policy,
+    optimizer: torch.optim.Optimizer,
+    storage: RolloutStorage,
+    cfg: P3OConfig,
+    kappa: torch.Tensor,
+    j_costs: torch.Tensor,
+    cost_limits_j: torch.Tensor,
+    w_imitation: float,
+    lr: float,
+    gen: torch.Generator,
+) -> dict[str, float]:
+    """P3O updates over the rollout; returns mean losses, the last KL and the (adapted) learning rate."""
+    acc: dict[str, float] = {}
+    n = 0
+    kl_val = 0.0
+    for mb in storage.minibatches(cfg.num_minibatches, cfg.num_epochs, gen):
+        dist = policy.ac.distribution(mb.obs)
+        new_logp = log_prob(dist, mb.actions)
+        with torch.no_grad():
+            kl = gaussian_kl(mb.old_mu, mb.old_std, dist.mean, dist.stddev)
+            kl_val = float(kl)
+            if cfg.desired_kl > 0:
+                # Adaptive learning rate (rsl_rl): shrink when the policy moved too far, grow when too little.
+                if kl_val > 2.0 * cfg.desired_kl:
+                    lr = max(1e-5, lr / 1.5)
+                elif 0.0 < kl_val < 0.5 * cfg.desired_kl:
+                    lr = min(1e-2, lr * 1.5)
+                for g in optimizer.param_groups:
+                    g["lr"] = lr
+        terms = p3o_policy_loss(
+            new_logp, mb.old_logp, mb.advantages, mb.cost_advantages, j_costs, cost_limits_j, kappa,
+            cfg.clip, cfg.gamma,
+        )  # fmt: skip
+        value, cost_values = policy.ac.values(mb.obs)
+        value_loss = (mb.returns - value).square().mean()
+        cost_value_loss = (mb.cost_returns - cost_values).square().sum(-1).mean()
+        entropy = dist.entropy().sum(-1).mean()
+        imitation = (dist.mean - mb.nominal).square().sum(-1).mean()
+        loss = (
+            terms.total
+            + cfg.value_coef * value_loss
+            + cfg.cost_value_coef * cost_value_loss
+            - cfg.entropy_coef * entropy
+            + w_imitation * imitation
+        )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.ac.parameters(), cfg.max_grad_norm)
+        optimizer.step()
+        vals = {
+            "loss": loss,
+            "reward_surrogate": terms.reward_surrogate,
+            "cost_penalty": terms.cost_penalties.sum(),
+            "value_loss": value_loss,
+            "cost_value_loss": cost_value_loss,
+            "entropy": entropy,
+            "imitation": imitation,
+            "clip_fraction": terms.clip_fraction,
+        }
+        for k, v in vals.items():
+            acc[k] = acc.get(k, 0.0) + float(v.detach())
+        n += 1
+    out = {k: v / max(1, n) for k, v in acc.items()}
+    out["kl"] = kl_val
+    out["action_std"] = float(policy.ac.log_std.detach().exp().mean())
+    out["lr"] = lr
+    if not all(math.isfinite(v) for v in out.values()):
+        raise ToolawareError(f"P3O update diverged (non-finite losses): {out}")
+    return out
+
+
+def _summary_writer(path: Path) -> Any:
+    """A TensorBoard SummaryWriter, or None if tensorboard is not installed."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # pragma: no cover - tensorboard is a dependency; the GPU box has it too
+        return None
+    return SummaryWriter(str(path))
+
+
+__all__ = [
+    "CHECKPOINT_NAME",
+    "Perceived",
+    "TrainResult",
+    "WorldLike",
+    "action_scale_for",
+    "make_policy",
+    "train_policy",
+]
