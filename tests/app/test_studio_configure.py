@@ -11,6 +11,7 @@ import numpy as np
 from app.studio.configure_panel import ConfigurePanel, click_on_table, table_top_z
 from app.studio.presets import TOOL_PRESETS
 from app.studio.scene import rpy_from_wxyz, voxel_centres, workspace_corner_points, wxyz_from_rpy
+from tests.app.test_studio_support import configure_fixture, viser_server_fixture  # noqa: F401
 from toolaware_core.geometry.transforms import make_transform
 from toolaware_core.workcell import load_workcell
 

@@ -1,0 +1,461 @@
+"""The Live panel: start, stop and reset the MuJoCo loop, drag the EE target, switch Engage /
+Protective, pick a scenario, and watch the point cloud, the predicted occupancy, the critic values,
+the active branch and the latency.
+
+Threads: the runtime (``toolaware_core.sim.LiveSim``) ticks in its own thread; GUI callbacks only queue
+commands on a :class:`CommandWorker`; a render thread copies the latest snapshot into the scene at
+``render_hz``. Critic samples of every control tick arrive through ``LiveSim.subscribe`` into a ring
+buffer (an append, nothing else, on the sim thread).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import importlib
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from app.studio.commands import CommandWorker
+from app.studio.editor import WorkcellEditor
+from app.studio.scene import WorkcellScene, voxel_centres
+from toolaware_core.workcell import Workcell
+
+OCC_MIN_P = 0.2
+"""Voxels with a predicted obstacle probability below this are not drawn."""
+OCC_MAX_VOXELS = 4000
+"""At most this many (the most probable) occupancy voxels are drawn per frame."""
+PLOT_SECONDS = 10.0
+"""Length of the critic plot window [s]."""
+
+_CUBE_V = np.array(
+    [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=np.float32
+)
+_CUBE_F = np.array(
+    [
+        [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+        [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3],
+    ],
+    dtype=np.uint32,
+)  # fmt: skip
+
+
+class LiveSimLike(Protocol):
+    """The part of ``toolaware_core.sim.LiveSim`` the panel uses (docs/runtime.md)."""
+
+    def subscribe(self, fn: Callable[[Any], None]) -> Callable[[], None]: ...
+    def start(self) -> None: ...
+    def stop(self) -> None: ...
+    def reset(self, seed: int | None = None) -> None: ...
+    def snapshot(self) -> Any: ...
+    def set_target(self, T_base_target: np.ndarray) -> None: ...
+    def set_mode(self, mode: str) -> None: ...
+    def set_tool(self, tool: Any) -> None: ...
+    def set_scenario(self, name: str, seed: int = 0) -> None: ...
+    def set_scene_obstacles(self, obstacles: Any) -> None: ...
+
+
+SimFactory = Callable[[Workcell, str, "Path | None"], LiveSimLike]
+"""``factory(workcell, scenario, bundle_path) -> LiveSim``."""
+
+
+def default_sim_factory(wc: Workcell, scenario: str, bundle: Path | None) -> LiveSimLike:
+    """A real-time :class:`toolaware_core.sim.LiveSim` running the tool-aware controller."""
+    sim_mod: Any = importlib.import_module("toolaware_core.sim")
+    LiveSim, LiveSimConfig = sim_mod.LiveSim, sim_mod.LiveSimConfig
+    names = {f.name for f in dataclasses.fields(LiveSimConfig)}
+    kwargs: dict[str, Any] = {"controller": "ours", "scenario": scenario, "realtime": True}
+    if bundle is not None:
+        if "bundle" not in names:
+            raise RuntimeError("this runtime's LiveSimConfig takes no model bundle")
+        kwargs["bundle"] = str(bundle)
+    sim: LiveSimLike = LiveSim(wc, LiveSimConfig(**kwargs))
+    return sim
+
+
+def runtime_scenarios() -> tuple[str, ...]:
+    """Scenario names offered by the runtime (empty when it is not installed)."""
+    try:
+        from toolaware_core.sim.scenarios import scenario_names
+    except ImportError:
+        return ()
+    return tuple(scenario_names())
+
+
+def occupancy_instances(
+    centres: np.ndarray, occupancy: np.ndarray, min_p: float = OCC_MIN_P, max_n: int = OCC_MAX_VOXELS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Voxels to draw: positions (K, 3) [m], colours (K, 3) uint8 (yellow p=min_p .. red p=1), p (K,).
+
+    ``centres``: (nx*ny*nz, 3) voxel centres (x-major, as :func:`voxel_centres`); ``occupancy``:
+    (nx, ny, nz) probabilities. Keeps the ``max_n`` most probable voxels with p >= ``min_p``.
+    """
+    p = np.asarray(occupancy, dtype=np.float32).reshape(-1)
+    idx = np.flatnonzero(p >= min_p)
+    if len(idx) > max_n:
+        idx = idx[np.argsort(p[idx])[-max_n:]]
+    pk = p[idx]
+    s = np.clip((pk - min_p) / max(1e-6, 1.0 - min_p), 0.0, 1.0)[:, None]
+    lo, hi = np.array([255, 220, 40], np.float32), np.array([220, 20, 20], np.float32)
+    colors = (lo + s * (hi - lo)).astype(np.uint8)
+    return centres[idx], colors, pk
+
+
+class LivePanel:
+    """Builds the Live tab; see the module docstring."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        tab: Any,
+        editor: WorkcellEditor,
+        scene: WorkcellScene,
+        *,
+        render_hz: float = 30.0,
+        sim_factory: SimFactory | None = None,
+        scenario: str | None = None,
+        bundle: Path | None = None,
+    ) -> None:
+        self.server = server
+        self.editor = editor
+        self.scene = scene
+        self.render_hz = render_hz
+        self.sim_factory = sim_factory or default_sim_factory
+        self.bundle = bundle
+        """Model bundle used live (None: the runtime's default)."""
+        self.sim: LiveSimLike | None = None
+        self._unsub: Callable[[], None] | None = None
+        self._sim_workcell: Workcell | None = None
+        self._running = False
+        self._user_target = False
+        self._mode = editor.workcell.control.mode
+        n = int(PLOT_SECONDS * editor.workcell.control.rate_hz)
+        self._samples: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=n)
+        self._n_samples = 0
+        self._last_tick = -1
+        self._tick_clock: collections.deque[tuple[float, int]] = collections.deque(maxlen=60)
+        self.frames = 0
+        """Stream frames pushed to the browser (one per new snapshot)."""
+        self.control_hz = 0.0
+        """Control ticks per second of wall time, measured over the last ~2 s."""
+        self._centres = voxel_centres(editor.workcell)
+        self.worker = CommandWorker(on_error=self._show_error)
+        scenarios = runtime_scenarios() or ("(runtime not installed)",)
+        with tab:
+            self.status = server.gui.add_markdown("Stopped.")
+            self.error_md = server.gui.add_markdown("")
+            self.start_btn = server.gui.add_button("Start", icon=viser.Icon.PLAYER_PLAY, color="green")
+            self.stop_btn = server.gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP)
+            self.reset_btn = server.gui.add_button("Reset", icon=viser.Icon.REFRESH)
+            self.mode_group = server.gui.add_button_group("Mode", ("Protective", "Engage"))
+            self.mode_md = server.gui.add_markdown("")
+            pick = (
+                scenario
+                if scenario in scenarios
+                else ("pick_place" if "pick_place" in scenarios else scenarios[0])
+            )
+            self.scenario = server.gui.add_dropdown("Scenario", scenarios, initial_value=pick)
+            self.show_cloud = server.gui.add_checkbox("Show point cloud", True)
+            self.show_occ = server.gui.add_checkbox("Show predicted occupancy", True)
+            self.plot = server.gui.add_uplot(
+                data=(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)),
+                series=(
+                    {"label": "t [s]"},
+                    {"label": "V_body", "stroke": "#1f77b4", "width": 2},
+                    {"label": "V_tool", "stroke": "#ff7f0e", "width": 2},
+                    {"label": "threshold", "stroke": "#888", "dash": (6.0, 4.0), "width": 1},
+                ),
+                title="Safety critic",
+                scales={"x": {"time": False}, "y": {"range": [0.0, 1.0]}},
+                aspect=1.6,
+            )
+            self.stream_md = server.gui.add_markdown("")
+            self.model_md = server.gui.add_markdown(self._model_text())
+        self.target = server.scene.add_transform_controls(
+            "/live/target", scale=0.15, visible=False, depth_test=False
+        )
+        self._wire()
+        editor.on_change(self._on_workcell_change)
+        if not runtime_scenarios() and sim_factory is None:
+            self.start_btn.disabled = self.reset_btn.disabled = True
+            self.error_md.content = "The live runtime (`toolaware_core.sim`) is not installed in this build."
+        self._update_mode_md()
+        self._stop_render = threading.Event()
+        self._render_thread = threading.Thread(target=self._render_loop, name="studio-render", daemon=True)
+        self._render_thread.start()
+
+    # -- wiring ---------------------------------------------------------------------------------
+    def _wire(self) -> None:
+        @self.start_btn.on_click
+        def _(_: Any) -> None:
+            self.start()
+
+        @self.stop_btn.on_click
+        def _(_: Any) -> None:
+            self.stop()
+
+        @self.reset_btn.on_click
+        def _(_: Any) -> None:
+            self.reset()
+
+        @self.mode_group.on_click
+        def _(_: Any) -> None:
+            self.set_mode("engage" if self.mode_group.value == "Engage" else "protective")
+
+        @self.scenario.on_update
+        def _(_: Any) -> None:
+            self.set_scenario(self.scenario.value)
+
+        @self.target.on_update
+        def _(_: Any) -> None:
+            self._user_target = True
+            T = np.eye(4)
+            T[:3, :3] = vtf.SO3(np.asarray(self.target.wxyz)).as_matrix()
+            T[:3, 3] = self.target.position
+            self.set_target_world(T)
+
+    def _show_error(self, msg: str) -> None:
+        self.error_md.content = f"**Error** — {msg}"
+
+    def _model_text(self) -> str:
+        return (
+            f"Model: `{self.bundle}`"
+            if self.bundle is not None
+            else "Model: the runtime's default for this workcell"
+        )
+
+    # -- commands (queued; the GUI thread never waits) -----------------------------------------
+    def _ensure_sim(self) -> LiveSimLike:
+        wc = self.editor.workcell
+        if self.sim is None or self._sim_workcell is None or self._needs_rebuild(self._sim_workcell, wc):
+            self._close_sim()
+            self.error_md.content = "Building the live scene…"
+            sim = self.sim_factory(wc, self.scenario.value, self.bundle)
+            self._unsub = sim.subscribe(self._on_tick)
+            sim.set_mode(self._mode)
+            sim.set_tool(wc.tool.default)
+            sim.set_scene_obstacles(wc.scene_obstacles)
+            self.sim, self._sim_workcell = sim, wc
+            self._centres = voxel_centres(wc)
+            self._samples.clear()
+            self.error_md.content = ""
+        return self.sim
+
+    @staticmethod
+    def _needs_rebuild(a: Workcell, b: Workcell) -> bool:
+        same = (a.robot, a.workspace, a.cameras, a.fixtures, a.control.rate_hz)
+        return same != (b.robot, b.workspace, b.cameras, b.fixtures, b.control.rate_hz)
+
+    def start(self) -> None:
+        """Start (building it first if needed) the live loop."""
+
+        def go() -> None:
+            sim = self._ensure_sim()
+            sim.start()
+            self._running = True
+            self.target.visible = True
+
+        self.worker.put("run", go)
+
+    def stop(self) -> None:
+        """Stop the live loop (the scene keeps the last frame)."""
+
+        def go() -> None:
+            if self.sim is not None:
+                self.sim.stop()
+            self._running = False
+
+        self.worker.put("run", go)
+
+    def reset(self) -> None:
+        """Reset the robot and the scenario (and rebuild the scene if the workcell changed)."""
+
+        def go() -> None:
+            was = self._running
+            if self.sim is not None:
+                self.sim.stop()
+            self._running = False
+            sim = self._ensure_sim()
+            sim.reset()
+            self._user_target = False
+            self._samples.clear()
+            if was:
+                sim.start()
+                self._running = True
+
+        self.worker.put("run", go)
+
+    def set_mode(self, mode: str) -> None:
+        """``engage`` or ``protective``; takes effect on the runtime's next tick."""
+        self._mode = mode  # type: ignore[assignment]
+        self._update_mode_md()
+        if self.sim is not None:
+            sim = self.sim
+            self.worker.put("mode", lambda: sim.set_mode(mode))
+
+    def set_scenario(self, name: str) -> None:
+        """Switch scenario (resets the robot)."""
+        if self.sim is not None:
+            sim = self.sim
+            self._user_target = False
+            self.worker.put("scenario", lambda: sim.set_scenario(name))
+
+    def set_target_world(self, T_world_target: np.ndarray) -> None:
+        """Move the EE target to ``T_world_target`` (4, 4), world frame."""
+        if self.sim is None or self.scene.robot is None:
+            return
+        T_base_target = np.linalg.inv(self.scene.robot.T_world_base) @ T_world_target
+        sim = self.sim
+        self.worker.put("target", lambda: sim.set_target(T_base_target))
+
+    def use_model(self, bundle: Path) -> None:
+        """Run ``bundle`` live from now on (rebuilds the live loop)."""
+
+        def go() -> None:
+            was = self._running
+            self._close_sim()
+            self.bundle = Path(bundle)
+            self.model_md.content = self._model_text()
+            if was:
+                sim = self._ensure_sim()
+                sim.start()
+                self._running = True
+
+        self.worker.put("run", go)
+
+    def _update_mode_md(self) -> None:
+        self.mode_md.content = (
+            "Mode: **Engage** — the tool may touch; only the body is kept clear."
+            if self._mode == "engage"
+            else "Mode: **Protective** — body and tool are kept clear."
+        )
+
+    def _on_workcell_change(self, old: Workcell, new: Workcell) -> None:
+        sim = self.sim
+        if sim is None:
+            return
+        if new.tool.default != old.tool.default:
+            self.worker.put("tool", lambda: sim.set_tool(new.tool.default))
+        if new.scene_obstacles != old.scene_obstacles:
+            self.worker.put("obstacles", lambda: sim.set_scene_obstacles(new.scene_obstacles))
+        if self._sim_workcell is not None and self._needs_rebuild(self._sim_workcell, new):
+            self.error_md.content = "The cell changed: press **Reset** to rebuild the live scene."
+
+    # -- runtime thread -> ring buffer ----------------------------------------------------------
+    def _on_tick(self, snap: Any) -> None:
+        self._samples.append((float(snap.t), float(snap.v_body), float(snap.v_tool)))
+        self._n_samples += 1
+
+    # -- render thread --------------------------------------------------------------------------
+    def _render_loop(self) -> None:
+        period = 1.0 / self.render_hz
+        nxt = time.monotonic()
+        while not self._stop_render.is_set():
+            try:
+                self.render_once()
+            except Exception as e:  # keep rendering; show what went wrong
+                self._show_error(f"render: {type(e).__name__}: {e}")
+            nxt += period
+            delay = nxt - time.monotonic()
+            if delay < 0:
+                nxt = time.monotonic()
+                delay = 0.0
+            self._stop_render.wait(delay)
+
+    def render_once(self) -> bool:
+        """Push the latest snapshot to the browser; False when there is nothing new."""
+        sim = self.sim
+        if sim is None:
+            return False
+        snap = sim.snapshot()
+        if snap is None or snap.tick == self._last_tick:
+            return False
+        self._last_tick = snap.tick
+        now = time.monotonic()
+        self._tick_clock.append((now, int(snap.tick)))
+        t0, k0 = self._tick_clock[0]
+        if now - t0 > 0.2:
+            self.control_hz = (int(snap.tick) - k0) / (now - t0)
+        if self._tick_clock and now - self._tick_clock[0][0] > 2.0:
+            self._tick_clock.popleft()
+        self.frames += 1
+        thr = self.editor.workcell.control.critic_threshold
+        samples = list(self._samples)
+        with self.server.atomic():
+            self.scene.set_robot_q(np.asarray(snap.q))
+            if not self._user_target and self.scene.robot is not None and snap.T_base_target is not None:
+                T = self.scene.robot.T_world_base @ np.asarray(snap.T_base_target)
+                self.target.position = T[:3, 3]
+                self.target.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
+            if self.show_cloud.value and snap.points is not None and len(snap.points):
+                self.server.scene.add_point_cloud(
+                    "/live/cloud", np.asarray(snap.points, np.float32), (60, 160, 200), point_size=0.008
+                )
+            else:
+                self.server.scene.remove_by_name("/live/cloud")
+            self._draw_occupancy(snap.occupancy)
+            if samples:
+                a = np.asarray(samples, dtype=np.float64)
+                self.plot.data = (a[:, 0], a[:, 1], a[:, 2], np.full(len(a), thr))
+            timings = dict(getattr(snap, "timings", {}) or {})
+            total = timings.get("total_ms", float("nan"))
+            branch = str(snap.branch).upper()
+            self.status.content = (
+                f"**{'Running' if self._running else 'Stopped'}** · {snap.scenario} ({snap.phase}) · "
+                f"t {snap.t:.1f} s · **branch {branch}**{' · HOLD ' + str(snap.fault) if snap.hold else ''}\n\n"
+                f"control {self.control_hz:.1f} Hz · latency {total:.1f} ms · "
+                f"V_body {snap.v_body:.2f} · V_tool {snap.v_tool:.2f} · min dist {snap.min_distance:.3f} m · "
+                f"{snap.outcome}"
+            )
+            self.stream_md.content = f"stream frame {self.frames} · critic samples {self._n_samples}"
+        return True
+
+    def _draw_occupancy(self, occupancy: Any) -> None:
+        if not self.show_occ.value or occupancy is None:
+            self.server.scene.remove_by_name("/live/occupancy")
+            return
+        occ = np.asarray(occupancy)
+        if occ.size != len(self._centres):
+            return  # the grid changed under a running sim: wait for the rebuild
+        pos, col, p = occupancy_instances(self._centres, occ)
+        if len(pos) == 0:
+            self.server.scene.remove_by_name("/live/occupancy")
+            return
+        res = self.editor.workcell.workspace.resolution * 0.9
+        self.server.scene.add_batched_meshes_simple(
+            "/live/occupancy",
+            _CUBE_V * res,
+            _CUBE_F,
+            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (len(pos), 1)),
+            batched_positions=pos,
+            batched_colors=col,
+            batched_opacities=(0.25 + 0.6 * p).astype(np.float32),
+            opacity=1.0,
+            lod="off",
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+
+    # -- teardown -------------------------------------------------------------------------------
+    def _close_sim(self) -> None:
+        if self._unsub is not None:
+            self._unsub()
+            self._unsub = None
+        if self.sim is not None:
+            self.sim.stop()
+        self.sim = None
+        self._running = False
+
+    def close(self) -> None:
+        """Stop rendering, the command worker and the live loop."""
+        self._stop_render.set()
+        self._render_thread.join(2.0)
+        self.worker.close()
+        self._close_sim()

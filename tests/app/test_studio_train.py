@@ -1,0 +1,87 @@
+"""The Train panel over the real job manager, with its bounded ``selftest`` job kind (a child process
+that prints PROGRESS lines): refusal for unsaved edits, progress, curves, summary, cancel."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import viser
+
+from app.studio.editor import WorkcellEditor
+from app.studio.train_panel import TrainPanel, bundle_of, format_eta
+from tests.app.test_studio_support import viser_server_fixture  # noqa: F401
+from toolaware_core.jobs.store import JobRecord
+from toolaware_core.workcell import Workcell
+
+
+def _wait(cond, timeout: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture
+def train(viser_server: viser.ViserServer, tiny_workcell: Workcell, tmp_path: Path) -> Iterator[TrainPanel]:
+    wdir = tmp_path / "workcells"
+    wdir.mkdir()
+    editor = WorkcellEditor(tiny_workcell)
+    tab = viser_server.gui.add_tab_group().add_tab("Train")
+    panel = TrainPanel(
+        viser_server,
+        tab,
+        editor,
+        runs_dir=tmp_path / "runs",
+        workcells_dir=wdir,
+        kind="selftest",
+        params={"steps": 6, "step_seconds": 0.05},
+    )
+    yield panel
+    panel.close()
+
+
+def test_unsaved_workcell_is_refused(train: TrainPanel) -> None:
+    assert train.train() is None
+    assert "unsaved" in train.job_md.content
+
+
+def test_train_job_progress_curves_and_summary(train: TrainPanel) -> None:
+    train.editor.save(train.workcells_dir / "cell.yaml")
+    rec = train.train()
+    assert rec is not None and rec.workcell == "cell"
+    assert _wait(lambda: train.manager.get(rec.id).status == "succeeded")
+    assert _wait(lambda: "succeeded" in train.job_md.content)
+    assert train.progress.value == 100.0
+    # selftest reports metrics step and sum: both plotted, one point per progress update
+    t, *curves = train.curves.data
+    assert len(curves) == 2 and len(t) >= 2 and curves[0][-1] == 6
+    assert "Evaluation summary" in train.summary_md.content and "result.json" in train.summary_md.content
+    assert train.use_new_btn.disabled  # selftest declares no model bundle
+    train.editor.set("limits.ee_speed", 0.2)
+    assert train.train() is None  # unsaved again
+
+
+def test_cancel(train: TrainPanel) -> None:
+    train.extra_params = {"steps": 1000, "step_seconds": 0.05}
+    train.editor.save(train.workcells_dir / "cell.yaml")
+    rec = train.train()
+    assert rec is not None
+    assert _wait(lambda: train.manager.get(rec.id).status == "running")
+    train.cancel_btn.value = True  # type: ignore[misc]
+    assert _wait(lambda: train.manager.get(rec.id).status == "cancelled")
+    assert _wait(lambda: "cancelled" in train.job_md.content)
+
+
+def test_helpers() -> None:
+    assert format_eta(None) == "time left: —"
+    assert format_eta(65.2) == "time left: 1 min 05 s"
+    assert format_eta(9.6) == "time left: 10 s"
+    rec = JobRecord(
+        "x", "train", "c", {}, [], "succeeded", 0.0, artifacts=[{"path": "bundle.pt", "kind": "bundle"}]
+    )
+    assert bundle_of(rec) == "bundle.pt"
