@@ -18,7 +18,10 @@ from toolaware_core.workcell import Workcell
 
 
 class ReachWorld:
-    def __init__(self, workcell: Workcell, num_envs: int, episode_steps: int = 40, seed: int = 0) -> None:
+    def __init__(
+        self, workcell: Workcell, num_envs: int, episode_steps: int = 40, seed: int = 0, spread: float = 0.8
+    ) -> None:
+        self.spread = spread
         self.workcell = workcell
         self.num_envs = num_envs
         self.chain = load_chain(workcell)
@@ -28,14 +31,17 @@ class ReachWorld:
         self.grid_shape = workcell.grid_shape
         self.nq = self.chain.nq
         self.dq_max = torch.as_tensor(self.chain.dq_max, dtype=torch.float32)
-        self.home = torch.as_tensor(self.chain.q_home, dtype=torch.float32)
+        # centre of starts and targets: home moved away from its wrist singularity
+        self.home = torch.as_tensor(self.chain.q_home, dtype=torch.float32) + torch.tensor(
+            [0.0, 0.3, 0.3, 0.5, 0.4, 0.0]
+        )
         self.gen = torch.Generator().manual_seed(seed)
         self.forced_mode: torch.Tensor | None = None
 
     def _sample(self, idx: torch.Tensor) -> None:
         n = int(idx.numel())
         self.q[idx] = self.home + 0.1 * (torch.rand(n, self.nq, generator=self.gen) - 0.5)
-        q_t = self.home + 0.8 * (torch.rand(n, self.nq, generator=self.gen) - 0.5)
+        q_t = self.home + self.spread * (torch.rand(n, self.nq, generator=self.gen) - 0.5)
         self.T_target[idx] = self.kin.frame_transforms(q_t)[:, 0]
         self.q_hist[idx] = self.q[idx, None, :].expand(n, JOINT_HISTORY, self.nq)
         self.t[idx] = 0

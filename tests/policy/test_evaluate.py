@@ -1,0 +1,70 @@
+"""The Table II evaluation protocol on the small reaching world (success, collisions, same episodes)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from toolaware_core.perception.features import proprio_dim
+from toolaware_core.policy.config import P3OConfig
+from toolaware_core.policy.evaluate import EvalConfig, evaluate
+from toolaware_core.policy.observer import PerceptionMemory
+from toolaware_core.policy.runner import make_policy
+from toolaware_core.workcell import Workcell
+
+from .reach_world import ReachWorld, TinyPerception
+
+
+@pytest.fixture(scope="module")
+def short_cell(tiny_workcell: Workcell) -> Workcell:
+    return dataclasses.replace(
+        tiny_workcell, control=dataclasses.replace(tiny_workcell.control, episode_s=1.0)
+    )
+
+
+def _factory(wc: Workcell, spread: float):  # type: ignore[no-untyped-def]
+    def make(n: int, seed: int, mode: float) -> ReachWorld:
+        w = ReachWorld(wc, n, episode_steps=50, seed=seed, spread=spread)
+        w.forced_mode = torch.tensor(mode)
+        return w
+
+    return make
+
+
+def test_eval_ik_holds_target_random_does_not(short_cell: Workcell) -> None:
+    # targets at the home pose, starts within 0.05 rad of it: the nominal IK reaches and stays
+    cfg = EvalConfig(episodes=12, max_envs=5, hold_s=0.3)
+    res = evaluate(
+        _factory(short_cell, 0.0), short_cell, cfg, controllers=("ik_only", "random"), show_progress=False
+    )
+    assert res["episodes"] == 12 and res["controller"] == "ik_only"
+    for mode in ("protective", "engage"):
+        assert res[mode]["success"] == pytest.approx(100.0)
+        assert res[mode]["collision"] == 0.0
+        assert 0.0 < res[mode]["reach_time_s"] < 0.7
+        assert res["random"][mode]["success"] == 0.0
+
+
+def test_eval_policy_keys_and_switch(short_cell: Workcell) -> None:
+    cfg = EvalConfig(episodes=6, max_envs=6, hold_s=0.3)
+    torch.manual_seed(0)
+    model = TinyPerception(proprio_dim(6))
+    # critic bias: V ~ 0 -> the switch always takes the IK branch, which reaches the target
+    with torch.no_grad():
+        model.net.bias[-2:] = -20.0
+    world = _factory(short_cell, 0.0)(1, 0, 1.0)
+    pcfg = P3OConfig(num_envs=4, num_steps=2, num_minibatches=1, actor_hidden=(16,), critic_hidden=(16,))
+    policy = make_policy(short_cell, world.chain, model.latent_dim, proprio_dim(6), pcfg)
+    res = evaluate(
+        _factory(short_cell, 0.0), short_cell, cfg, policy=policy,
+        make_perception=lambda n: PerceptionMemory(model, n, short_cell.grid_shape, "cpu"), show_progress=False,
+    )  # fmt: skip
+    for ctrl in ("rl_only", "ik_only"):
+        for mode in ("protective", "engage"):
+            assert set(res[ctrl][mode]) >= {"success", "collision", "tool_violation"}
+    assert res["protective"]["ik_branch"] == pytest.approx(100.0)
+    assert res["protective"]["success"] == pytest.approx(100.0)
+    # the untrained policy alone (near-zero residuals) does not correct the start offset
+    assert res["rl_only"]["protective"]["success"] < 100.0

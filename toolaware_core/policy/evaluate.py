@@ -1,0 +1,227 @@
+"""Evaluation with the paper's Table II protocol in the batched world.
+
+Per interaction mode (Protective, Engage) ``episodes`` episodes of ``control.episode_s`` (10 s) are
+run in parallel, each with its own random scene, tool box and free-space target (ESDF > 0.1 m, from the
+world's sampler). The same episodes (same world seed) are run by each controller:
+
+* ``ours``: frozen perception -> policy -> the critic switch (IK refinement seeded by ``q + a`` when
+  ``V < threshold``, the policy output otherwise);
+* ``rl_only``: the policy output ``q + a`` always (no switch);
+* ``ik_only``: the nominal differential IK of the world;
+* ``random`` (optional): uniformly random residuals within the policy's bounds, a floor to compare to.
+
+Only each env's first episode counts. Metrics, in percent of episodes:
+``success`` = no body collision and the flange within 1 cm and 5 deg of the target during the whole
+final ``hold_s`` of the episode (it reached and stayed); ``collision`` = a body collision happened;
+``tool_violation`` = a tool-region violation happened (Protective only). Also ``ik_branch`` (share of
+ticks on the IK branch, ``ours`` only) and ``reach_time_s`` (mean first time within tolerance, over
+successful episodes).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE
+from toolaware_core.policy.actor_critic import Policy
+from toolaware_core.policy.observer import PerceptionMemory
+from toolaware_core.policy.switch import critic_value, so3_log, switch_command
+from toolaware_core.workcell.schema import Workcell
+
+CONTROLLERS = ("ours", "rl_only", "ik_only")
+"""Controllers evaluated by default, in report order."""
+MODES = {"protective": MODE_PROTECTIVE, "engage": MODE_ENGAGE}
+"""Mode names and their feature values."""
+
+WorldFactory = Callable[[int, int, float], Any]
+"""(num_envs, seed, mode value) -> a batched world whose episodes all run in that mode."""
+PerceptionFactory = Callable[[int], PerceptionMemory]
+"""num_envs -> the frozen perception with a fresh memory for that many envs."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Protocol constants of :func:`evaluate`."""
+
+    episodes: int = 1000
+    """Episodes per mode (each controller runs the same ones)."""
+    max_envs: int = 4096
+    """Parallel envs per chunk (episodes are run in chunks of at most this many)."""
+    pos_tol_m: float = 0.01
+    """Success position tolerance [m]."""
+    rot_tol_deg: float = 5.0
+    """Success orientation tolerance [deg]."""
+    hold_s: float = 1.0
+    """The flange must stay within tolerance for the whole final hold_s of the episode [s]."""
+    seed: int = 12345
+    """World seed of the evaluation episodes (other than training seeds)."""
+    switch_threshold: float = 0.8
+    """Critic value below which ``ours`` takes the IK branch."""
+    ik_iterations: int = 3
+    """Gauss-Newton iterations of the IK branch per tick."""
+
+
+def _mode_metrics(
+    collided: torch.Tensor, tool: torch.Tensor, success: torch.Tensor, reach_t: torch.Tensor, ik_share: float
+) -> dict[str, float]:
+    n = max(1, collided.numel())
+    ok = success.bool()
+    return {
+        "success": 100.0 * float(ok.sum()) / n,
+        "collision": 100.0 * float(collided.sum()) / n,
+        "tool_violation": 100.0 * float(tool.sum()) / n,
+        "ik_branch": 100.0 * ik_share,
+        "reach_time_s": float(reach_t[ok].mean()) if bool(ok.any()) else math.nan,
+    }
+
+
+@torch.no_grad()
+def run_episodes(
+    world: Any,
+    controller: str,
+    workcell: Workcell,
+    cfg: EvalConfig,
+    *,
+    policy: Policy | None = None,
+    perception: PerceptionMemory | None = None,
+    seed: int,
+    show_progress: bool = False,
+) -> dict[str, torch.Tensor | float]:
+    """Run one episode per env with one controller; per-env outcome tensors (N,) and the IK-branch share."""
+    obs = world.reset(seed=seed)
+    N, nq = obs.q.shape
+    device = obs.q.device
+    dt = workcell.dt
+    steps = int(round(workcell.control.episode_s / dt))
+    hold = max(1, int(round(cfg.hold_s / dt)))
+    chain = world.chain
+    q_lower = torch.as_tensor(chain.q_lower, dtype=obs.q.dtype, device=device)
+    q_upper = torch.as_tensor(chain.q_upper, dtype=obs.q.dtype, device=device)
+    dq_max = torch.as_tensor(chain.dq_max, dtype=obs.q.dtype, device=device)
+    max_joint_step = workcell.limits.joint_speed_fraction * dq_max * dt
+    max_ee_step = workcell.limits.ee_speed * dt
+    needs_policy = controller in ("ours", "rl_only")
+    if needs_policy and (policy is None or perception is None):
+        raise ValueError(f"controller {controller!r} needs a policy and a perception model")
+    gen = torch.Generator(device=device).manual_seed(seed + 7)
+    feat = None
+    if perception is not None and needs_policy:
+        perception.reset()
+        feat = perception.observe(obs.voxels, obs.proprio)
+    alive = torch.ones(N, dtype=torch.bool, device=device)
+    collided = torch.zeros(N, dtype=torch.bool, device=device)
+    tool = torch.zeros(N, dtype=torch.bool, device=device)
+    within_run = torch.zeros(N, dtype=torch.long, device=device)  # consecutive ticks within tolerance
+    first_reach = torch.full((N,), -1, dtype=torch.long, device=device)
+    ik_ticks, ticks = 0.0, 0.0
+    rot_tol = math.radians(cfg.rot_tol_deg)
+    for t in tqdm(range(steps), desc=f"eval {controller}", disable=not show_progress, leave=False):
+        # tolerance check on the current state (before this tick's action)
+        pe = (obs.T_base_ee[:, :3, 3] - obs.T_base_target[:, :3, 3]).norm(dim=-1)
+        re = so3_log(obs.T_base_target[:, :3, :3] @ obs.T_base_ee[:, :3, :3].transpose(1, 2)).norm(dim=-1)
+        within = (pe < cfg.pos_tol_m) & (re < rot_tol) & alive
+        within_run = torch.where(within, within_run + 1, torch.zeros_like(within_run))
+        first_reach = torch.where(within & (first_reach < 0), torch.full_like(first_reach, t), first_reach)
+        if controller == "ik_only":
+            q_des = world.nominal_action()
+        elif controller == "random":
+            scale = workcell.limits.joint_speed_fraction * dq_max * dt
+            u = torch.rand(N, nq, generator=gen, device=device) * 2.0 - 1.0
+            q_des = torch.minimum(torch.maximum(obs.q + u * scale, q_lower), q_upper)
+        else:
+            assert policy is not None and feat is not None
+            a = policy.act(feat.latent, obs.proprio, deterministic=True)
+            if controller == "rl_only":
+                q_des = torch.minimum(torch.maximum(obs.q + a, q_lower), q_upper)
+            else:
+                v = critic_value(feat.v_body, feat.v_tool, obs.mode)
+                q_des, use_ik = switch_command(
+                    world.kin, obs.q, a, obs.T_base_target, v, cfg.switch_threshold, q_lower, q_upper,
+                    max_joint_step, max_ee_step, cfg.ik_iterations,
+                )  # fmt: skip
+                ik_ticks += float((use_ik & alive).sum())
+                ticks += float(alive.sum())
+        out = world.step(q_des)
+        costs = out.costs
+        collided |= alive & (costs[:, 0] > 0)
+        tool |= alive & (costs[:, 1] > 0)
+        alive &= ~out.dones.bool() | (torch.as_tensor(t == steps - 1, device=device))
+        obs = out.obs
+        if perception is not None and needs_policy:
+            perception.reset(out.dones.bool())
+            feat = perception.observe(obs.voxels, obs.proprio)
+    success = (~collided) & (within_run >= min(hold, steps)) & alive
+    reach_t = first_reach.float() * dt
+    return {
+        "collided": collided,
+        "tool": tool,
+        "success": success,
+        "reach_t": reach_t,
+        "ik_share": ik_ticks / ticks if ticks > 0 else 0.0,
+    }
+
+
+def evaluate(
+    make_world: WorldFactory,
+    workcell: Workcell,
+    cfg: EvalConfig,
+    *,
+    policy: Policy | None = None,
+    make_perception: PerceptionFactory | None = None,
+    controllers: tuple[str, ...] = CONTROLLERS,
+    show_progress: bool = True,
+) -> dict[str, Any]:
+    """The Table II metrics of each controller and mode.
+
+    Returns:
+        ``{"episodes": n, "protective": {...}, "engage": {...}, "rl_only": {"protective": ..., "engage": ...},
+        "ik_only": {...}, ...}``: the first controller's metrics at the top level (``ours`` by default),
+        the others under their names; values in percent (``reach_time_s`` in seconds).
+    """
+    results: dict[str, Any] = {"episodes": cfg.episodes}
+    for ctrl in controllers:
+        per_mode: dict[str, dict[str, float]] = {}
+        for mode_name, mode_value in MODES.items():
+            parts: dict[str, list[torch.Tensor]] = {"collided": [], "tool": [], "success": [], "reach_t": []}
+            ik_num, ik_den = 0.0, 0.0
+            done = 0
+            chunk = 0
+            while done < cfg.episodes:
+                n = min(cfg.max_envs, cfg.episodes - done)
+                seed = cfg.seed + 1000 * chunk + (0 if mode_name == "protective" else 500)
+                world = make_world(n, seed, mode_value)
+                perception = (
+                    make_perception(n)
+                    if (make_perception is not None and ctrl in ("ours", "rl_only"))
+                    else None
+                )
+                r = run_episodes(
+                    world, ctrl, workcell, cfg, policy=policy, perception=perception, seed=seed,
+                    show_progress=show_progress,
+                )  # fmt: skip
+                for k in parts:
+                    v = r[k]
+                    assert isinstance(v, torch.Tensor)
+                    parts[k].append(v.cpu())
+                share = r["ik_share"]
+                assert isinstance(share, float)
+                ik_num += share * n
+                ik_den += n
+                done += n
+                chunk += 1
+            cat = {k: torch.cat(v) for k, v in parts.items()}
+            per_mode[mode_name] = _mode_metrics(
+                cat["collided"], cat["tool"], cat["success"], cat["reach_t"], ik_num / max(1.0, ik_den)
+            )
+        if ctrl == controllers[0]:
+            results.update(per_mode)
+            results["controller"] = ctrl
+        else:
+            results[ctrl] = per_mode
+    return results
