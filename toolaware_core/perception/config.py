@@ -1,0 +1,173 @@
+"""Typed configurations of the perception model and of its training.
+
+``PerceptionConfig`` is the architecture (stored in every bundle, so a bundle rebuilds its model);
+``PerceptionTrainConfig`` is the joint training of the encoder-decoder and the two safety critics.
+Both are frozen; derive variants with :func:`dataclasses.replace` or the ``smoke`` / ``full`` presets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from toolaware_core.errors import ToolawareError
+
+
+class PerceptionConfigError(ToolawareError, ValueError):
+    """A perception or training configuration field is out of range or unknown."""
+
+    def __init__(self, field: str, value: object, allowed: str) -> None:
+        self.field = field
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"{field}: got {value!r}; allowed: {allowed}")
+
+
+def _from_dict(cls: Any, d: dict[str, Any]) -> Any:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise PerceptionConfigError(str(unknown), "unknown", f"fields of {cls.__name__}: {sorted(names)}")
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return cls(**kw)
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """Architecture of :class:`~toolaware_core.perception.model.PerceptionModel`."""
+
+    latent_dim: int = 128
+    """Size L of the latent vector (the policy's scene input)."""
+    enc_channels: tuple[int, int, int] = (16, 32, 16)
+    """Output channels of the three 3D conv layers (strides 2, 2, 1; kernel 3)."""
+    mlp_hidden: int = 128
+    """Hidden width of the MLP that maps conv features + proprioception to the latent."""
+    dec_channels: int = 4
+    """Channels of the coarse (half-resolution) grid decoded from the latent."""
+    cell_hidden: int = 16
+    """Hidden width of the per-cell 1x1x1 head that gives the occupancy logit of every voxel."""
+    critic_hidden: int = 64
+    """Hidden width of each safety-critic head (latent -> V logit)."""
+    self_distance: bool = True
+    """Add a third input channel: each voxel's distance to the robot capsules and the tool box,
+    computed from the joint positions and tool box in the proprioception (the paper's "joint states
+    help filter out the robot's own body", made explicit)."""
+    self_distance_clip_m: float = 0.15
+    """Distances are clipped to [0, this] and scaled to [0, 1] [m]."""
+    occ_prior: float = 0.05
+    """Initial occupancy probability (bias of the last layer), so the untrained memory is near empty."""
+
+    def __post_init__(self) -> None:
+        for name in ("latent_dim", "mlp_hidden", "dec_channels", "cell_hidden", "critic_hidden"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise PerceptionConfigError(name, v, "a positive integer")
+        if len(self.enc_channels) != 3 or any(int(c) != c or c < 1 for c in self.enc_channels):
+            raise PerceptionConfigError("enc_channels", self.enc_channels, "three positive integers")
+        if not self.self_distance_clip_m > 0:
+            raise PerceptionConfigError("self_distance_clip_m", self.self_distance_clip_m, "> 0 m")
+        if not 0.0 < self.occ_prior < 1.0:
+            raise PerceptionConfigError("occ_prior", self.occ_prior, "a probability in (0, 1)")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (stored in bundles)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PerceptionConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error that names them."""
+        return _from_dict(cls, d)  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class PerceptionTrainConfig:
+    """Joint training of occupancy decoder and safety critics on nominal-controller rollouts."""
+
+    num_envs: int = 1024
+    """Parallel environments of the batched world."""
+    rollout_steps: int = 16
+    """Control ticks collected per iteration and environment (the model's own prediction is fed back
+    as memory at every tick, so training sees the memory it will see at run time)."""
+    updates_per_iter: int = 4
+    """Gradient steps per collected rollout."""
+    minibatch: int = 2048
+    """Samples per gradient step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    weight_decay: float = 0.0
+    """Adam weight decay."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip."""
+    gamma: float = 0.96
+    """Safety-critic discount per 50 Hz tick: effective horizon 1 / (1 - gamma) = 25 ticks = 0.5 s."""
+    target_tau: float = 0.02
+    """Polyak rate of the critic target network per gradient step."""
+    critic_weight: float = 1.0
+    """Weight of the two critic BCE losses against the occupancy loss."""
+    occ_pos_weight_max: float = 10.0
+    """Occupied cells are weighted sqrt(#free / #occupied) of the batch, at most this."""
+    memory_dropout: float = 0.05
+    """Probability per episode tick that the memory input is replaced by zeros (robustness to resets)."""
+    budget_minutes: float = 5.0
+    """Wall-clock budget of the whole run [min] (training stops, evaluates and saves when it is spent)."""
+    max_iters: int = 100_000
+    """Upper bound on iterations (the budget usually ends training first)."""
+    checkpoint_every_s: float = 60.0
+    """Seconds between checkpoints."""
+    log_every: int = 5
+    """Iterations between TensorBoard / progress logs."""
+    eval_envs: int = 32
+    """Environments of the held-out evaluation after training."""
+    eval_steps: int = 300
+    """Ticks of the held-out evaluation (6 s at 50 Hz)."""
+    seed: int = 0
+    """Seed of the training world and of the weights (evaluation uses other seeds)."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_envs", "rollout_steps", "updates_per_iter", "minibatch", "max_iters", "log_every"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise PerceptionConfigError(name, v, "a positive integer")
+        if not 0.0 < self.gamma < 1.0:
+            raise PerceptionConfigError("gamma", self.gamma, "a discount in (0, 1)")
+        if not 0.0 < self.target_tau <= 1.0:
+            raise PerceptionConfigError("target_tau", self.target_tau, "a rate in (0, 1]")
+        for name in ("lr", "budget_minutes", "checkpoint_every_s", "occ_pos_weight_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise PerceptionConfigError(name, v, "a finite number > 0")
+        if not 0.0 <= self.memory_dropout < 1.0:
+            raise PerceptionConfigError("memory_dropout", self.memory_dropout, "a probability in [0, 1)")
+
+    @property
+    def horizon_s(self) -> float:
+        """Effective critic horizon 1 / (1 - gamma) ticks at 50 Hz [s]."""
+        return 1.0 / (1.0 - self.gamma) / 50.0
+
+    @classmethod
+    def smoke(cls, **overrides: Any) -> PerceptionTrainConfig:
+        """Small CPU configuration for ``--smoke`` (a few minutes on 2 cores)."""
+        base: dict[str, Any] = dict(
+            num_envs=16,
+            rollout_steps=8,
+            updates_per_iter=2,
+            minibatch=64,
+            budget_minutes=2.0,
+            checkpoint_every_s=30.0,
+            log_every=2,
+            eval_envs=4,
+            eval_steps=60,
+        )
+        base.update(overrides)
+        return cls(**base)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (stored in checkpoints and bundles)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PerceptionTrainConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error that names them."""
+        return _from_dict(cls, d)  # type: ignore[no-any-return]

@@ -1,0 +1,208 @@
+"""The perception encoder-decoder with occupancy memory and two safety-critic heads.
+
+Inputs, every control tick (docs/interfaces.md):
+    voxels   (N, nx, ny, nz) occupancy of the latest camera cloud in {0, 1} (robot and tool included);
+    prev_occ (N, nx, ny, nz) the model's previous occupancy prediction, probabilities (the memory that
+             keeps occluded space; zeros after a reset);
+    proprio  (N, P) ``build_proprio`` vector (base frame).
+
+Architecture (paper, Model Implementation): the grid channels [voxels, prev_occ, self distance] go
+through three 3D conv layers (kernel 3, strides 2, 2, 1), are flattened and concatenated with the
+normalized proprioception, and an MLP gives the latent z (N, L). The decoder maps z to a coarse
+(half-resolution) feature grid, joins the first conv layer's features (skip connection), upsamples to
+the full grid and a per-cell 1x1x1 head, which also sees the cell's own input channels, gives the
+occupancy logits of obstacles and table (robot and tool removed, occluded space kept). Two heads map z
+to the logits of V_body and V_tool, the discounted probabilities of a future violation under the
+nominal controller; V = sigmoid(logit) in [0, 1].
+
+The optional self-distance channel (:class:`SelfDistance`) is each cell's distance to the robot's
+capsules and the tool box, computed from the joint positions and tool box inside the proprioception;
+it makes the removal of the robot's own body precise at a small cost.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from toolaware_core.perception.config import PerceptionConfig
+from toolaware_core.perception.features import proprio_dim
+from toolaware_core.perception.self_geometry import SelfDistance
+
+if TYPE_CHECKING:
+    from toolaware_core.workcell.schema import Workcell
+
+
+@dataclass(frozen=True)
+class PerceptionOutput:
+    """What the model gives per tick (N = batch)."""
+
+    latent: torch.Tensor
+    """(N, L) latent scene state (the policy's input)."""
+    occ_logits: torch.Tensor
+    """(N, nx, ny, nz) obstacle + table occupancy logits; sigmoid gives the next tick's memory."""
+    v_body: torch.Tensor
+    """(N,) body safety critic in [0, 1]."""
+    v_tool: torch.Tensor
+    """(N,) tool-region safety critic in [0, 1]."""
+    v_body_logit: torch.Tensor
+    """(N,) logit of v_body (for the BCE loss)."""
+    v_tool_logit: torch.Tensor
+    """(N,) logit of v_tool."""
+
+    def occupancy(self) -> torch.Tensor:
+        """(N, nx, ny, nz) occupancy probabilities (feed back as ``prev_occ``)."""
+        return torch.sigmoid(self.occ_logits)
+
+
+def _down(n: int) -> int:
+    """Size after a kernel-3, stride-2, padding-1 convolution."""
+    return (n - 1) // 2 + 1
+
+
+class PerceptionModel(nn.Module):
+    """Encoder-decoder with occupancy memory and body / tool safety critics.
+
+    Args:
+        grid_shape: (nx, ny, nz) of the workspace grid.
+        proprio_dim: length P of the proprio vector.
+        latent_dim: size L of the latent (overrides ``config.latent_dim`` when given).
+        config: architecture (default :class:`PerceptionConfig`).
+        self_distance: voxel distance to body and tool from the proprio; required when
+            ``config.self_distance`` is on (build with :meth:`from_workcell`).
+    """
+
+    proprio_mean: torch.Tensor
+    proprio_std: torch.Tensor
+
+    def __init__(
+        self,
+        grid_shape: tuple[int, int, int],
+        proprio_dim: int,
+        latent_dim: int | None = None,
+        *,
+        config: PerceptionConfig | None = None,
+        self_distance: SelfDistance | None = None,
+    ) -> None:
+        super().__init__()
+        cfg = config if config is not None else PerceptionConfig()
+        if latent_dim is not None and latent_dim != cfg.latent_dim:
+            from dataclasses import replace
+
+            cfg = replace(cfg, latent_dim=int(latent_dim))
+        if cfg.self_distance and self_distance is None:
+            cfg = _replace_self(cfg, False)
+        self.config = cfg
+        self.grid_shape = tuple(int(g) for g in grid_shape)
+        self.proprio_dim = int(proprio_dim)
+        self.latent_dim = cfg.latent_dim
+        self.self_distance = self_distance if cfg.self_distance else None
+        self.in_channels = 3 if self.self_distance is not None else 2
+        c1, c2, c3 = cfg.enc_channels
+        self.conv1 = nn.Conv3d(self.in_channels, c1, 3, stride=2, padding=1)
+        self.conv2 = nn.Conv3d(c1, c2, 3, stride=2, padding=1)
+        self.conv3 = nn.Conv3d(c2, c3, 3, stride=1, padding=1)
+        self.half_shape = tuple(_down(n) for n in self.grid_shape)
+        self.quarter_shape = tuple(_down(n) for n in self.half_shape)
+        flat = c3 * math.prod(self.quarter_shape)
+        self.mlp = nn.Sequential(
+            nn.Linear(flat + self.proprio_dim, cfg.mlp_hidden),
+            nn.ELU(),
+            nn.Linear(cfg.mlp_hidden, cfg.latent_dim),
+        )
+        self.dec = nn.Linear(cfg.latent_dim, cfg.dec_channels * math.prod(self.half_shape))
+        cell_in = cfg.dec_channels + c1 + self.in_channels
+        self.cell1 = nn.Conv3d(cell_in, cfg.cell_hidden, 1)
+        self.cell2 = nn.Conv3d(cfg.cell_hidden, 1, 1)
+        self.body_head = nn.Sequential(
+            nn.Linear(cfg.latent_dim, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 1)
+        )
+        self.tool_head = nn.Sequential(
+            nn.Linear(cfg.latent_dim, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 1)
+        )
+        self.register_buffer("proprio_mean", torch.zeros(self.proprio_dim))
+        self.register_buffer("proprio_std", torch.ones(self.proprio_dim))
+        with torch.no_grad():
+            _bias(self.cell2).fill_(math.log(cfg.occ_prior / (1 - cfg.occ_prior)))
+            for head in (self.body_head, self.tool_head):
+                last = head[-1]
+                assert isinstance(last, nn.Linear)
+                last.bias.fill_(-3.0)  # critics start near "safe" (V ~ 0.05)
+
+    @classmethod
+    def from_workcell(cls, wc: Workcell, config: PerceptionConfig | None = None) -> PerceptionModel:
+        """The model for ``wc``'s grid and robot."""
+        from toolaware_core.robot import load_chain
+
+        cfg = config if config is not None else PerceptionConfig()
+        chain = load_chain(wc)
+        sd = SelfDistance.from_workcell(wc, chain) if cfg.self_distance else None
+        return cls(wc.workspace.grid_shape, proprio_dim(chain.nq), config=cfg, self_distance=sd)
+
+    def set_proprio_normalizer(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Fix the proprio normalization (mean, std: (P,)); std is floored at 1e-3."""
+        self.proprio_mean.copy_(mean.to(self.proprio_mean))
+        self.proprio_std.copy_(std.to(self.proprio_std).clamp_min(1e-3))
+
+    def self_channel(self, proprio: torch.Tensor) -> torch.Tensor:
+        """(N, nx, ny, nz) self-distance feature in [0, 1] (0 = inside body or tool)."""
+        assert self.self_distance is not None
+        clip = self.config.self_distance_clip_m
+        return self.self_distance(proprio).clamp(0.0, clip) / clip
+
+    def forward(
+        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+    ) -> PerceptionOutput:
+        """One tick: voxels, prev_occ (N, nx, ny, nz), proprio (N, P) -> :class:`PerceptionOutput`."""
+        n = voxels.shape[0]
+        chans = [voxels, prev_occ]
+        if self.self_distance is not None:
+            chans.append(self.self_channel(proprio))
+        x = torch.stack(chans, dim=1)  # (N, C, nx, ny, nz)
+        h1 = F.relu(self.conv1(x))
+        h2 = F.relu(self.conv2(h1))
+        h3 = F.relu(self.conv3(h2))
+        p = (proprio - self.proprio_mean) / self.proprio_std
+        z = self.mlp(torch.cat([h3.reshape(n, -1), p], dim=-1))
+        # Decoder. The per-cell head sees [upsampled coarse features, the cell's own inputs]; its first
+        # (linear) layer is applied to the coarse features before the nearest upsampling, which is the
+        # same function at an eighth of the cost.
+        d = F.elu(self.dec(z)).reshape(n, self.config.dec_channels, -1)
+        coarse = torch.cat([d, h1.reshape(n, h1.shape[1], -1)], dim=1)  # (N, Cd + C1, M/8)
+        nd = coarse.shape[1]
+        w = self.cell1.weight.reshape(self.cell1.out_channels, -1)
+        hc = torch.matmul(w[:, :nd], coarse).reshape(n, -1, *self.half_shape)
+        hf = _upsample2(hc, self.grid_shape)  # (N, H, nx, ny, nz)
+        hx = torch.matmul(w[:, nd:], x.reshape(n, self.in_channels, -1)).reshape_as(hf)
+        g = F.relu(hf + hx + _bias(self.cell1)[:, None, None, None])
+        w2 = self.cell2.weight.reshape(1, -1)
+        occ = torch.matmul(w2, g.reshape(n, g.shape[1], -1)).reshape(n, *self.grid_shape) + _bias(self.cell2)
+        vb = self.body_head(z).squeeze(-1)
+        vt = self.tool_head(z).squeeze(-1)
+        return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt)
+
+
+def _bias(conv: nn.Conv3d) -> torch.Tensor:
+    b = conv.bias
+    assert b is not None
+    return b
+
+
+def _upsample2(h: torch.Tensor, size: tuple[int, ...]) -> torch.Tensor:
+    """Nearest x2 upsampling of (N, C, a, b, c) cropped to ``size`` (one copy, no interpolation)."""
+    n, c, a, b, d = h.shape
+    up = h[:, :, :, None, :, None, :, None].expand(n, c, a, 2, b, 2, d, 2).reshape(n, c, 2 * a, 2 * b, 2 * d)
+    if up.shape[2:] != tuple(size):
+        up = up[:, :, : size[0], : size[1], : size[2]]
+    return up
+
+
+def _replace_self(cfg: PerceptionConfig, on: bool) -> PerceptionConfig:
+    from dataclasses import replace
+
+    return replace(cfg, self_distance=on)
