@@ -8,7 +8,11 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.responses import JSONResponse, Response
+from fastapi.routing import APIRoute
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 import toolaware_core
 from app.service.config import ServiceConfig
@@ -18,6 +22,7 @@ from app.service.schemas import Health
 from app.service.sessions import SessionBackend, SessionManager
 from toolaware_core.errors import WorkcellError
 from toolaware_core.jobs.errors import JobNotFound, JobParamError, JobStateError
+from toolaware_core.jobs.kinds import JobKind
 from toolaware_core.jobs.manager import JobManager, JobManagerConfig
 
 API_PREFIX = "/api/v1"
@@ -45,18 +50,38 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def _fnf(_: Request, e: FileNotFoundError) -> JSONResponse:
         return JSONResponse({"detail": str(e)}, status_code=404)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, e: StarletteHTTPException) -> Response:
+        if e.status_code != 405:
+            return await http_exception_handler(request, e)
+        # Allow lists every method of every route on this path (Starlette names only the first route's).
+        allowed: set[str] = set()
+        for route in request.app.router.routes:
+            if isinstance(route, APIRoute):
+                match, _ = route.matches(request.scope)
+                if match != Match.NONE:
+                    allowed |= route.methods
+        return JSONResponse(
+            {"detail": e.detail}, status_code=405, headers={"Allow": ", ".join(sorted(allowed))}
+        )
+
     @app.exception_handler(JobStateError)
     async def _state(_: Request, e: JobStateError) -> JSONResponse:
         return JSONResponse({"detail": str(e)}, status_code=409)
 
 
-def create_app(config: ServiceConfig | None = None, session_backend: SessionBackend | None = None) -> FastAPI:
+def create_app(
+    config: ServiceConfig | None = None,
+    session_backend: SessionBackend | None = None,
+    job_kinds: dict[str, JobKind] | None = None,
+) -> FastAPI:
     """Build the service.
 
     Args:
         config: roots, limits and access settings (default: loopback, repo ``runs/`` and ``workcells/``).
         session_backend: where live loops come from (default: MuJoCo ``LiveSim`` when available,
             else the model-free kinematic loop).
+        job_kinds: the job kinds offered (default: train, eval, selftest).
 
     The job manager starts with the app's lifespan (records of jobs that were running when a
     previous server stopped are marked ``interrupted``) and stops with it.
@@ -72,7 +97,8 @@ def create_app(config: ServiceConfig | None = None, session_backend: SessionBack
                 workcells_root=Path(cfg.workcells_root),
                 max_concurrent=cfg.max_concurrent_jobs,
                 poll_s=cfg.job_poll_s,
-            )
+            ),
+            kinds=job_kinds,
         ).start()
         app.state.ctx = ServiceContext(
             config=cfg, jobs=jobs, sessions=SessionManager(session_backend, max_sessions=cfg.max_sessions)

@@ -10,12 +10,11 @@ from fastapi.responses import FileResponse
 
 from app.service.auth import require_token
 from app.service.context import Ctx
-from app.service.schemas import Artifact, Job, JobCreate, JobKindInfo, JobLog
+from app.service.schemas import Artifact, Job, JobCreate, JobKindInfo, JobLog, errors
 from toolaware_core.jobs.store import JobRecord
 
 router = APIRouter(prefix="/api/v1", tags=["jobs"])
 JobStatusQ = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
-_NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"description": "no job with that id"}}
 
 
 def _job(rec: JobRecord) -> dict[str, Any]:
@@ -45,7 +44,7 @@ def job_kinds(ctx: Ctx) -> list[dict[str, Any]]:
     response_model=Job,
     summary="Submit a job",
     dependencies=[Depends(require_token)],
-    responses={422: {"description": "unknown kind, workcell or parameter (named in detail)"}},
+    responses=errors(400, 401, 413, 422),
 )
 def create_job(body: JobCreate, ctx: Ctx) -> dict[str, Any]:
     """Queue a job; it starts as soon as fewer than K jobs run. Returns the record (``queued``)."""
@@ -57,7 +56,7 @@ def create_job(body: JobCreate, ctx: Ctx) -> dict[str, Any]:
     return _job(ctx.jobs.submit(body.kind, body.workcell, params))
 
 
-@router.get("/jobs", response_model=list[Job], summary="List jobs")
+@router.get("/jobs", response_model=list[Job], summary="List jobs", responses=errors(422))
 def list_jobs(
     ctx: Ctx,
     status: Annotated[JobStatusQ | None, Query(description="only jobs in this state")] = None,
@@ -67,7 +66,7 @@ def list_jobs(
 
 
 @router.get(
-    "/jobs/{job_id}", response_model=Job, summary="Status, progress and metrics", responses=_NOT_FOUND
+    "/jobs/{job_id}", response_model=Job, summary="Status, progress and metrics", responses=errors(404)
 )
 def get_job(job_id: str, ctx: Ctx) -> dict[str, Any]:
     """One job record: status, progress fraction, ETA, latest metrics, declared artifacts."""
@@ -79,14 +78,14 @@ def get_job(job_id: str, ctx: Ctx) -> dict[str, Any]:
     response_model=Job,
     summary="Cancel a job",
     dependencies=[Depends(require_token)],
-    responses={**_NOT_FOUND, 409: {"description": "the job already finished"}},
+    responses=errors(401, 404, 409),
 )
 def cancel_job(job_id: str, ctx: Ctx) -> dict[str, Any]:
     """A queued job is cancelled at once; a running one is terminated (SIGTERM, then SIGKILL)."""
     return _job(ctx.jobs.cancel(job_id))
 
 
-@router.get("/jobs/{job_id}/log", response_model=JobLog, summary="Read the log", responses=_NOT_FOUND)
+@router.get("/jobs/{job_id}/log", response_model=JobLog, summary="Read the log", responses=errors(404, 422))
 def get_log(
     job_id: str,
     ctx: Ctx,
@@ -99,7 +98,7 @@ def get_log(
 
 
 @router.get(
-    "/jobs/{job_id}/artifacts", response_model=list[Artifact], summary="List artifacts", responses=_NOT_FOUND
+    "/jobs/{job_id}/artifacts", response_model=list[Artifact], summary="List artifacts", responses=errors(404)
 )
 def list_artifacts(job_id: str, ctx: Ctx) -> list[dict[str, Any]]:
     """Files in the job's directory (declared artifacts first: bundles, reports, plots)."""
@@ -110,7 +109,7 @@ def list_artifacts(job_id: str, ctx: Ctx) -> list[dict[str, Any]]:
     "/jobs/{job_id}/artifacts/{path:path}",
     response_class=FileResponse,
     summary="Download an artifact",
-    responses={**_NOT_FOUND, 200: {"content": {"application/octet-stream": {}}}},
+    responses={200: {"content": {"application/octet-stream": {}}}, **errors(404, 422)},
 )
 def get_artifact(job_id: str, path: str, ctx: Ctx) -> FileResponse:
     """One file of the job directory; paths that leave it are refused (422)."""

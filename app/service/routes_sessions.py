@@ -17,13 +17,13 @@ from app.service.schemas import (
     SessionState,
     TargetCommand,
     ToolCommand,
+    errors,
 )
 from app.service.sessions import Session, SessionRequest
 from toolaware_core.jobs.errors import JobParamError
 from toolaware_core.jobs.paths import inside
 
 router = APIRouter(prefix="/api/v1/sessions", tags=["sessions"])
-_NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"description": "no session with that id"}}
 
 
 def _info(s: Session) -> dict[str, Any]:
@@ -55,7 +55,7 @@ def _get(ctx: ServiceContext, sid: str) -> Session:
     response_model=SessionInfo,
     summary="Start a live session",
     dependencies=[Depends(require_token)],
-    responses={404: {"description": "no such workcell"}, 429: {"description": "too many sessions"}},
+    responses=errors(400, 401, 404, 413, 422, 429),
 )
 def create_session(body: SessionCreate, ctx: Ctx) -> dict[str, Any]:
     """Start a simulated cell running the controller at the workcell's control rate."""
@@ -88,7 +88,7 @@ def list_sessions(ctx: Ctx) -> list[dict[str, Any]]:
     return [_info(s) for s in ctx.sessions.list()]
 
 
-@router.get("/{sid}", response_model=SessionState, summary="Session state", responses=_NOT_FOUND)
+@router.get("/{sid}", response_model=SessionState, summary="Session state", responses=errors(404))
 def get_session(sid: str, ctx: Ctx) -> dict[str, Any]:
     """Latest frame (critic values, branch, latency, pose) and loop statistics."""
     s = _get(ctx, sid)
@@ -100,7 +100,7 @@ def get_session(sid: str, ctx: Ctx) -> dict[str, Any]:
     response_model=CommandAck,
     summary="Set the target pose",
     dependencies=[Depends(require_token)],
-    responses=_NOT_FOUND,
+    responses=errors(400, 401, 404, 413, 422),
 )
 def put_target(sid: str, body: TargetCommand, ctx: Ctx) -> dict[str, int]:
     """Target flange pose in the robot base frame; used from the next control tick."""
@@ -112,7 +112,7 @@ def put_target(sid: str, body: TargetCommand, ctx: Ctx) -> dict[str, int]:
     response_model=CommandAck,
     summary="Set the interaction mode",
     dependencies=[Depends(require_token)],
-    responses=_NOT_FOUND,
+    responses=errors(400, 401, 404, 413, 422),
 )
 def put_mode(sid: str, body: ModeCommand, ctx: Ctx) -> dict[str, int]:
     """``engage`` (the tool may touch) or ``protective`` (the tool box counts as body)."""
@@ -124,7 +124,7 @@ def put_mode(sid: str, body: ModeCommand, ctx: Ctx) -> dict[str, int]:
     response_model=CommandAck,
     summary="Set the tool box",
     dependencies=[Depends(require_token)],
-    responses=_NOT_FOUND,
+    responses=errors(400, 401, 404, 413, 422),
 )
 def put_tool(sid: str, body: ToolCommand, ctx: Ctx) -> dict[str, int]:
     """Tool box size and offset in the flange frame [m]."""
@@ -136,7 +136,7 @@ def put_tool(sid: str, body: ToolCommand, ctx: Ctx) -> dict[str, int]:
     status_code=204,
     summary="Stop a session",
     dependencies=[Depends(require_token)],
-    responses=_NOT_FOUND,
+    responses=errors(400, 401, 404, 413, 422),
 )
 def delete_session(sid: str, ctx: Ctx) -> None:
     """Stop the loop and close its streams."""

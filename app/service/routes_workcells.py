@@ -10,7 +10,7 @@ from fastapi import APIRouter, Body, Depends, HTTPException, Response
 
 from app.service.auth import require_token
 from app.service.context import Ctx, ServiceContext
-from app.service.schemas import Name, WorkcellDetail, WorkcellSummary
+from app.service.schemas import Name, WorkcellDetail, WorkcellSummary, errors
 from toolaware_core.errors import WorkcellError
 from toolaware_core.workcell import (
     BUILTIN_ROBOTS,
@@ -55,7 +55,7 @@ def list_workcells(ctx: Ctx) -> list[dict[str, Any]]:
     return out
 
 
-@router.get("/{name}", response_model=WorkcellDetail, summary="Get one workcell")
+@router.get("/{name}", response_model=WorkcellDetail, summary="Get one workcell", responses=errors(404, 422))
 def get_workcell(name: Name, ctx: Ctx) -> dict[str, Any]:
     """Every field of the workcell, plus its hash and who uses it."""
     wc = _load(ctx, name)
@@ -80,7 +80,7 @@ def _check_robot_path(ctx: ServiceContext, wc: Workcell) -> None:
     response_model=WorkcellDetail,
     summary="Create or replace a workcell",
     dependencies=[Depends(require_token)],
-    responses={201: {"description": "created"}, 422: {"description": "a field is invalid (named in detail)"}},
+    responses={201: {"model": WorkcellDetail, "description": "created"}, **errors(400, 401, 413, 422)},
 )
 def put_workcell(
     name: Name,
@@ -107,7 +107,7 @@ def put_workcell(
     status_code=204,
     summary="Delete a workcell",
     dependencies=[Depends(require_token)],
-    responses={404: {"description": "no such workcell"}, 409: {"description": "a job or session uses it"}},
+    responses=errors(401, 404, 409, 422),
 )
 def delete_workcell(name: Name, ctx: Ctx) -> Response:
     """Remove ``<name>.yaml``; refused (409) while a queued or running job or a session uses it."""

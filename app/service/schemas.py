@@ -195,3 +195,26 @@ class CommandAck(BaseModel):
     """A command was handed to the loop; frames with ``applied_seq >= seq`` show its effect."""
 
     seq: int
+
+
+# ------------------------------------------------------------------ documented errors
+class ErrorBody(BaseModel):
+    """An error: ``detail`` is a message, or a list of field errors (``loc``, ``msg``) for 422."""
+
+    detail: str | list[dict[str, Any]]
+
+
+_ERROR_TEXT = {
+    400: "the body is not valid JSON (or not the declared content type)",
+    401: "missing or wrong bearer token",
+    404: "not found",
+    409: "conflict with the current state (in use, already finished)",
+    413: "request body too large",
+    422: "invalid input; detail names the field, the value and what is allowed",
+    429: "too many sessions",
+}
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries for these error status codes."""
+    return {c: {"model": ErrorBody, "description": _ERROR_TEXT[c]} for c in codes}
