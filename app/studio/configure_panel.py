@@ -18,6 +18,7 @@ import viser
 from app.studio.editor import EditResult, WorkcellEditor
 from app.studio.presets import TOOL_PRESETS
 from app.studio.scene import WorkcellScene, rpy_from_wxyz, workspace_corner_points, wxyz_from_rpy
+from app.studio.status import StatusBar
 from app.studio.widgets import Binder
 from toolaware_core.errors import WorkcellError
 from toolaware_core.workcell import Pose, SceneObstacle, Workcell
@@ -70,6 +71,7 @@ class ConfigurePanel:
         editor: WorkcellEditor,
         scene: WorkcellScene,
         workcells_dir: Path = WORKCELLS_DIR,
+        status: StatusBar | None = None,
     ) -> None:
         self.workcells_dir = Path(workcells_dir)
         """Folder where Save writes and Load reads workcell YAML files."""
@@ -80,8 +82,8 @@ class ConfigurePanel:
         self.gizmos: dict[str, viser.TransformControlsHandle] = {}
         self.selected_obstacle = 0
         self.add_shape = "off"
+        self.status = status if status is not None else StatusBar(server.gui)
         with tab:
-            self.status = server.gui.add_markdown("")
             self._build_file()
             self._build_workspace()
             self._build_camera()
@@ -155,6 +157,11 @@ class ConfigurePanel:
             )
             self.grid_md = gui.add_markdown("")
             self.ws_err = err
+            self.lattice_cb = gui.add_checkbox("Show voxel lattice", True)
+
+        @self.lattice_cb.on_update
+        def _(_: Any) -> None:
+            self.scene.set_lattice_visible(bool(self.lattice_cb.value))
 
     def _build_camera(self) -> None:
         gui, bind = self.server.gui, self.binder.bind
@@ -545,4 +552,4 @@ class ConfigurePanel:
         )
         self.undo_btn.disabled = not self.editor.can_undo
         self.redo_btn.disabled = not self.editor.can_redo
-        self.status.content = f"Workcell **{wc.name}** · rev {self.editor.revision}"
+        self.status.set(workcell=f"**{wc.name}**", rev=f"rev {self.editor.revision}")

@@ -26,6 +26,7 @@ import viser.transforms as vtf
 from app.studio.commands import CommandWorker
 from app.studio.editor import WorkcellEditor
 from app.studio.scene import WorkcellScene, voxel_centres
+from app.studio.status import StatusBar
 from toolaware_core.workcell import Workcell
 
 OCC_MIN_P = 0.2
@@ -122,10 +123,12 @@ class LivePanel:
         sim_factory: SimFactory | None = None,
         scenario: str | None = None,
         bundle: Path | None = None,
+        status: StatusBar | None = None,
     ) -> None:
         self.server = server
         self.editor = editor
         self.scene = scene
+        self.status_bar = status
         self.render_hz = render_hz
         self.sim_factory = sim_factory or default_sim_factory
         self.bundle = bundle
@@ -134,6 +137,8 @@ class LivePanel:
         self._unsub: Callable[[], None] | None = None
         self._sim_workcell: Workcell | None = None
         self._running = False
+        self.on_start: Callable[[], None] | None = None
+        """Called (on the command thread) when the loop starts, e.g. to declutter the scene."""
         self._user_target = False
         self._mode = editor.workcell.control.mode
         n = int(PLOT_SECONDS * editor.workcell.control.rate_hz)
@@ -261,6 +266,8 @@ class LivePanel:
             sim.start()
             self._running = True
             self.target.visible = True
+            if self.on_start is not None:
+                self.on_start()
 
         self.worker.put("run", go)
 
@@ -414,7 +421,10 @@ class LivePanel:
                 f"V_body {snap.v_body:.2f} · V_tool {snap.v_tool:.2f} · min dist {snap.min_distance:.3f} m · "
                 f"{snap.outcome}"
             )
-            self.stream_md.content = f"stream frame {self.frames} · critic samples {self._n_samples}"
+            stream = f"live frame {self.frames} · critic samples {self._n_samples}"
+            self.stream_md.content = stream
+            if self.status_bar is not None:
+                self.status_bar.set(live=stream)
         return True
 
     def _draw_occupancy(self, occupancy: Any) -> None:

@@ -85,6 +85,8 @@ class WorkcellScene:
         """The ViserUrdf of the robot (collision geometry)."""
         self._last: Workcell | None = None
         self._handles: dict[str, Any] = {}
+        self.lattice_visible = True
+        """Whether the voxel lattice points are drawn."""
         server.scene.set_up_direction("+z")
         server.scene.add_grid("/ground", width=3.0, height=3.0, cell_size=0.1, position=(0.5, 0.0, -0.051))
 
@@ -92,7 +94,10 @@ class WorkcellScene:
         """Draw ``wc``; only parts whose configuration changed since the last call are resent."""
         last = self._last
         with self.server.atomic():
-            if last is None or last.robot != wc.robot or resolve_urdf_path(last) != resolve_urdf_path(wc):
+            robot_changed = (
+                last is None or last.robot != wc.robot or resolve_urdf_path(last) != resolve_urdf_path(wc)
+            )
+            if robot_changed:
                 self._draw_robot(wc)
             if last is None or last.fixtures != wc.fixtures:
                 self._draw_fixtures(wc)
@@ -100,8 +105,8 @@ class WorkcellScene:
                 self._draw_workspace(wc)
             if last is None or last.cameras != wc.cameras:
                 self._draw_cameras(wc, last)
-            if last is None or last.tool.default != wc.tool.default or last.robot != wc.robot:
-                self._draw_tool(wc)
+            if robot_changed or last is None or last.tool.default != wc.tool.default:
+                self._draw_tool(wc, robot_changed)
             if last is None or last.scene_obstacles != wc.scene_obstacles:
                 self._draw_obstacles(wc, last)
         self._last = wc
@@ -162,13 +167,21 @@ class WorkcellScene:
         pts = voxel_centres(wc)
         if len(pts) > LATTICE_MAX_POINTS:
             pts = pts[:: int(math.ceil(len(pts) / LATTICE_MAX_POINTS))]
-        self.server.scene.add_point_cloud(
+        self._handles["lattice"] = self.server.scene.add_point_cloud(
             "/workspace/lattice",
             pts,
             LATTICE_COLOR,
             point_size=min(0.012, ws.resolution * 0.25),
             point_shape="circle",
+            visible=self.lattice_visible,
         )
+
+    def set_lattice_visible(self, visible: bool) -> None:
+        """Show or hide the voxel lattice."""
+        self.lattice_visible = visible
+        h = self._handles.get("lattice")
+        if h is not None:
+            h.visible = visible
 
     def _draw_cameras(self, wc: Workcell, last: Workcell | None) -> None:
         if last is not None:
@@ -189,16 +202,17 @@ class WorkcellScene:
                 **_pose_kwargs(c.pose),
             )
 
-    def _draw_tool(self, wc: Workcell) -> None:
+    def _draw_tool(self, wc: Workcell, robot_changed: bool) -> None:
         assert self.robot is not None
-        T = flange_pose_world(wc, self.robot)
-        self._handles["flange"] = self.server.scene.add_frame(
-            "/flange",
-            axes_length=0.06,
-            axes_radius=0.003,
-            position=T[:3, 3],
-            wxyz=vtf.SO3.from_matrix(T[:3, :3]).wxyz,
-        )
+        if robot_changed or "flange" not in self._handles:
+            T = flange_pose_world(wc, self.robot)
+            self._handles["flange"] = self.server.scene.add_frame(
+                "/flange",
+                axes_length=0.06,
+                axes_radius=0.003,
+                position=T[:3, 3],
+                wxyz=vtf.SO3.from_matrix(T[:3, :3]).wxyz,
+            )
         tb = wc.tool.default
         self.server.scene.add_box(
             "/flange/tool", TOOL_COLOR, tb.size, opacity=0.45, position=np.asarray(tb.offset)

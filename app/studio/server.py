@@ -18,6 +18,7 @@ import viser
 from app.studio.configure_panel import ConfigurePanel
 from app.studio.editor import WorkcellEditor
 from app.studio.scene import WorkcellScene
+from app.studio.status import StatusBar
 from toolaware_core.workcell import load_workcell
 from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
 
@@ -58,9 +59,14 @@ class Studio:
         ws = self.editor.workcell.workspace.pose.xyz
         self.server.initial_camera.look_at = ws
         self.server.initial_camera.position = (ws[0] + 1.6, ws[1] - 1.5, ws[2] + 1.1)
+        self.status = StatusBar(self.server.gui)
         tabs = self.server.gui.add_tab_group()
         self.configure = ConfigurePanel(
-            self.server, tabs.add_tab("Configure", viser.Icon.TOOL), self.editor, self.scene
+            self.server,
+            tabs.add_tab("Configure", viser.Icon.TOOL),
+            self.editor,
+            self.scene,
+            status=self.status,
         )
         self.live: Any = None
         self.train: Any = None
@@ -73,8 +79,10 @@ class Studio:
                 self.editor,
                 self.scene,
                 render_hz=config.render_hz,
+                status=self.status,
                 **config.extra,
             )
+            self.live.on_start = self._declutter
         if config.train:
             from app.studio.train_panel import TrainPanel
 
@@ -86,6 +94,9 @@ class Studio:
                 on_use_model=self.live.use_model if self.live is not None else None,
             )
         self._closed = threading.Event()
+
+    def _declutter(self) -> None:
+        self.configure.lattice_cb.value = False  # type: ignore[misc]
 
     @property
     def url(self) -> str:

@@ -1,0 +1,43 @@
+"""``toolaware bench studio``: the studio with the live loop and a connected headless browser.
+
+Prints one JSON object: ``stream_hz`` (live frames - robot, cloud, occupancy and critic plot together -
+received per second by the browser), ``control_hz`` (control ticks per wall-clock second while the
+browser is connected), ``gui_event_latency_ms`` (p50, p99: from typing a tool size in the browser to the
+browser receiving the workcell revision that follows the redrawn tool box).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+COMMAND = ("bench", "studio")
+HELP = "studio with the live loop and a headless browser: stream_hz, control_hz, GUI event latency"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+    p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
+    p.add_argument("--seconds", type=float, default=10.0, help="length of the streaming window [s]")
+    p.add_argument("--edits", type=int, default=30, help="GUI edits timed for the latency")
+    p.add_argument("--scenario", default="dynamic_0.2", help="live scenario")
+    p.add_argument("--render-hz", type=float, default=30.0, help="studio render rate [Hz]")
+    p.add_argument("--screenshot", default=None, help="save a PNG of the page at the end")
+    p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from app.studio.bench import bench_studio
+
+    res = bench_studio(
+        args.workcell,
+        seconds=args.seconds,
+        edits=args.edits,
+        scenario=args.scenario,
+        render_hz=args.render_hz,
+        screenshot=args.screenshot,
+    )
+    print(json.dumps(res, indent=2))
+    return 0

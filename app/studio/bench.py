@@ -1,0 +1,104 @@
+"""The measurement behind ``toolaware bench studio`` (see that command's docstring)."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from app.studio.browser import StudioBrowser
+from app.studio.server import Studio, StudioConfig
+from app.studio.util import free_port
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    return round(float(np.percentile(xs, q)), 2) if xs else None
+
+
+def bench_studio(
+    workcell: str | Path,
+    *,
+    seconds: float = 10.0,
+    edits: int = 30,
+    scenario: str = "dynamic_0.2",
+    render_hz: float = 30.0,
+    screenshot: str | Path | None = None,
+    first_frame_timeout_s: float = 90.0,
+) -> dict[str, Any]:
+    """Run the studio live with a headless browser and measure it; returns the JSON-able result."""
+    studio = Studio(
+        StudioConfig(
+            workcell=Path(workcell),
+            port=free_port(),
+            render_hz=render_hz,
+            train=False,
+            extra={"scenario": scenario},
+        )
+    )
+    try:
+        t_load = time.monotonic()
+        with StudioBrowser(studio.url) as br:
+            load_s = time.monotonic() - t_load
+            br.click_tab("Live")
+            br.click_button("Start")
+            deadline = time.monotonic() + first_frame_timeout_s
+            while not br.frames() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            if not br.frames():
+                raise RuntimeError(f"no live frame reached the browser within {first_frame_timeout_s} s")
+            live = studio.live
+            assert live is not None and live.sim is not None
+            time.sleep(1.0)  # settle
+            tick0, wall0 = live.sim.snapshot().tick, time.monotonic()
+            f0 = len(br.frames())
+            for _ in tqdm(range(int(seconds * 10)), desc="streaming", unit="x0.1s", leave=False):
+                time.sleep(0.1)
+            tick1, wall1 = live.sim.snapshot().tick, time.monotonic()
+            frames = br.frames()[f0:]
+            stream_hz = (
+                (len(frames) - 1) / ((frames[-1][0] - frames[0][0]) / 1000) if len(frames) > 1 else 0.0
+            )
+            control_hz = (tick1 - tick0) / (wall1 - wall0)
+            br.click_tab("Configure")
+            lat: list[float] = []
+            timeouts = 0
+            base = studio.editor.workcell.tool.default.size[0]
+            for i in tqdm(range(edits), desc="gui edits", leave=False):
+                v = round(base + (0.01 if i % 2 == 0 else 0.0), 4)
+                ms = br.edit_latency_ms("Box size [m]", v)
+                if ms < 0:
+                    timeouts += 1
+                else:
+                    lat.append(ms)
+            tick2, wall2 = live.sim.snapshot().tick, time.monotonic()
+            if screenshot is not None:
+                br.click_tab("Live")
+                time.sleep(1.0)
+                br.screenshot(screenshot)
+            samples = br.critic_samples()
+    finally:
+        studio.close()
+    return {
+        "stream_hz": round(stream_hz, 2),
+        "control_hz": round(control_hz, 2),
+        "control_hz_during_edits": round((tick2 - tick1) / (wall2 - wall1), 2),
+        "gui_event_latency_ms": {
+            "p50": _pct(lat, 50),
+            "p99": _pct(lat, 99),
+            "n": len(lat),
+            "timeouts": timeouts,
+        },
+        "render_hz": render_hz,
+        "stream_window_s": seconds,
+        "frames_received": len(frames),
+        "critic_samples_shown": samples,
+        "first_page_load_s": round(load_s, 2),
+        "scenario": scenario,
+        "workcell": str(workcell),
+        "cpu_count": os.cpu_count(),
+        "browser": "headless chromium, WebGL on SwiftShader (software)",
+    }

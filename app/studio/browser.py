@@ -1,0 +1,156 @@
+"""Headless Chromium driving the studio (Playwright): the end-to-end test and ``toolaware bench studio``.
+
+Uses Debian's ``/usr/bin/chromium`` with WebGL on SwiftShader (flags from DESIGN.md). The probes run in
+the page: a MutationObserver on the status line records when each live frame and each workcell
+revision reached the browser, so the numbers are what the browser received, not what the server sent.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+CHROMIUM_FLAGS = (
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+)
+
+
+def find_chromium() -> str | None:
+    """Path of a Chromium executable, or None."""
+    for name in ("/usr/bin/chromium", "chromium", "chromium-browser"):
+        p = shutil.which(name) if not name.startswith("/") else (name if Path(name).is_file() else None)
+        if p:
+            return p
+    return None
+
+
+_PROBE_JS = """
+() => {
+  if (window.__ta) return;
+  const st = {frames: [], revs: [], last: ''};
+  window.__ta = st;
+  const scan = () => {
+    const txt = document.body.innerText;
+    const f = /live frame (\\d+)/.exec(txt);
+    const r = /rev (\\d+)/.exec(txt);
+    const now = performance.now();
+    if (f && (st.frames.length === 0 || st.frames[st.frames.length - 1][1] !== +f[1])) st.frames.push([now, +f[1]]);
+    if (r && (st.revs.length === 0 || st.revs[st.revs.length - 1][1] !== +r[1])) st.revs.push([now, +r[1]]);
+  };
+  new MutationObserver(scan).observe(document.body, {subtree: true, childList: true, characterData: true});
+  scan();
+}
+"""
+
+_EDIT_JS = """
+async ([inputId, value, timeoutMs]) => {
+  const st = window.__ta;
+  const rev0 = st.revs.length ? st.revs[st.revs.length - 1][1] : -1;
+  const input = document.getElementById(inputId);
+  const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, 'value').set;
+  const t0 = performance.now();
+  setter.call(input, String(value));
+  input.dispatchEvent(new Event('input', {bubbles: true}));
+  while (performance.now() - t0 < timeoutMs) {
+    const last = st.revs[st.revs.length - 1];
+    if (last && last[1] !== rev0 && last[0] >= t0) return last[0] - t0;
+    await new Promise(r => setTimeout(r, 1));
+  }
+  return -1;
+}
+"""
+
+
+class StudioBrowser:
+    """A headless Chromium page on the studio (context manager).
+
+    Raises:
+        RuntimeError: no Chromium executable was found.
+    """
+
+    def __init__(self, url: str, *, width: int = 1400, height: int = 900, timeout_s: float = 90.0) -> None:
+        self.url = url
+        self.size = (width, height)
+        self.timeout_ms = timeout_s * 1000
+        self._pw: Any = None
+        self.browser: Any = None
+        self.page: Any = None
+
+    def __enter__(self) -> StudioBrowser:
+        from playwright.sync_api import sync_playwright
+
+        exe = find_chromium()
+        if exe is None:
+            raise RuntimeError("no chromium executable (install Debian's chromium)")
+        self._pw = sync_playwright().start()
+        self.browser = self._pw.chromium.launch(executable_path=exe, args=list(CHROMIUM_FLAGS))
+        self.page = self.browser.new_page(viewport={"width": self.size[0], "height": self.size[1]})
+        self.page.set_default_timeout(self.timeout_ms)
+        self.page.goto(self.url)
+        self.wait_for_scene()
+        self.page.evaluate(_PROBE_JS)
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if self.browser is not None:
+            self.browser.close()
+        if self._pw is not None:
+            self._pw.stop()
+
+    def wait_for_scene(self) -> None:
+        """Wait until the GUI is connected (status line) and the WebGL canvas exists."""
+        self.page.get_by_text("rev ", exact=False).first.wait_for()
+        self.page.locator("canvas").first.wait_for()
+
+    def click_tab(self, name: str) -> None:
+        """Open the tab called ``name``."""
+        self.page.get_by_role("tab", name=name).click()
+
+    def click_button(self, name: str) -> None:
+        """Click the (first visible) button called ``name``."""
+        self.page.get_by_role("button", name=name, exact=True).first.click()
+
+    def frames(self) -> list[tuple[float, int]]:
+        """(browser time [ms], live frame number) for every frame the page showed."""
+        return [(float(t), int(n)) for t, n in self.page.evaluate("() => window.__ta.frames")]
+
+    def critic_samples(self) -> int:
+        """The critic sample count the page shows (0 before the first frame)."""
+        import re
+
+        m = re.search(r"critic samples (\d+)", self.page.inner_text("body"))
+        return int(m.group(1)) if m else 0
+
+    def edit_latency_ms(self, label: str, value: float, timeout_ms: float = 5000.0) -> float:
+        """Type ``value`` into the number field labelled ``label`` (its first component) and return the
+        time until the browser received the next workcell revision (sent after the scene update) [ms];
+        -1 when it did not arrive within ``timeout_ms``."""
+        input_id = self.page.get_by_text(label, exact=True).first.get_attribute("for")
+        return float(self.page.evaluate(_EDIT_JS, [input_id, value, timeout_ms]))
+
+    def plot_has_curve(self, title: str = "Safety critic", rgb: tuple[int, int, int] = (31, 119, 180)) -> int:
+        """Pixels of colour ``rgb`` (the V_body stroke) in the uPlot under ``title``: > 0 once drawn."""
+        import io
+
+        import numpy as np
+        from PIL import Image
+
+        box = self.page.locator(".uplot", has_text=title).first
+        img = np.asarray(Image.open(io.BytesIO(box.screenshot())).convert("RGB")).astype(int)
+        return int((np.abs(img - np.array(rgb)).sum(axis=-1) < 40).sum())
+
+    def screenshot(self, path: Path | str) -> None:
+        """Save a PNG of the page."""
+        self.page.screenshot(path=str(path))
