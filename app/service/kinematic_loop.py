@@ -183,5 +183,6 @@ class KinematicLoop:
             delay = next_t - time.perf_counter()
             if delay > 0:
                 self._stop.wait(delay)
-            elif delay < -self.dt:  # fell more than a tick behind: do not burst to catch up
+            elif delay < -5 * self.dt:  # more than 5 ticks late (100 ms at 50 Hz): drop them
                 next_t = time.perf_counter()
+            # up to 5 ticks late: run them back to back, so session time keeps wall-clock pace
