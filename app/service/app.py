@@ -60,7 +60,7 @@ def _install_error_handlers(app: FastAPI) -> None:
             if isinstance(route, APIRoute):
                 match, _ = route.matches(request.scope)
                 if match != Match.NONE:
-                    allowed |= route.methods
+                    allowed |= route.methods or set()
         return JSONResponse(
             {"detail": e.detail}, status_code=405, headers={"Allow": ", ".join(sorted(allowed))}
         )
