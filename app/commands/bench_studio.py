@@ -22,7 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--edits", type=int, default=30, help="GUI edits timed for the latency")
     p.add_argument("--scenario", default="dynamic_0.2", help="live scenario")
     p.add_argument("--render-hz", type=float, default=30.0, help="studio render rate [Hz]")
-    p.add_argument("--screenshot", default=None, help="save a PNG of the page at the end")
+    p.add_argument(
+        "--screenshots", default=None, help="folder for PNGs of the Configure, Live and Train panels"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -37,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         edits=args.edits,
         scenario=args.scenario,
         render_hz=args.render_hz,
-        screenshot=args.screenshot,
+        screenshots=args.screenshots,
     )
     print(json.dumps(res, indent=2))
     return 0

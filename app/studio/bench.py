@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -26,16 +28,18 @@ def bench_studio(
     edits: int = 30,
     scenario: str = "dynamic_0.2",
     render_hz: float = 30.0,
-    screenshot: str | Path | None = None,
+    screenshots: str | Path | None = None,
     first_frame_timeout_s: float = 90.0,
 ) -> dict[str, Any]:
     """Run the studio live with a headless browser and measure it; returns the JSON-able result."""
+    runs_tmp = Path(tempfile.mkdtemp(prefix="toolaware-bench-runs-"))
     studio = Studio(
         StudioConfig(
             workcell=Path(workcell),
             port=free_port(),
             render_hz=render_hz,
-            train=False,
+            train=screenshots is not None,
+            runs_dir=runs_tmp,
             extra={"scenario": scenario},
         )
     )
@@ -43,6 +47,11 @@ def bench_studio(
         t_load = time.monotonic()
         with StudioBrowser(studio.url) as br:
             load_s = time.monotonic() - t_load
+            shots = Path(screenshots) if screenshots is not None else None
+            if shots is not None:
+                shots.mkdir(parents=True, exist_ok=True)
+                time.sleep(2.0)
+                br.screenshot(shots / "studio_configure.png")
             br.click_tab("Live")
             br.click_button("Start")
             deadline = time.monotonic() + first_frame_timeout_s
@@ -75,13 +84,17 @@ def bench_studio(
                 else:
                     lat.append(ms)
             tick2, wall2 = live.sim.snapshot().tick, time.monotonic()
-            if screenshot is not None:
+            if shots is not None:
                 br.click_tab("Live")
+                time.sleep(1.5)
+                br.screenshot(shots / "studio_live.png")
+                br.click_tab("Train")
                 time.sleep(1.0)
-                br.screenshot(screenshot)
+                br.screenshot(shots / "studio_train.png")
             samples = br.critic_samples()
     finally:
         studio.close()
+        shutil.rmtree(runs_tmp, ignore_errors=True)
     return {
         "stream_hz": round(stream_hz, 2),
         "control_hz": round(control_hz, 2),

@@ -1,0 +1,82 @@
+"""End to end: ``toolaware studio`` in a child process, headless Chromium through Playwright, the
+Live tab: the mode toggle, Start, the critic plot receiving data, a screenshot."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from app.studio.browser import find_chromium
+from app.studio.util import free_port
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _skip_reason() -> str | None:
+    if find_chromium() is None:
+        return "chromium is not installed (apt-get install chromium)"
+    try:
+        importlib.import_module("playwright.sync_api")
+    except ImportError:
+        return "playwright is not installed"
+    try:
+        sim = importlib.import_module("toolaware_core.sim")
+    except ImportError:
+        return "the live runtime toolaware_core.sim is not installed"
+    if not hasattr(sim, "LiveSim"):
+        return "the live runtime has no LiveSim yet (issue 6)"
+    return None
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(_skip_reason() is not None, reason=str(_skip_reason()))
+def test_studio_in_headless_chromium(tmp_path: Path) -> None:
+    from app.studio.browser import StudioBrowser
+
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app", "studio", "--port", str(port), "--no-train", "--max-seconds", "120"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        url = ""
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not url:
+            line = proc.stdout.readline()
+            if "Toolaware Studio: http://127.0.0.1:" in line:
+                url = line.split("Toolaware Studio: ")[1].strip()
+            elif not line and proc.poll() is not None:
+                break
+        assert url == f"http://127.0.0.1:{port}", f"studio did not print its URL (rc={proc.poll()})"
+        with StudioBrowser(url, timeout_s=60) as br:
+            br.click_tab("Live")
+            br.click_button("Engage")
+            br.page.get_by_text("Mode: Engage").wait_for()
+            br.click_button("Start")
+            deadline = time.monotonic() + 40
+            while time.monotonic() < deadline and (br.critic_samples() < 10 or len(br.frames()) < 3):
+                time.sleep(0.2)
+            assert br.critic_samples() >= 10, "the critic plot received no data"
+            assert len(br.frames()) >= 3
+            time.sleep(0.5)
+            assert br.plot_has_curve() > 20, "no V_body curve drawn in the critic plot"
+            out = Path(os.environ.get("TOOLAWARE_SCREENSHOT_DIR", tmp_path)) / "studio_e2e.png"
+            br.screenshot(out)
+            assert out.stat().st_size > 10_000
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
