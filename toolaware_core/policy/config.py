@@ -88,7 +88,7 @@ class P3OConfig:
     """Hidden layer widths of the shared critic trunk (ELU); reward head + one head per cost."""
     init_std: float = 0.5
     """Initial standard deviation of the Gaussian policy, in normalized action units."""
-    action_scale: float = 1.0
+    action_scale: float = 0.95
     """Bound of the joint-position residual as a fraction of one tick at the allowed joint speed:
     |a_j| <= action_scale * joint_speed_fraction * dq_max_j * dt [rad]."""
 

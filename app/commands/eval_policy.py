@@ -1,0 +1,46 @@
+"""``toolaware eval policy``: the paper's Table II protocol in the batched world (prints JSON)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+COMMAND = ("eval", "policy")
+HELP = "success, collision and tool-violation rates (percent) of ours / rl_only / ik_only, both modes"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+    p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
+    p.add_argument(
+        "--bundle", default=None, help="bundle with perception and policy (default models/<workcell>.pt)"
+    )
+    p.add_argument("--episodes", type=int, default=200, help="episodes per mode (10 s each)")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="evaluation device")
+    p.add_argument("--max-envs", type=int, default=4096, help="parallel environments per chunk")
+    p.add_argument("--random", action="store_true", help="also evaluate uniformly random residuals")
+    p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from toolaware_core.errors import ToolawareError
+    from toolaware_core.jobs.train_pipeline import evaluate_bundle, resolve_device
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.policy.evaluate import CONTROLLERS
+    from toolaware_core.workcell import load_workcell
+
+    if args.episodes < 1:
+        raise ToolawareError(f"--episodes: got {args.episodes}; allowed: an integer >= 1")
+    wc_path = Path(args.workcell)
+    wc = load_workcell(wc_path)
+    device = resolve_device(args.device)
+    bundle = ModelBundle.load(
+        Path(args.bundle) if args.bundle else Path("models") / f"{wc_path.stem}.pt", wc, device
+    )
+    ctrls = CONTROLLERS + (("random",) if args.random else ())
+    res = evaluate_bundle(wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs)
+    print(json.dumps(res, indent=2))
+    return 0

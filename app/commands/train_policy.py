@@ -1,0 +1,66 @@
+"""``toolaware train policy``: P3O for a workcell with a trained (frozen) perception bundle."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+COMMAND = ("train", "policy")
+HELP = "train the evasion policy (P3O) on the batched world with the bundle's perception frozen"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+    p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
+    p.add_argument(
+        "--bundle", default=None, help="bundle with trained perception (default models/<workcell>.pt)"
+    )
+    p.add_argument(
+        "--out", default=None, help="bundle to write with the policy (default <run-dir>/bundle.pt)"
+    )
+    p.add_argument(
+        "--run-dir", default=None, help="checkpoint and TensorBoard folder (default runs/policy-<workcell>)"
+    )
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="training device")
+    p.add_argument("--budget-minutes", type=float, default=None, help="wall-clock budget of this call [min]")
+    p.add_argument(
+        "--max-iterations", type=int, default=None, help="total P3O iterations to reach (resumes count)"
+    )
+    p.add_argument("--envs", type=int, default=None, help="parallel environments (default: preset)")
+    p.add_argument("--smoke", action="store_true", help="small CPU preset")
+    p.add_argument("--no-resume", action="store_true", help="start over even if a checkpoint exists")
+    p.add_argument("--seed", type=int, default=0, help="training seed")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from toolaware_core.jobs.progress import emit_artifact
+    from toolaware_core.jobs.train_pipeline import policy_config, resolve_device, train_policy_phase
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.policy.bundle_io import policy_section
+    from toolaware_core.workcell import load_workcell
+
+    wc_path = Path(args.workcell)
+    wc = load_workcell(wc_path)
+    device = resolve_device(args.device)
+    bundle_path = Path(args.bundle) if args.bundle else Path("models") / f"{wc_path.stem}.pt"
+    bundle = ModelBundle.load(bundle_path, wc, device=device)
+    run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"policy-{wc_path.stem}"
+    budget = args.budget_minutes if args.budget_minutes is not None else (4.0 if args.smoke else 8.0)
+    cfg = policy_config(args.smoke, budget, args.envs, args.seed)
+    res = train_policy_phase(
+        wc, bundle, cfg, run_dir, device, resume=not args.no_resume, max_iterations=args.max_iterations
+    )
+    info = {"iterations": res.iterations, "env_steps": res.env_steps, "wall_s": res.wall_s, "device": device}
+    out = bundle.with_policy(policy_section(res.policy, cfg, info))
+    out.command = "toolaware " + shlex.join(sys.argv[1:])
+    out.extra = {**out.extra, "policy_train": info}
+    path = out.save(Path(args.out) if args.out else run_dir / "bundle.pt")
+    emit_artifact(path, "bundle")
+    print(
+        f"policy: {res.iterations} iterations, {res.env_steps:,} env steps, {res.wall_s:.0f} s on {device}; bundle {path}"
+    )
+    return 0
