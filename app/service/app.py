@@ -74,6 +74,7 @@ def create_app(
     config: ServiceConfig | None = None,
     session_backend: SessionBackend | None = None,
     job_kinds: dict[str, JobKind] | None = None,
+    jobs: JobManager | None = None,
 ) -> FastAPI:
     """Build the service.
 
@@ -82,6 +83,8 @@ def create_app(
         session_backend: where live loops come from (default: MuJoCo ``LiveSim`` when available,
             else the model-free kinematic loop).
         job_kinds: the job kinds offered (default: train, eval, selftest).
+        jobs: an existing, started job manager to share (the studio's); the service then uses it
+            and leaves it running at shutdown. One runs root can have only one manager.
 
     The job manager starts with the app's lifespan (records of jobs that were running when a
     previous server stopped are marked ``interrupted``) and stops with it.
@@ -91,7 +94,8 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        jobs = JobManager(
+        own = jobs is None
+        manager = jobs or JobManager(
             JobManagerConfig(
                 runs_root=Path(cfg.runs_root),
                 workcells_root=Path(cfg.workcells_root),
@@ -99,15 +103,17 @@ def create_app(
                 poll_s=cfg.job_poll_s,
             ),
             kinds=job_kinds,
-        ).start()
+        )
+        manager.start()
         app.state.ctx = ServiceContext(
-            config=cfg, jobs=jobs, sessions=SessionManager(session_backend, max_sessions=cfg.max_sessions)
+            config=cfg, jobs=manager, sessions=SessionManager(session_backend, max_sessions=cfg.max_sessions)
         )
         try:
             yield
         finally:
             app.state.ctx.sessions.stop_all()
-            jobs.stop()
+            if own:
+                manager.stop()
 
     app = FastAPI(
         title="Toolaware service",

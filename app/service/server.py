@@ -12,6 +12,7 @@ import uvicorn
 
 from app.service.config import ServiceConfig
 from app.service.sessions import SessionBackend
+from toolaware_core.jobs.manager import JobManager
 
 
 @dataclass
@@ -43,12 +44,15 @@ def _free_port(host: str) -> int:
 
 
 def make_server(
-    config: ServiceConfig, session_backend: SessionBackend | None = None, **uvicorn_kw: Any
+    config: ServiceConfig,
+    session_backend: SessionBackend | None = None,
+    jobs: JobManager | None = None,
+    **uvicorn_kw: Any,
 ) -> uvicorn.Server:
-    """A uvicorn server for the app (not started)."""
+    """A uvicorn server for the app (not started); ``jobs``: a started job manager to share."""
     from app.service.app import create_app
 
-    app = create_app(config, session_backend)
+    app = create_app(config, session_backend, jobs=jobs)
     kw: dict[str, Any] = {"log_level": "warning", "ws": "websockets-sansio", "lifespan": "on"}
     kw.update(uvicorn_kw)
     return uvicorn.Server(uvicorn.Config(app, host=config.host, port=config.port, **kw))
@@ -59,6 +63,7 @@ def start_service_in_thread(
     port: int = 0,
     config: ServiceConfig | None = None,
     session_backend: SessionBackend | None = None,
+    jobs: JobManager | None = None,
     startup_timeout: float = 30.0,
     **config_kw: Any,
 ) -> ServiceHandle:
@@ -69,6 +74,8 @@ def start_service_in_thread(
         config: a full configuration (``host``/``port`` override its fields); or pass
             ``ServiceConfig`` fields as keywords (``token=``, ``runs_root=``, ...).
         session_backend: where live loops come from (default: MuJoCo when available).
+        jobs: a started :class:`~toolaware_core.jobs.manager.JobManager` to share (the studio's own),
+            so the studio and the API see the same jobs; it keeps running after ``stop()``.
         startup_timeout: seconds to wait for the server to come up.
 
     Returns:
@@ -77,7 +84,7 @@ def start_service_in_thread(
     if port == 0:
         port = _free_port(host)
     cfg = replace(config or ServiceConfig(**config_kw), host=host, port=port)
-    server = make_server(cfg, session_backend)
+    server = make_server(cfg, session_backend, jobs)
     server.config.install_signal_handlers = False  # type: ignore[attr-defined]
     t = threading.Thread(target=server.run, name="toolaware-service", daemon=True)
     t.start()

@@ -222,7 +222,11 @@ class Session:
             "fault": getattr(snap, "fault", None),
             "latency_ms": timings.get("total_ms"),
             "timings": timings,
-            "min_distance": _f(getattr(snap, "min_distance", None)),
+            "clearance": _f(getattr(snap, "clearance", getattr(snap, "min_distance", None))),
+            "collision": bool(getattr(snap, "collision", False)),
+            "tool_contact": bool(getattr(snap, "tool_contact", False)),
+            "scenario": getattr(snap, "scenario", None),
+            "phase": getattr(snap, "phase", None),
             "outcome": str(getattr(snap, "outcome", "running")),
         }
 

@@ -69,3 +69,23 @@ def test_serve_refuses_public_bind_without_token() -> None:
         env={"PATH": "/usr/bin:/bin"},
     )
     assert out.returncode == 2 and "token" in out.stderr
+
+
+def test_shared_job_manager(roots: tuple[Path, Path]) -> None:
+    from toolaware_core.jobs.errors import JobError
+    from toolaware_core.jobs.manager import JobManager, JobManagerConfig
+
+    mgr = JobManager(JobManagerConfig(runs_root=roots[0], workcells_root=roots[1], poll_s=0.05)).start()
+    try:
+        with pytest.raises(JobError, match="already managed"):
+            JobManager(JobManagerConfig(runs_root=roots[0], workcells_root=roots[1]))
+        h = start_service_in_thread("127.0.0.1", 0, runs_root=roots[0], workcells_root=roots[1], jobs=mgr)
+        try:
+            rec = mgr.submit("selftest", None, {"steps": 1})  # submitted by the studio ...
+            got = httpx.get(f"{h.url}/api/v1/jobs/{rec.id}").json()  # ... seen by the API
+            assert got["id"] == rec.id
+        finally:
+            h.stop()
+        assert mgr.wait(rec.id, 60).status == "succeeded"  # the shared manager outlives the service
+    finally:
+        mgr.stop()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from toolaware_core.jobs.errors import JobNotFound, JobParamError, JobStateError
+from toolaware_core.jobs.errors import JobError, JobNotFound, JobParamError, JobStateError
 from toolaware_core.jobs.manager import JobManager, JobManagerConfig
 from toolaware_core.jobs.store import JobStore
 from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
@@ -123,6 +123,9 @@ def test_restart_restores_records_and_marks_interrupted(roots: tuple[Path, Path]
     # simulate a dead server: abandon the manager without stopping it, child still running
     m._stop.set()
     m.store.close()
+    with pytest.raises(JobError, match="already managed"):
+        JobManager(m.config)  # one runs root, one manager
+    m._release_lock()  # what the OS does when a server process dies
     m2 = JobManager(m.config)
     try:
         assert [r.id for r in m2.list()] == [done.id, run.id]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import builtins
 import contextlib
+import fcntl
 import os
 import secrets
 import signal
@@ -27,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from toolaware_core.jobs.errors import JobNotFound, JobParamError, JobStateError
+from toolaware_core.jobs.errors import JobError, JobNotFound, JobParamError, JobStateError
 from toolaware_core.jobs.kinds import DEFAULT_KINDS, JobContext, JobKind
 from toolaware_core.jobs.paths import JOB_ID_RE, inside, workcell_file
 from toolaware_core.jobs.progress import JOB_DIR_ENV, JOB_ID_ENV, ArtifactNote, ProgressUpdate, parse_line
@@ -37,6 +38,8 @@ LOG_NAME = "log.txt"
 """File name of a job's log inside its directory."""
 DB_NAME = "jobs.sqlite"
 """File name of the records database inside the runs root."""
+LOCK_NAME = "jobs.lock"
+"""Lock file that makes one manager the owner of a runs root."""
 
 
 def _repo_root() -> Path:
@@ -95,6 +98,30 @@ def _proc_has_job(pid: int, job_id: str) -> bool:
     return f"{JOB_ID_ENV}={job_id}".encode() in env.split(b"\x00")
 
 
+def _acquire_runs_lock(root: Path) -> IO[str]:
+    """Hold ``runs/jobs.lock`` for the manager's lifetime, so one runs root has one manager.
+
+    The OS releases the lock when the process dies (even by SIGKILL), so a crash never leaves a
+    stale lock behind.
+    """
+    f = (root / LOCK_NAME).open("a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.seek(0)
+        holder = f.read().strip() or "?"
+        f.close()
+        raise JobError(
+            f"runs root {str(root)!r} is already managed by another job manager (pid {holder}); share that"
+            " JobManager (e.g. start_service_in_thread(..., jobs=manager)) or use another runs root"
+        ) from None
+    f.seek(0)
+    f.truncate()
+    f.write(str(os.getpid()))
+    f.flush()
+    return f
+
+
 def _signal_group(pid: int, sig: int) -> None:
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(pid, sig)
@@ -116,6 +143,7 @@ class JobManager:
         self.kinds = dict(DEFAULT_KINDS if kinds is None else kinds)
         self.runs_root = Path(config.runs_root)
         self.runs_root.mkdir(parents=True, exist_ok=True)
+        self._lock_file: IO[str] | None = _acquire_runs_lock(self.runs_root)
         self.store = JobStore(self.runs_root / DB_NAME)
         self._lock = threading.RLock()
         self._running: dict[str, _Running] = {}
@@ -168,6 +196,14 @@ class JobManager:
                     )
                 self._running.clear()
             self.store.close()
+            self._release_lock()
+
+    def _release_lock(self) -> None:
+        if self._lock_file is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(self._lock_file, fcntl.LOCK_UN)
+            self._lock_file.close()
+            self._lock_file = None
 
     def add_listener(self, fn: Callable[[JobRecord], None]) -> None:
         """Call ``fn(record)`` (from the monitor or request thread) after every record change."""
