@@ -77,6 +77,18 @@ def _load_bundle(bundle: object, workcell: Workcell) -> object:
     return bundle
 
 
+def _bundle_policy(bundle: object, device: torch.device) -> Any:
+    """The bundle's policy: a module as is, a policy section (plain dict) rebuilt, None when absent."""
+    sec = getattr(bundle, "policy", None)
+    if not sec:
+        return None
+    if isinstance(sec, dict):
+        from toolaware_core.policy.bundle_io import load_policy
+
+        return load_policy(bundle, device)
+    return sec
+
+
 def _untrained(workcell: Workcell) -> object:
     try:
         from toolaware_core.perception.bundle import ModelBundle
@@ -126,7 +138,7 @@ class ToolAwareController:
             b = _load_bundle(bundle, workcell) if bundle is not None else _untrained(workcell)
             perception = b.perception  # type: ignore[attr-defined]
             if policy is None:
-                policy = getattr(b, "policy", None)
+                policy = _bundle_policy(b, self.device)
         elif bundle is not None:
             _load_bundle(bundle, workcell)
         self.perception = perception.to(self.device).eval() if hasattr(perception, "to") else perception
@@ -235,15 +247,20 @@ class ToolAwareController:
         if fault is not None:
             return self._hold(fault[0], fault[1], timings, t0)
         points = np.asarray(inp.points, np.float32).reshape(-1, 3)
-        if self.cfg.drop_nonfinite_points:
-            points = points[np.all(np.isfinite(points), axis=1)]
-        # --- perception
+        # --- perception (the voxelizers drop non-finite points and count them in the same pass)
         t = time.perf_counter()
         if self._cuda:
-            vox = voxelize_torch(torch.as_tensor(points, device=self.device), self.voxelizer.spec)[None]
+            pt = torch.as_tensor(points, device=self.device)
+            vox = voxelize_torch(pt, self.voxelizer.spec)[None]
+            bad = 0 if self.cfg.drop_nonfinite_points else int((~torch.isfinite(pt).all(dim=1)).sum())
         else:
             vox = torch.from_numpy(self.voxelizer(points))[None]
+            bad = self.voxelizer.last_nonfinite
         timings["voxelize_ms"] = (time.perf_counter() - t) * 1e3
+        if bad and not self.cfg.drop_nonfinite_points:
+            return self._hold(
+                "non_finite_input", f"points contain NaN or infinity ({bad} points)", timings, t0
+            )
         t = time.perf_counter()
         self._q_hist = np.concatenate([q[None], self._q_hist[:-1]], axis=0)
         T_base_ee = self.kin.fk(q)
@@ -326,8 +343,6 @@ class ToolAwareController:
                 "stale_cloud",
                 f"point cloud age {age:.3f} s > control.max_cloud_age_s = {self.workcell.control.max_cloud_age_s} s",
             )
-        if not self.cfg.drop_nonfinite_points and not np.all(np.isfinite(inp.points)):
-            return "non_finite_input", "points contain NaN or infinity"
         return None
 
     def _proprio(self, T_base_ee: np.ndarray, T_base_target: np.ndarray) -> torch.Tensor:

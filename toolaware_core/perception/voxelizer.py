@@ -111,9 +111,13 @@ def _warp_kernel():  # noqa: ANN202 - a warp kernel object
         ny: int,
         nz: int,
         counts: wp.array(dtype=wp.int32),  # type: ignore[valid-type]
+        bad: wp.array(dtype=wp.int32),  # type: ignore[valid-type]
     ) -> None:
         i = wp.tid()
-        local = R_ws_world * (points[i] - t_world_ws) + half
+        p = points[i]
+        if not wp.isfinite(p):
+            wp.atomic_add(bad, 0, 1)
+        local = R_ws_world * (p - t_world_ws) + half
         fx = local[0] * inv_res
         fy = local[1] * inv_res
         fz = local[2] * inv_res
@@ -132,10 +136,14 @@ def _warp_kernel():  # noqa: ANN202 - a warp kernel object
         ny: int,
         nz: int,
         grid: wp.array(dtype=wp.uint8),  # type: ignore[valid-type]
+        bad: wp.array(dtype=wp.int32),  # type: ignore[valid-type]
     ) -> None:
         # min_points == 1: a plain store (every writer writes 1, so the race is benign), no atomics.
         i = wp.tid()
-        local = R_ws_world * (points[i] - t_world_ws) + half
+        p = points[i]
+        if not wp.isfinite(p):
+            wp.atomic_add(bad, 0, 1)
+        local = R_ws_world * (p - t_world_ws) + half
         fx = local[0] * inv_res
         fy = local[1] * inv_res
         fz = local[2] * inv_res
@@ -164,6 +172,8 @@ class Voxelizer:
         self.backend: Backend = backend
         self.min_points = min_points
         self._counts = None
+        self.last_nonfinite = 0
+        """Non-finite points seen by the last call (they are dropped from the grid)."""
         if backend == "warp":
             import warp as wp
 
@@ -176,6 +186,7 @@ class Voxelizer:
             else:
                 self._kernel = count_k
                 self._counts = wp.zeros(n, dtype=wp.int32, device="cpu")
+            self._bad = wp.zeros(1, dtype=wp.int32, device="cpu")
             R, t = spec.T_world_workspace[:3, :3], spec.T_world_workspace[:3, 3]
             self._R = wp.mat33(*R.T.astype(np.float32).ravel())
             self._t = wp.vec3(*t.astype(np.float32))
@@ -189,11 +200,14 @@ class Voxelizer:
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points [m] -> (nx, ny, nz) float32 occupancy in {0, 1}."""
         if self.backend == "numpy":
-            return voxelize_numpy(points, self.spec, self.min_points)
+            pts = np.asarray(points).reshape(-1, 3)
+            self.last_nonfinite = int((~np.all(np.isfinite(pts), axis=1)).sum())
+            return voxelize_numpy(pts, self.spec, self.min_points)
         if self.backend == "torch":
             import torch
 
             t = torch.as_tensor(np.asarray(points, np.float32).reshape(-1, 3))
+            self.last_nonfinite = int((~torch.isfinite(t).all(dim=1)).sum())
             return voxelize_torch(t, self.spec, self.min_points).numpy()
         return self._warp(points)
 
@@ -203,15 +217,28 @@ class Voxelizer:
         counts = self._counts
         assert counts is not None
         counts.zero_()
+        self._bad.zero_()
         if len(pts):
             arr = wp.array(pts, dtype=wp.vec3, device="cpu", copy=False)
             nx, ny, nz = self.spec.shape
             wp.launch(
                 self._kernel,
                 dim=len(pts),
-                inputs=[arr, self._R, self._t, self._half, 1.0 / self.spec.resolution, nx, ny, nz, counts],
+                inputs=[
+                    arr,
+                    self._R,
+                    self._t,
+                    self._half,
+                    1.0 / self.spec.resolution,
+                    nx,
+                    ny,
+                    nz,
+                    counts,
+                    self._bad,
+                ],
                 device="cpu",
             )
+        self.last_nonfinite = int(self._bad.numpy()[0])
         c = counts.numpy()
         return (c >= self.min_points).astype(np.float32).reshape(self.spec.shape)
 
