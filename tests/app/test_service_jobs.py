@@ -75,13 +75,28 @@ def test_submit_errors(client: TestClient) -> None:
     assert client.get(f"{J}/nonsense/artifacts").status_code == 404
 
 
-def test_train_request_maps_to_argv(client: TestClient, roots: tuple[Path, Path]) -> None:
+def test_train_and_eval_requests_parse_as_real_commands(client: TestClient, roots: tuple[Path, Path]) -> None:
+    from app.cli import build_parser
+
     r = client.post(J, json={"kind": "train", "workcell": "cell", "budget_minutes": 3, "device": "cpu"})
     job = r.json()
-    assert job["params"] == {"budget_minutes": 3.0, "device": "cpu", "seed": 0}
-    a = job["argv"]
-    assert a[:2] == ["train", "--workcell"] and Path(a[2]) == (roots[1] / "cell.yaml").resolve()
-    assert a[a.index("--budget-minutes") + 1] == "3.0" and a[a.index("--device") + 1] == "cpu"
+    assert job["params"] == {
+        "budget_minutes": 3.0,
+        "device": "cpu",
+        "seed": 0,
+        "episodes": 1000,
+        "smoke": False,
+    }
+    args = build_parser().parse_args(job["argv"])  # the argv the child gets is a valid `toolaware train`
+    assert Path(args.workcell) == (roots[1] / "cell.yaml").resolve()
+    assert (args.budget_minutes, args.device, args.seed, args.smoke) == (3.0, "cpu", 0, False)
+    client.delete(f"{J}/{job['id']}")
+    (roots[0] / "old").mkdir()
+    (roots[0] / "old" / "bundle.pt").write_bytes(b"x")
+    body = {"kind": "eval", "workcell": "cell", "params": {"bundle": "old/bundle.pt", "episodes": 7}}
+    job = client.post(J, json=body).json()
+    args = build_parser().parse_args(job["argv"])
+    assert Path(args.bundle) == (roots[0] / "old" / "bundle.pt").resolve() and args.episodes == 7
     client.delete(f"{J}/{job['id']}")
 
 

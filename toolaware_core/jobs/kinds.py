@@ -137,20 +137,12 @@ def _selftest_argv(p: Mapping[str, Any], ctx: JobContext) -> list[str]:
 
 
 def _train_argv(p: Mapping[str, Any], ctx: JobContext) -> list[str]:
+    """``toolaware train`` (toolaware_core.jobs.train_pipeline): it writes into ``$TOOLAWARE_JOB_DIR``."""
     assert ctx.workcell_path is not None
-    argv = [
-        "train",
-        "--workcell",
-        str(ctx.workcell_path),
-        "--budget-minutes",
-        repr(p["budget_minutes"]),
-        "--device",
-        p["device"],
-        "--seed",
-        str(p["seed"]),
-        "--out",
-        str(ctx.job_dir),
-    ]
+    argv = ["train", "--workcell", str(ctx.workcell_path), "--budget-minutes", repr(p["budget_minutes"])]
+    argv += ["--device", p["device"], "--seed", str(p["seed"]), "--episodes", str(p["episodes"])]
+    if p["smoke"]:
+        argv.append("--smoke")
     return argv
 
 
@@ -164,11 +156,14 @@ def _resolve_run_file(ref: str, ctx: JobContext, field: str) -> Path:
 
 
 def _eval_argv(p: Mapping[str, Any], ctx: JobContext) -> list[str]:
+    """``toolaware eval policy`` (prints its JSON result to the log)."""
     assert ctx.workcell_path is not None
     argv = ["eval", "policy", "--workcell", str(ctx.workcell_path), "--device", p["device"]]
     if p["bundle"]:
         argv += ["--bundle", str(_resolve_run_file(p["bundle"], ctx, "params.bundle"))]
-    argv += ["--episodes", str(p["episodes"]), "--seed", str(p["seed"]), "--out", str(ctx.job_dir)]
+    argv += ["--episodes", str(p["episodes"]), "--json"]
+    if p["random"]:
+        argv.append("--random")
     return argv
 
 
@@ -196,23 +191,29 @@ TRAIN_KIND = JobKind(
     description="train perception, critics and policy for a workcell (writes a model bundle)",
     params=(
         ParamSpec(
-            "budget_minutes", "float", 10.0, "wall-clock training budget [min]", min=0.1, max=7 * 24 * 60
+            "budget_minutes", "float", 20.0, "wall-clock training budget [min]", min=0.1, max=7 * 24 * 60
         ),
         _DEVICE,
         _SEED,
+        ParamSpec("episodes", "int", 1000, "evaluation episodes per mode after training", min=1, max=100_000),
+        ParamSpec("smoke", "bool", False, "small CPU configuration (finishes in minutes)"),
     ),
     build_argv=_train_argv,
 )
 EVAL_KIND = JobKind(
     name="eval",
-    description="evaluate a trained policy on the benchmark scenarios (writes a report)",
+    description="evaluate a trained policy (paper Table II protocol); the JSON result is in the log",
     params=(
         ParamSpec(
-            "bundle", "str", "", "model bundle, relative to the runs root ('' = the shipped model)", max=512
+            "bundle",
+            "str",
+            "",
+            "model bundle, relative to the runs root, e.g. '<job id>/bundle.pt' ('' = models/<workcell>.pt)",
+            max=512,
         ),
-        ParamSpec("episodes", "int", 50, "number of evaluation episodes", min=1, max=100_000),
+        ParamSpec("episodes", "int", 200, "evaluation episodes per mode", min=1, max=100_000),
         _DEVICE,
-        _SEED,
+        ParamSpec("random", "bool", False, "also evaluate uniformly random residuals"),
     ),
     build_argv=_eval_argv,
 )
