@@ -20,7 +20,7 @@ from app.service.context import Ctx, ServiceContext
 from app.service.limits import BodySizeLimit, clip_text
 from app.service.schemas import Health
 from app.service.sessions import SessionBackend, SessionManager
-from toolaware_core.errors import WorkcellError
+from toolaware_core.errors import ToolawareError, WorkcellError
 from toolaware_core.jobs.errors import JobNotFound, JobParamError, JobStateError
 from toolaware_core.jobs.kinds import JobKind
 from toolaware_core.jobs.manager import JobManager, JobManagerConfig
@@ -41,6 +41,13 @@ def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(WorkcellError)
     async def _wc(_: Request, e: WorkcellError) -> JSONResponse:
         return JSONResponse({"detail": [_field_error("body", e.field, e.value, str(e))]}, status_code=422)
+
+    @app.exception_handler(ToolawareError)
+    async def _other(_: Request, e: ToolawareError) -> JSONResponse:
+        # any other refusal of the core (unknown scenario, bundle for another workcell, ...)
+        return JSONResponse(
+            {"detail": [{"loc": ["body"], "msg": str(e), "type": "value_error"}]}, status_code=422
+        )
 
     @app.exception_handler(JobNotFound)
     async def _nf(_: Request, e: JobNotFound) -> JSONResponse:
