@@ -167,6 +167,7 @@ class SessionState(SessionInfo):
     rate_hz_measured: float | None
     tick_interval_p99_ms: float | None
     subscribers: int
+    loop_error: str | None = Field(default=None, description="why the control loop thread stopped, if it did")
 
 
 class TargetCommand(Strict):

@@ -280,6 +280,7 @@ class Session:
 
     def state(self) -> dict[str, Any]:
         """Latest frame plus loop statistics (measured tick rate, command counters)."""
+        err = getattr(self.loop, "error", None)
         with self._lock:
             iv = np.asarray(self._intervals, dtype=float)
             return {
@@ -290,6 +291,7 @@ class Session:
                 "rate_hz_measured": float(1.0 / iv.mean()) if iv.size else None,
                 "tick_interval_p99_ms": float(np.percentile(iv, 99) * 1e3) if iv.size else None,
                 "subscribers": len(self._subs),
+                "loop_error": None if err is None else f"{type(err).__name__}: {err}",
             }
 
 
