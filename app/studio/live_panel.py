@@ -33,6 +33,8 @@ OCC_MIN_P = 0.2
 """Voxels with a predicted obstacle probability below this are not drawn."""
 OCC_MAX_VOXELS = 4000
 """At most this many (the most probable) occupancy voxels are drawn per frame."""
+CLOUD_MAX_POINTS = 4000
+"""At most this many cloud points are drawn (an even stride through the snapshot's cloud)."""
 PLOT_SECONDS = 10.0
 """Length of the critic plot window [s]."""
 
@@ -151,6 +153,11 @@ class LivePanel:
         self.control_hz = 0.0
         """Control ticks per second of wall time, measured over the last ~2 s."""
         self._centres = voxel_centres(editor.workcell)
+        self._occ_handle: Any = None
+        self._occ_cap = 0
+        self._occ_res = 0.0
+        self._cloud_handle: Any = None
+        self._ob_handles: dict[int, tuple[Any, Any]] = {}
         self.worker = CommandWorker(on_error=self._show_error)
         scenarios = runtime_scenarios() or ("(runtime not installed)",)
         with tab:
@@ -170,7 +177,8 @@ class LivePanel:
             self.show_cloud = server.gui.add_checkbox("Show point cloud", True)
             self.show_occ = server.gui.add_checkbox("Show predicted occupancy", True)
             self.plot = server.gui.add_uplot(
-                data=(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)),
+                # two x values and gaps (NaN): uPlot's x range starts finite; no fake values are drawn
+                data=(np.array([0.0, PLOT_SECONDS]),) + (np.full(2, np.nan),) * 3,
                 series=(
                     {"label": "t [s]"},
                     {"label": "V_body", "stroke": "#1f77b4", "width": 2},
@@ -401,13 +409,9 @@ class LivePanel:
                 T = self.scene.robot.T_world_base @ np.asarray(snap.T_base_target)
                 self.target.position = T[:3, 3]
                 self.target.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
-            if self.show_cloud.value and snap.points is not None and len(snap.points):
-                self.server.scene.add_point_cloud(
-                    "/live/cloud", np.asarray(snap.points, np.float32), (60, 160, 200), point_size=0.008
-                )
-            else:
-                self.server.scene.remove_by_name("/live/cloud")
+            self._draw_cloud(snap.points)
             self._draw_occupancy(snap.occupancy)
+            self._draw_obstacles(getattr(snap, "obstacles", ()))
             if samples:
                 a = np.asarray(samples, dtype=np.float64)
                 self.plot.data = (a[:, 0], a[:, 1], a[:, 2], np.full(len(a), thr))
@@ -428,30 +432,92 @@ class LivePanel:
         return True
 
     def _draw_occupancy(self, occupancy: Any) -> None:
-        if not self.show_occ.value or occupancy is None:
-            self.server.scene.remove_by_name("/live/occupancy")
+        """Update the occupancy cubes in place; the node is re-created only when its capacity (a power
+        of two >= the voxel count) changes, so the browser is not remounting a mesh 30 times a second."""
+        occ = None if occupancy is None else np.asarray(occupancy)
+        if not self.show_occ.value or occ is None or occ.size != len(self._centres):
+            if self._occ_handle is not None:
+                self._occ_handle.visible = False
             return
-        occ = np.asarray(occupancy)
-        if occ.size != len(self._centres):
-            return  # the grid changed under a running sim: wait for the rebuild
         pos, col, p = occupancy_instances(self._centres, occ)
-        if len(pos) == 0:
-            self.server.scene.remove_by_name("/live/occupancy")
-            return
+        cap = max(64, 1 << max(0, int(len(pos) - 1).bit_length()))
+        k = len(pos)
+        P = np.zeros((cap, 3), np.float32)
+        P[:k] = pos
+        P[k:] = self._centres[0]
+        C = np.zeros((cap, 3), np.uint8)
+        C[:k] = col
+        S = np.zeros(cap, np.float32)
+        S[:k] = 1.0
+        A = np.zeros(cap, np.float32)
+        A[:k] = 0.25 + 0.6 * p
         res = self.editor.workcell.workspace.resolution * 0.9
-        self.server.scene.add_batched_meshes_simple(
-            "/live/occupancy",
-            _CUBE_V * res,
-            _CUBE_F,
-            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (len(pos), 1)),
-            batched_positions=pos,
-            batched_colors=col,
-            batched_opacities=(0.25 + 0.6 * p).astype(np.float32),
-            opacity=1.0,
-            lod="off",
-            cast_shadow=False,
-            receive_shadow=False,
-        )
+        h = self._occ_handle
+        if h is None or self._occ_cap != cap or self._occ_res != res:
+            if h is not None:
+                h.remove()
+            self._occ_handle = self.server.scene.add_batched_meshes_simple(
+                "/live/occupancy",
+                _CUBE_V * res,
+                _CUBE_F,
+                batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (cap, 1)),
+                batched_positions=P,
+                batched_scales=S,
+                batched_colors=C,
+                batched_opacities=A,
+                opacity=1.0,
+                lod="off",
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            self._occ_cap, self._occ_res = cap, res
+            return
+        h.batched_positions = P
+        h.batched_scales = S
+        h.batched_colors = C
+        h.batched_opacities = A
+        h.visible = True
+
+    def _draw_obstacles(self, obstacles: Any) -> None:
+        """Ground-truth obstacles of the running scenario (translucent), moved in place every frame."""
+        obstacles = tuple(obstacles or ())
+        for i, ob in enumerate(obstacles):
+            T = np.asarray(ob.T_world_obstacle)
+            key = (ob.shape, tuple(ob.size))
+            h = self._ob_handles.get(i)
+            if h is None or h[0] != key:
+                if h is not None:
+                    h[1].remove()
+                name = f"/live/obstacles/{i}"
+                node: Any
+                if ob.shape == "box":
+                    node = self.server.scene.add_box(name, (200, 40, 40), ob.size, opacity=0.6)
+                else:
+                    node = self.server.scene.add_cylinder(
+                        name, ob.size[0] / 2, ob.size[2], (200, 40, 40), opacity=0.6
+                    )
+                self._ob_handles[i] = h = (key, node)
+            h[1].position = T[:3, 3]
+            h[1].wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
+        for i in [k for k in self._ob_handles if k >= len(obstacles)]:
+            self._ob_handles.pop(i)[1].remove()
+
+    def _draw_cloud(self, points: Any) -> None:
+        """Update the point cloud in place (one colour, so only the points change)."""
+        pts = None if points is None else np.asarray(points, np.float32)
+        if pts is not None and len(pts) > CLOUD_MAX_POINTS:
+            pts = pts[:: -(-len(pts) // CLOUD_MAX_POINTS)]
+        if not self.show_cloud.value or pts is None or len(pts) == 0:
+            if self._cloud_handle is not None:
+                self._cloud_handle.visible = False
+            return
+        if self._cloud_handle is None:
+            self._cloud_handle = self.server.scene.add_point_cloud(
+                "/live/cloud", pts, (60, 160, 200), point_size=0.008
+            )
+            return
+        self._cloud_handle.points = pts
+        self._cloud_handle.visible = True
 
     # -- teardown -------------------------------------------------------------------------------
     def _close_sim(self) -> None:

@@ -56,6 +56,8 @@ class Studio:
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.editor = WorkcellEditor(load_workcell(config.workcell), path=config.workcell)
         self.scene = WorkcellScene(self.server)
+        # shadows cost most of a frame on software WebGL (headless browsers, remote desktops)
+        self.server.scene.configure_default_lights(True, cast_shadow=False)
         ws = self.editor.workcell.workspace.pose.xyz
         self.server.initial_camera.look_at = ws
         self.server.initial_camera.position = (ws[0] + 1.6, ws[1] - 1.5, ws[2] + 1.1)

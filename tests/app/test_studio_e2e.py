@@ -69,7 +69,9 @@ def test_studio_in_headless_chromium(tmp_path: Path) -> None:
             assert br.critic_samples() >= 10, "the critic plot received no data"
             assert len(br.frames()) >= 3
             time.sleep(0.5)
-            assert br.plot_has_curve() > 20, "no V_body curve drawn in the critic plot"
+            # V_body (blue) or V_tool (orange) stroke pixels beyond the two legend squares (~40 px each)
+            drawn = max(br.plot_has_curve(rgb=(31, 119, 180)), br.plot_has_curve(rgb=(255, 127, 14)))
+            assert drawn > 150, f"no critic curve drawn in the plot ({drawn} px)"
             out = Path(os.environ.get("TOOLAWARE_SCREENSHOT_DIR", tmp_path)) / "studio_e2e.png"
             br.screenshot(out)
             assert out.stat().st_size > 10_000
