@@ -124,9 +124,10 @@ def bench_latency(
 
 
 def free_space_tracking_error_mm(
-    wc: Workcell, bundle: object | None = None, seed: int = 0
+    wc: Workcell, bundle: object | None = None, seed: int = 0, segments: int = 3
 ) -> tuple[float, str]:
-    """Largest flange-to-target distance [mm] at the end of each target segment of the ``free`` scenario."""
+    """Largest flange-to-target distance [mm] at the end of each of the first ``segments`` target
+    segments (2 s each) of the ``free`` scenario."""
     from toolaware_core.control.controller import _load_runtime_robot
     from toolaware_core.sim.scenarios import make_scenario
 
@@ -134,7 +135,7 @@ def free_space_tracking_error_mm(
     robot = _load_runtime_robot(wc)
     ctrl = ToolAwareController(wc, bundle, robot=robot)
     seg_ticks = int(round(2.0 / wc.dt))
-    n = int(round(sc.duration_s / wc.dt))
+    n = min(int(round(sc.duration_s / wc.dt)), segments * seg_ticks)
     errs: list[float] = []
     try:
         from toolaware_core.sim.loop import SimLoop
@@ -221,10 +222,11 @@ def bench_control(
     bundle: object | None = None,
     cuda: bool | None = None,
     extras: bool = True,
+    smoke: bool = False,
 ) -> dict[str, Any]:
-    """Everything ``toolaware bench control --json`` prints."""
+    """Everything ``toolaware bench control --json`` prints (``smoke``: one frame, one free-space segment)."""
     torch.set_num_threads(1)
-    frames = bench_frames(wc)
+    frames = bench_frames(wc, 1 if smoke else 4)
     res: dict[str, Any] = {
         "workcell": wc.name,
         "cloud_resolution": list(wc.cameras[0].resolution),
@@ -236,7 +238,7 @@ def bench_control(
     res["cuda"] = bench_latency(wc, "cuda", ticks, bundle, frames) if use_cuda else None
     res["gpu_mem_gb"] = res["cuda"]["gpu_mem_gb"] if res["cuda"] else None
     res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    err, method = free_space_tracking_error_mm(wc, bundle)
+    err, method = free_space_tracking_error_mm(wc, bundle, segments=1 if smoke else 3)
     res["free_space_tracking_error_mm"] = err
     res["free_space_method"] = method
     if extras:

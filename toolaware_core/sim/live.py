@@ -38,7 +38,9 @@ class LiveSimConfig:
     controller: str = "ours"
     """Registered controller name (``ours``, ``ik``, ``apf``, ``mppi`` ...)."""
     controller_options: dict[str, Any] = field(default_factory=dict)
-    """Keyword options for the controller factory (e.g. ``bundle``)."""
+    """Keyword options for the controller factory."""
+    bundle: str | None = None
+    """Model bundle path for ``ours`` (None: ``models/<workcell>.pt`` if shipped, else untrained)."""
     scenario: str = "free"
     """Scenario name (see ``scenario_names()``)."""
     seed: int = 0
@@ -49,8 +51,9 @@ class LiveSimConfig:
     """Physics rate [Hz] (>= 500)."""
     camera_backend: RayBackend = "mujoco"
     """Ray caster of the simulated camera."""
-    camera_decimation: int = 1
-    """Render every k-th pixel (raise it for real-time on a small CPU)."""
+    camera_decimation: int | None = None
+    """Render every k-th pixel along rows and columns; None: 4 in real-time mode (a 640 x 480 frame
+    costs about 0.1 s on a small CPU), 1 (full resolution) in lock-step."""
     record_path: str | None = None
     """Write the trajectory (npz) there when stopped or reset."""
     snapshot_points: int = 20000
@@ -59,6 +62,27 @@ class LiveSimConfig:
     """Pause the thread when the trial ends (True) or keep holding the last target (False)."""
     max_ticks: int | None = None
     """Stop the thread after this many ticks (bounded runs)."""
+
+
+def default_bundle_path(workcell: Workcell) -> str | None:
+    """``models/<stem>.pt`` for the ``<stem>.yaml`` beside the workcell (same hash), if that bundle exists."""
+    from toolaware_core.workcell import load_workcell, workcell_hash
+    from toolaware_core.workcell.summary import REPO_ROOT
+
+    if not workcell.source_dir:
+        return None
+    want = workcell_hash(workcell)
+    for yaml in sorted(Path(workcell.source_dir).glob("*.yaml")):
+        p = REPO_ROOT / "models" / f"{yaml.stem}.pt"
+        if not p.is_file():
+            continue
+        try:
+            same = workcell_hash(load_workcell(yaml)) == want
+        except ToolawareError:
+            continue
+        if same:
+            return str(p)
+    return None
 
 
 class LiveSim:
@@ -92,14 +116,22 @@ class LiveSim:
 
         wc = dataclasses.replace(self.workcell, scene_obstacles=self._scene_obstacles)
         if self._controller is None:
-            self._controller = make_controller(self.cfg.controller, wc, **self.cfg.controller_options)
+            opts = dict(self.cfg.controller_options)
+            if self.cfg.controller == "ours" and "bundle" not in opts:
+                bundle = self.cfg.bundle or default_bundle_path(self.workcell)
+                if bundle is not None:
+                    opts["bundle"] = bundle
+            self._controller = make_controller(self.cfg.controller, wc, **opts)
+        dec = self.cfg.camera_decimation
+        if dec is None:
+            dec = 4 if self.cfg.realtime else 1
         sc = make_scenario(self._scenario, wc, self._seed)
         self.loop = SimLoop(
             wc,
             self._controller,
             sc,
             camera_backend=self.cfg.camera_backend,
-            camera_decimation=self.cfg.camera_decimation,
+            camera_decimation=dec,
             physics_hz=self.cfg.physics_hz,
             record_path=self.cfg.record_path,
             snapshot_points=self.cfg.snapshot_points,

@@ -88,6 +88,11 @@ class SimSnapshot:
     rtf: float = float("nan")
     """Real-time factor (simulated / wall time), in real-time mode."""
 
+    @property
+    def min_distance(self) -> float:
+        """Alias of :attr:`clearance` [m]."""
+        return self.clearance
+
 
 @dataclass(frozen=True)
 class TrialResult:
