@@ -42,8 +42,6 @@ class ServiceConfig:
     """Job records (``jobs.sqlite``), logs and artifacts."""
     workcells_root: Path = WORKCELLS_DIR
     """Workcell YAML files served and edited by the API."""
-    models_root: Path = field(default_factory=lambda: REPO_ROOT / "models")
-    """Shipped model bundles (``models/<workcell>.pt``), read-only."""
     max_concurrent_jobs: int = 1
     """K: jobs running at once (the rest are queued)."""
     max_sessions: int = 8

@@ -33,7 +33,7 @@ def _info(s: Session) -> dict[str, Any]:
         "workcell": s.request.workcell_name,
         "backend": s.backend,
         "scenario": s.request.scenario,
-        "model": None if s.request.model_path is None else str(s.request.model_path),
+        "model": s.model,
         "rate_hz": wc.control.rate_hz,
         "joint_names": list(s.joint_names),
         "grid_shape": list(wc.grid_shape),

@@ -149,7 +149,9 @@ class SessionInfo(BaseModel):
     workcell: str
     backend: str
     scenario: str
-    model: str | None
+    model: str | None = Field(
+        description="bundle the loop runs, 'untrained', or 'none (...)' for model-free loops"
+    )
     rate_hz: float
     joint_names: list[str]
     grid_shape: list[int]

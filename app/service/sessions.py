@@ -64,6 +64,10 @@ class SessionBackend(Protocol):
 
     def open(self, workcell: Workcell, request: SessionRequest) -> LiveLoop: ...
 
+    def model_label(self, workcell: Workcell, request: SessionRequest) -> str:
+        """What the loop runs: a bundle path, ``untrained`` or ``none (...)``."""
+        ...
+
 
 class KinematicBackend:
     """Nominal differential IK on an ideal arm (no model, no physics)."""
@@ -75,6 +79,10 @@ class KinematicBackend:
         from app.service.kinematic_loop import KinematicLoop
 
         return KinematicLoop(workcell)
+
+    def model_label(self, workcell: Workcell, request: SessionRequest) -> str:
+        """No learned model in this loop."""
+        return "none (nominal differential IK)"
 
 
 class MujocoBackend:
@@ -99,6 +107,14 @@ class MujocoBackend:
                     break
         kw = {k: v for k, v in kw.items() if k in names}
         return LiveSim(workcell, LiveSimConfig(**kw))
+
+    def model_label(self, workcell: Workcell, request: SessionRequest) -> str:
+        """The bundle given, else the shipped ``models/<workcell>.pt`` LiveSim picks, else ``untrained``."""
+        if request.model_path is not None:
+            return str(request.model_path)
+        from toolaware_core.sim.live import default_bundle_path
+
+        return default_bundle_path(workcell) or "untrained (no bundle for this workcell yet)"
 
 
 def default_backend() -> SessionBackend:
@@ -140,6 +156,7 @@ class Session:
     backend: str
     loop: LiveLoop
     joint_names: list[str] = field(default_factory=list)
+    model: str | None = None
     created_at: float = field(default_factory=time.time)
     _lock: threading.Lock = field(default_factory=threading.Lock)
     _seq: int = 0

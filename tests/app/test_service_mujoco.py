@@ -26,7 +26,7 @@ def test_mujoco_session_streams_critic_values_and_obeys_commands(roots: tuple[Pa
         r = c.post(S, json={"workcell": "cell", "scenario": "nonexistent"})
         assert r.status_code == 422 and "scenario" in r.text
         info = c.post(S, json={"workcell": "cell"}).json()
-        assert info["backend"] == "mujoco"
+        assert info["backend"] == "mujoco" and info["model"]  # a bundle path or "untrained ..."
         sid = info["id"]
         wait_for(lambda: c.get(f"{S}/{sid}").json()["ticks"] > 10, timeout=60)
         with c.websocket_connect(f"{S}/{sid}/stream?occupancy=true") as ws:

@@ -24,6 +24,7 @@ def _start(client: TestClient) -> dict:
 def test_start_state_and_target_tracking(client: TestClient, roots) -> None:
     info = _start(client)
     assert info["backend"] == "kinematic" and info["rate_hz"] == 50.0 and len(info["joint_names"]) == 6
+    assert info["model"].startswith("none")
     assert [s["id"] for s in client.get(S).json()] == [info["id"]]
     st = wait_for(lambda: (s := client.get(f"{S}/{info['id']}").json())["ticks"] > 5 and s)
     frame = st["frame"]
