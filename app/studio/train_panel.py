@@ -18,6 +18,7 @@ import numpy as np
 import viser
 
 from app.studio.editor import WorkcellEditor
+from toolaware_core.jobs.errors import JobError
 from toolaware_core.jobs.manager import JobManager, JobManagerConfig
 from toolaware_core.jobs.store import JobRecord
 from toolaware_core.workcell import load_workcell
@@ -70,11 +71,16 @@ class TrainPanel:
         self.extra_params = dict(params or {})
         self.on_use_model = on_use_model
         self.workcells_dir = Path(workcells_dir)
-        self.manager = JobManager(
-            JobManagerConfig(
-                runs_root=Path(runs_dir or REPO_ROOT / "runs"), workcells_root=self.workcells_dir
-            )
-        ).start()
+        self.manager: JobManager | None = None
+        manager_error = ""
+        try:
+            self.manager = JobManager(
+                JobManagerConfig(
+                    runs_root=Path(runs_dir or REPO_ROOT / "runs"), workcells_root=self.workcells_dir
+                )
+            ).start()
+        except JobError as e:  # e.g. a `toolaware serve` already manages runs/
+            manager_error = str(e)
         self.job_id: str | None = None
         """The job this panel started last."""
         self._curve: dict[str, list[float]] = {}
@@ -86,8 +92,10 @@ class TrainPanel:
                 "Trains perception, safety critics and policy for the **saved** workcell "
                 "(Configure → Save YAML first)."
             )
-            self.budget = gui.add_number("Budget [min]", 10.0, min=0.1, step=1.0)
+            self.budget = gui.add_number("Budget [min]", 20.0, min=0.1, step=1.0)
             self.device = gui.add_dropdown("Device", ("auto", "cpu", "cuda"), initial_value="auto")
+            self.episodes = gui.add_number("Evaluation episodes", 1000, min=1, step=100)
+            self.smoke = gui.add_checkbox("Smoke run (small, minutes on a CPU)", False)
             self.train_btn = gui.add_button("Train for this setup", icon=viser.Icon.SCHOOL, color="green")
             self.cancel_btn = gui.add_button("Cancel training", color="red", disabled=True)
             self.progress = gui.add_progress_bar(0.0, animated=False)
@@ -98,6 +106,10 @@ class TrainPanel:
             self.models = gui.add_dropdown("Earlier models", ("(none)",))
             self.use_old_btn = gui.add_button("Use selected model live", disabled=True)
         self._wire()
+        if self.manager is None:
+            self.train_btn.disabled = True
+            self.job_md.content = f"**Training unavailable** — {manager_error}"
+            return
         self.manager.add_listener(self._on_job)
         self.refresh_models()
 
@@ -158,9 +170,16 @@ class TrainPanel:
                 "save it in Configure → Save YAML, then train."
             )
             return None
+        if self.manager is None:
+            return None
         params: dict[str, Any] = {}
         if self.kind == "train":
-            params = {"budget_minutes": float(self.budget.value), "device": self.device.value}
+            params = {
+                "budget_minutes": float(self.budget.value),
+                "device": self.device.value,
+                "episodes": int(self.episodes.value),
+                "smoke": bool(self.smoke.value),
+            }
         params.update(self.extra_params)
         try:
             rec = self.manager.submit(self.kind, workcell=name, params=params)
@@ -181,7 +200,7 @@ class TrainPanel:
 
     def cancel(self) -> None:
         """Cancel the running job (it ends ``cancelled``; its log stays in ``runs/<id>/``)."""
-        if self.job_id is None:
+        if self.job_id is None or self.manager is None:
             return
         try:
             self.manager.cancel(self.job_id)
@@ -190,6 +209,8 @@ class TrainPanel:
 
     def use_model(self, job_id: str) -> Path | None:
         """Hand the bundle of ``job_id`` to the live panel."""
+        if self.manager is None:
+            return None
         rec = self.manager.get(job_id)
         rel = bundle_of(rec)
         if rel is None:
@@ -203,6 +224,8 @@ class TrainPanel:
 
     def refresh_models(self) -> None:
         """List finished jobs that produced a bundle (newest first)."""
+        if self.manager is None:
+            return
         recs = [r for r in self.manager.list("succeeded") if bundle_of(r) is not None]
         labels = tuple(f"{r.id} ({r.workcell})" for r in reversed(recs)) or ("(none)",)
         self.models.options = labels
@@ -231,9 +254,24 @@ class TrainPanel:
         lines = ["| metric | final value |", "| --- | --- |"]
         lines += [f"| {k} | {v:.4g} |" for k, v in sorted(rec.metrics.items())]
         arts = ", ".join(f"`{a['path']}` ({a['kind']})" for a in rec.artifacts) or "none"
-        self.summary_md.content = "**Evaluation summary**\n\n" + "\n".join(lines) + f"\n\nFiles: {arts}"
+        text = "**Evaluation summary**\n\n" + "\n".join(lines) + f"\n\nFiles: {arts}"
+        report = self._report_md(rec)
+        if report:
+            text += "\n\n" + report
+        self.summary_md.content = text
         self.use_new_btn.disabled = bundle_of(rec) is None or rec.status != "succeeded"
         self.refresh_models()
+
+    def _report_md(self, rec: JobRecord) -> str:
+        """The job's markdown report (``report.md`` artifact), shortened, or ''."""
+        assert self.manager is not None
+        for a in rec.artifacts:
+            if a.get("path", "").endswith(".md"):
+                p = self.manager.job_dir(rec.id) / a["path"]
+                if p.is_file():
+                    text = p.read_text(errors="replace")
+                    return text if len(text) <= 6000 else text[:6000] + "\n\n… (see the full report file)"
+        return ""
 
     def _add_point(self, rec: JobRecord) -> None:
         if not rec.metrics or rec.started_at is None:
@@ -252,4 +290,5 @@ class TrainPanel:
 
     def close(self) -> None:
         """Stop the job manager (a running training is terminated and marked interrupted)."""
-        self.manager.stop()
+        if self.manager is not None:
+            self.manager.stop()

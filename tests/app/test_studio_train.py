@@ -13,6 +13,7 @@ import viser
 from app.studio.editor import WorkcellEditor
 from app.studio.train_panel import TrainPanel, bundle_of, format_eta
 from tests.app.test_studio_support import viser_server_fixture  # noqa: F401
+from toolaware_core.jobs.manager import JobManager
 from toolaware_core.jobs.store import JobRecord
 from toolaware_core.workcell import Workcell
 
@@ -24,6 +25,11 @@ def _wait(cond, timeout: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
             return True
         time.sleep(0.05)
     return False
+
+
+def _mgr(panel: TrainPanel) -> JobManager:
+    assert panel.manager is not None
+    return panel.manager
 
 
 @pytest.fixture
@@ -54,7 +60,7 @@ def test_train_job_progress_curves_and_summary(train: TrainPanel) -> None:
     train.editor.save(train.workcells_dir / "cell.yaml")
     rec = train.train()
     assert rec is not None and rec.workcell == "cell"
-    assert _wait(lambda: train.manager.get(rec.id).status == "succeeded")
+    assert _wait(lambda: _mgr(train).get(rec.id).status == "succeeded")
     assert _wait(lambda: "succeeded" in train.job_md.content)
     assert train.progress.value == 100.0
     # selftest reports metrics step and sum: both plotted, one point per progress update
@@ -71,9 +77,9 @@ def test_cancel(train: TrainPanel) -> None:
     train.editor.save(train.workcells_dir / "cell.yaml")
     rec = train.train()
     assert rec is not None
-    assert _wait(lambda: train.manager.get(rec.id).status == "running")
+    assert _wait(lambda: _mgr(train).get(rec.id).status == "running")
     train.cancel_btn.value = True  # type: ignore[misc]
-    assert _wait(lambda: train.manager.get(rec.id).status == "cancelled")
+    assert _wait(lambda: _mgr(train).get(rec.id).status == "cancelled")
     assert _wait(lambda: "cancelled" in train.job_md.content)
 
 
@@ -85,3 +91,16 @@ def test_helpers() -> None:
         "x", "train", "c", {}, [], "succeeded", 0.0, artifacts=[{"path": "bundle.pt", "kind": "bundle"}]
     )
     assert bundle_of(rec) == "bundle.pt"
+
+
+def test_second_manager_on_same_runs_is_reported(train: TrainPanel, viser_server: viser.ViserServer) -> None:
+    other = TrainPanel(
+        viser_server,
+        viser_server.gui.add_tab_group().add_tab("Train 2"),
+        train.editor,
+        runs_dir=_mgr(train).runs_root,
+        workcells_dir=train.workcells_dir,
+    )
+    assert other.manager is None and other.train_btn.disabled
+    assert "Training unavailable" in other.job_md.content and other.train() is None
+    other.close()
