@@ -348,6 +348,7 @@ class SessionManager:
 
         names = load_robot(workcell).joint_names
         loop = self.backend.open(workcell, request)
+        label = getattr(self.backend, "model_label", None)
         s = Session(
             id=sid,
             request=request,
@@ -355,6 +356,7 @@ class SessionManager:
             backend=self.backend.name,
             loop=loop,
             joint_names=names,
+            model=label(workcell, request) if label is not None else None,
         )
         with self._lock:
             self._sessions[sid] = s
