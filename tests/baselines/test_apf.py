@@ -56,7 +56,7 @@ def test_repulsion_moves_robot_away_from_obstacle(workcell) -> None:  # noqa: AN
     chain = load_chain(workcell)
     q = chain.q_home.copy()
     T_flange = chain.link_pose(q, chain.ee_frame)
-    p = T_flange[:3, 3] + np.array([0.0, 0.0, -0.3])
+    p = T_flange[:3, 3] + np.array([0.0, 0.0, -0.23])
     _, f = _setup(workcell, [Primitive("box", make_transform(p, (0, 0, 0)), (0.1, 0.1, 0.1))])
     apf = ApfController(chain, f, 0.02, tool=((0.08, 0.12, 0.15), (0.0, 0.0, 0.075)))
     before = apf.clearance(q)

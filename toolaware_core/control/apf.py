@@ -8,6 +8,12 @@ One tick (rate ``1/dt``):
     U_lim  = sum_j 1/2 k_lim (1/(q_j - lo_j) - 1/rho)^2 + (same for hi_j - q_j), within rho of a limit
     dq     = dq_att - k_rep * grad_q (U_rep + U_lim)     (grad_q U = sum_k J_k^T grad_x U: Khatib's
                                                           J^T F, taken by autograd through the FK)
+
+Local minima: where the flange is pushed toward an obstacle (v_att . n < 0, n the unit repulsive
+force on the wrist and tool spheres), the attractive velocity slides along the obstacle instead,
+v_att <- v_att - w (v_att . n) n with w = clip((d0 - d_wrist) / (slide_band d0), 0, 1); head-on
+(little tangential motion left) it is pushed along ``escape_dir`` projected onto the tangent plane
+(boundary following), keeping the attractive speed. ``slide=False`` gives the plain Khatib field.
     q_des  = clip(q + s * dq * dt)   with s scaling dq to ``joint_speed_fraction`` of the speed limits.
 
 The obstacle field is any :class:`toolaware_core.baselines.field.ObstacleField`. Pinocchio-free
@@ -41,9 +47,9 @@ class ApfConfig:
     """Cap on the attractive angular speed [rad/s]."""
     damping: float = 0.05
     """Damping lambda of the least-squares solve [m]."""
-    eta: float = 0.0015
+    eta: float = 0.0005
     """Repulsive gain eta [m^2 s^-1 (rad)] of U_rep = 1/2 eta (1/d - 1/d0)^2."""
-    d0: float = 0.12
+    d0: float = 0.06
     """Influence distance of the repulsive potential [m]."""
     d_min: float = 0.005
     """Clearances are clamped to at least this [m] (keeps 1/d finite when in contact)."""
@@ -59,6 +65,14 @@ class ApfConfig:
     """Joint targets stay this far inside the position limits [rad]."""
     sphere_spacing: float = 1.0
     """Spacing of the robot's collision spheres, in units of the capsule radius."""
+    slide: bool = True
+    """Slide the attractive velocity along obstacles near the wrist (see the module docstring)."""
+    slide_band: float = 0.5
+    """Sliding is full once the wrist is this fraction of d0 inside the influence distance."""
+    escape_dir: tuple[float, float, float] = (-1.0, 0.0, 0.0)
+    """Preferred escape direction when head-on, base frame (projected onto the tangent plane)."""
+    wrist_joints: int = 3
+    """The last this many joint frames (and the tool) form the "wrist" whose force sets n."""
 
 
 def _rotvec(R: torch.Tensor) -> torch.Tensor:
@@ -106,6 +120,8 @@ class ApfController:
         self.hi = torch.as_tensor(chain.q_upper, dtype=self.dtype)
         self.last_potential = 0.0
         self.last_clearance = float("inf")
+        self._force = np.zeros(3)
+        self._wrist_d = float("inf")
 
     def set_tool(self, tool: ToolSpec | None) -> None:
         """Change the tool box."""
@@ -115,10 +131,11 @@ class ApfController:
         """New episode (the APF keeps no state besides diagnostics)."""
         self.last_potential = 0.0
 
-    def potential(self, q: torch.Tensor) -> torch.Tensor:
-        """U_rep + U_lim (scalar) at one configuration q (nq,) [rad]."""
+    def potential(self, q: torch.Tensor, centres: torch.Tensor | None = None) -> torch.Tensor:
+        """U_rep + U_lim (scalar) at one configuration q (nq,) [rad] (sphere centres (P, 3) if known)."""
         c = self.cfg
-        centres = self.spheres.centres(q[None])[0]  # (P, 3)
+        if centres is None:
+            centres = self.spheres.centres(q[None])[0]  # (P, 3)
         d = self.field.distance(centres) - self.spheres.radius
         d = d.clamp(min=c.d_min)
         rep = torch.where(d < c.d0, 0.5 * c.eta * (1 / d - 1 / c.d0) ** 2, torch.zeros_like(d)).sum()
@@ -134,9 +151,23 @@ class ApfController:
     def potential_grad(self, q: np.ndarray) -> tuple[float, np.ndarray]:
         """U (float) and grad_q U (nq,) by autograd through the FK."""
         qt = torch.as_tensor(q, dtype=self.dtype).clone().requires_grad_(True)
-        U = self.potential(qt)
-        (g,) = torch.autograd.grad(U, qt, allow_unused=True)
-        grad = np.zeros(len(q)) if g is None else g.detach().numpy()
+        centres = self.spheres.centres(qt[None])[0]
+        centres.retain_grad()
+        U = self.potential(qt, centres)
+        if not U.requires_grad:
+            self._force, self._wrist_d = np.zeros(3), float("inf")
+            return float(U), np.zeros(len(q))
+        U.backward()
+        grad = np.zeros(len(q)) if qt.grad is None else qt.grad.numpy().copy()
+        # world-frame repulsive force on the wrist and tool spheres, for the sliding term
+        wrist = torch.as_tensor(self.spheres.spheres.joint >= self.chain.nq - self.cfg.wrist_joints)
+        wrist |= torch.as_tensor(self.spheres.spheres.is_tool)
+        if centres.grad is not None and bool(wrist.any()):
+            F_world = -centres.grad[wrist].sum(dim=0).numpy()
+            self._force = self.chain.T_world_base[:3, :3].T @ F_world
+            with torch.no_grad():
+                dw = self.field.distance(centres[wrist]) - self.spheres.radius[wrist]
+            self._wrist_d = float(dw.min())
         return float(U.detach()), grad
 
     def clearance(self, q: np.ndarray) -> float:
@@ -157,11 +188,34 @@ class ApfController:
             w = c.k_att_rot * _rotvec(Tt[:3, :3] @ T[:3, :3].T)
             if float(torch.linalg.vector_norm(v)) > c.v_max:
                 v = v * (c.v_max / torch.linalg.vector_norm(v))
+            if c.slide:
+                v = torch.as_tensor(self._slide(v.numpy()), dtype=self.dtype)
             if float(torch.linalg.vector_norm(w)) > c.w_max:
                 w = w * (c.w_max / torch.linalg.vector_norm(w))
             twist = torch.cat([v, w])
             A = J @ J.T + c.damping**2 * torch.eye(6, dtype=self.dtype)
             return (J.T @ torch.linalg.solve(A, twist)).numpy()
+
+    def _slide(self, v: np.ndarray) -> np.ndarray:
+        """Attractive linear velocity (3,) with its push into the nearest wrist obstacle removed."""
+        fn = float(np.linalg.norm(self._force))
+        if fn < 1e-9 or not np.isfinite(self._wrist_d):
+            return v
+        n = self._force / fn
+        w = float(np.clip((self.cfg.d0 - self._wrist_d) / (self.cfg.slide_band * self.cfg.d0), 0.0, 1.0))
+        vn = float(v @ n)
+        if vn >= 0 or w == 0.0:
+            return v
+        speed = float(np.linalg.norm(v))
+        out = v - w * vn * n
+        tangential = out - float(out @ n) * n
+        if float(np.linalg.norm(tangential)) < 0.5 * speed:
+            e = np.asarray(self.cfg.escape_dir, float)
+            e_t = e - float(e @ n) * n
+            if float(np.linalg.norm(e_t)) > 1e-6:
+                out = out + w * speed * e_t / float(np.linalg.norm(e_t))
+        norm = float(np.linalg.norm(out))
+        return out * (speed / norm) if norm > 1e-9 else out  # redirected, not slowed
 
     def step(self, q: np.ndarray, T_base_target: np.ndarray) -> np.ndarray:
         """One control tick: joint position target q_des (nq,) [rad] within position and speed limits."""
