@@ -163,7 +163,11 @@ class ToolAwareController:
         )
         self.grid_shape = workcell.grid_shape
         self._cuda = self.device.type == "cuda"
-        self.voxelizer = Voxelizer.for_workcell(workcell, "torch" if self._cuda else self.cfg.voxel_backend)
+        backend: Backend = "torch" if self._cuda else self.cfg.voxel_backend
+        try:
+            self.voxelizer = Voxelizer.for_workcell(workcell, backend)
+        except ImportError:  # warp-lang not installed (the GPU box): torch on the CPU
+            self.voxelizer = Voxelizer.for_workcell(workcell, "torch")
         self.tool_box: ToolBox = workcell.tool.default
         self.mode: ModeName = workcell.control.mode
         self._q_hist: np.ndarray = np.tile(chain.q_home, (JOINT_HISTORY, 1))

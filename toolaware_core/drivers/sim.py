@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from toolaware_core.drivers.base import JointState, PointCloud
-from toolaware_core.sim.world import SimWorld
+
+if TYPE_CHECKING:
+    from toolaware_core.sim.world import SimWorld
 
 
 class SimRobotDriver:
