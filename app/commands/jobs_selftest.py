@@ -59,3 +59,20 @@ def run(args: argparse.Namespace) -> int:
         emit_artifact("result.json", kind="report")
     print("selftest: done", flush=True)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m app.commands.jobs_selftest [options]`` (how the job manager starts it)."""
+    from toolaware_core.errors import ToolawareError
+
+    p = argparse.ArgumentParser(prog="python -m app.commands.jobs_selftest", description=HELP)
+    add_arguments(p)
+    try:
+        return run(p.parse_args(argv))
+    except ToolawareError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

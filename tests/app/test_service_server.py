@@ -59,16 +59,14 @@ def test_bench_api_prints_json() -> None:
     assert "[bench api]" in out.stderr  # progress is shown
 
 
-def test_serve_refuses_public_bind_without_token() -> None:
-    out = subprocess.run(
-        [sys.executable, "-m", "app", "serve", "--host", "0.0.0.0", "--max-seconds", "1"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=60,
-        env={"PATH": "/usr/bin:/bin"},
-    )
-    assert out.returncode == 2 and "token" in out.stderr
+def test_serve_refuses_public_bind_without_token(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from app.cli import main
+
+    monkeypatch.delenv("TOOLAWARE_TOKEN", raising=False)
+    assert main(["serve", "--host", "0.0.0.0", "--max-seconds", "1"]) == 2
+    assert "token" in capsys.readouterr().err
 
 
 def test_shared_job_manager(roots: tuple[Path, Path]) -> None:

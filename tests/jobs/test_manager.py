@@ -43,7 +43,7 @@ def test_success_progress_metrics_artifact(roots: tuple[Path, Path]) -> None:
     m = _mgr(roots)
     try:
         rec = m.submit("selftest", "cell", {"steps": 4, "step_seconds": 0.01})
-        assert rec.status == "queued" and rec.argv[:2] == ["jobs", "selftest"]
+        assert rec.status == "queued" and rec.argv[:2] == ["--steps", "4"]
         done = m.wait(rec.id, 60)
         assert done.status == "succeeded", m.read_log(rec.id)[0]
         assert done.returncode == 0 and done.fraction == 1.0
@@ -182,3 +182,27 @@ def test_store_survives_reopen(tmp_path: Path) -> None:
     s = JobStore(tmp_path / "x.sqlite")
     assert s.integrity_ok() and s.list() == []
     s.close()
+
+
+def test_selftest_command_both_ways(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from toolaware_core.workcell.summary import REPO_ROOT
+
+    env = {**os.environ, "TOOLAWARE_JOB_DIR": str(tmp_path)}
+    for cmd in (["-m", "app", "jobs", "selftest"], ["-m", "app.commands.jobs_selftest"]):
+        out = subprocess.run(
+            [sys.executable, *cmd, "--steps", "2", "--step-seconds", "0"],
+            cwd=REPO_ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert out.returncode == 0 and out.stdout.count("PROGRESS ") == 2, out.stderr
+        assert "ARTIFACT " in out.stdout and (tmp_path / "result.json").is_file()
+        bad = subprocess.run(
+            [sys.executable, *cmd, "--steps", "0"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120
+        )
+        assert bad.returncode == 2 and "--steps" in bad.stderr

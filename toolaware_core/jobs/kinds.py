@@ -104,6 +104,8 @@ class JobKind:
     """Parameters + context -> the words after ``python -m app``."""
     workcell: Literal["required", "optional", "none"] = "required"
     """Whether a request must, may or must not name a workcell."""
+    module: str = "app"
+    """Module the child runs with ``python -m`` (``app``: the ``toolaware`` CLI, argv = its words)."""
 
     def validate(self, raw: Mapping[str, Any] | None) -> dict[str, Any]:
         """Check the request's parameters; returns every parameter with defaults filled in.
@@ -128,7 +130,9 @@ class JobKind:
 
 
 def _selftest_argv(p: Mapping[str, Any], ctx: JobContext) -> list[str]:
-    argv = ["jobs", "selftest", "--steps", str(p["steps"]), "--step-seconds", repr(p["step_seconds"])]
+    # run as ``python -m app.commands.jobs_selftest`` (same options as ``toolaware jobs selftest``):
+    # it starts in a fraction of a second, without building every command's parser
+    argv = ["--steps", str(p["steps"]), "--step-seconds", repr(p["step_seconds"])]
     if p["fail_at"] >= 0:
         argv += ["--fail-at", str(p["fail_at"]), "--exit-code", str(p["exit_code"])]
     if ctx.workcell_path is not None:
@@ -185,6 +189,7 @@ SELFTEST_KIND = JobKind(
     ),
     build_argv=_selftest_argv,
     workcell="optional",
+    module="app.commands.jobs_selftest",
 )
 TRAIN_KIND = JobKind(
     name="train",

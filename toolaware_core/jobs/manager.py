@@ -403,10 +403,13 @@ class JobManager:
         env[JOB_ID_ENV] = rec.id
         env[JOB_DIR_ENV] = str(job_dir.resolve())
         env["PYTHONUNBUFFERED"] = "1"
-        cmd = [self.config.python, "-m", "app", *rec.argv]
+        kind = self.kinds.get(rec.kind)
+        module = kind.module if kind is not None else "app"
+        cmd = [self.config.python, "-m", module, *rec.argv]
         log: IO[bytes]
         with log_path.open("ab") as log:
-            log.write(f"# toolaware job {rec.id} ({rec.kind}): toolaware {' '.join(rec.argv)}\n".encode())
+            shown = "toolaware" if module == "app" else f"python -m {module}"
+            log.write(f"# toolaware job {rec.id} ({rec.kind}): {shown} {' '.join(rec.argv)}\n".encode())
             log.flush()
             try:
                 proc = subprocess.Popen(

@@ -63,7 +63,7 @@ class JobRecord:
     params: dict[str, Any]
     """Validated parameters the job was submitted with."""
     argv: list[str]
-    """The ``toolaware`` words the child runs (after ``python -m app``)."""
+    """Arguments after ``python -m <module of the kind>`` (for ``app``: the ``toolaware`` words)."""
     status: str
     """One of :data:`JOB_STATUSES`."""
     created_at: float
