@@ -60,6 +60,16 @@ def test_non_finite_input_holds(moving, where: str) -> None:  # noqa: ANN001
     _assert_hold(c.step(pts, qq, dq, TT, stamp=0.1, now=0.1), q, "non_finite_input")
 
 
+def test_non_finite_depth_image_holds(moving, tiny_workcell: Workcell) -> None:  # noqa: ANN001
+    c, q, T = moving
+    w, h = tiny_workcell.cameras[0].resolution
+    depth = np.full((h, w), 1.0, np.float32)
+    depth[3, 4] = np.inf
+    cmd = c.step(None, q, np.zeros(6), T, stamp=0.1, now=0.1, depth=depth)
+    _assert_hold(cmd, q, "non_finite_input")
+    assert "depth image" in cmd.diag.fault_message
+
+
 def test_non_finite_tool_box_is_rejected(moving) -> None:  # noqa: ANN001
     from toolaware_core.errors import WorkcellError
     from toolaware_core.workcell import ToolBox

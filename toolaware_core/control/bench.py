@@ -5,7 +5,9 @@ workspace, the arm tracks the command perfectly) on a fixed set of 640 x 480 cam
 cell (table, two obstacle boxes, a floor and a wall, so that nearly every pixel returns a point; cast
 analytically in numpy with the workcell noise model, so the CPU and the CUDA runs see the same clouds). One CPU thread. Stages: voxelize (cloud -> grid), inference
 (perception + critics + policy), IK refinement (ticks on the IK branch only), total (the whole
-``compute`` call, checks and limits included).
+``compute`` call, checks and limits included). The frames go in as depth images (the organized cloud
+a depth camera delivers; voxelized by :class:`DepthVoxelizer`); ``cpu_points_input`` repeats the CPU
+run with the same frames as (N, 3) point arrays.
 
 Free-space tracking error: the ``free`` scenario in MuJoCo (position servos, no obstacles), the flange
 distance to each of its three targets at the end of that target's 2 s segment; where MuJoCo is not
@@ -38,8 +40,8 @@ def _stats(v: list[float]) -> dict[str, float] | None:
     }
 
 
-def bench_frames(wc: Workcell, n_frames: int = 4, seed: int = 0) -> list[np.ndarray]:
-    """Clouds (M, 3) of the workcell's first camera at its resolution (table + two boxes, noisy)."""
+def bench_frames(wc: Workcell, n_frames: int = 4, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(depth (H, W), points (M, 3)) frames of the workcell's first camera at its resolution (noisy)."""
     from toolaware_core.geometry.transforms import make_transform
     from toolaware_core.sim.synthetic import synthetic_frame
 
@@ -60,7 +62,7 @@ def bench_frames(wc: Workcell, n_frames: int = 4, seed: int = 0) -> list[np.ndar
             (make_transform((c[0], c[1], top - 0.76), (0, 0, 0)), np.array([8.0, 8.0, 0.02])),
             (make_transform((c[0], c[1] + 1.8, top), (0, 0, 0)), np.array([8.0, 0.02, 4.0])),
         ]
-        out.append(synthetic_frame(wc, boxes + room, seed=seed + k)[1])
+        out.append(synthetic_frame(wc, boxes + room, seed=seed + k))
     return out
 
 
@@ -69,10 +71,13 @@ def bench_latency(
     device: str = "cpu",
     ticks: int = 300,
     bundle: object | None = None,
-    frames: list[np.ndarray] | None = None,
+    frames: list[tuple[np.ndarray, np.ndarray]] | None = None,
     warmup: int = 20,
+    cloud_input: str = "depth",
 ) -> dict[str, Any]:
-    """Per-stage timing percentiles [ms] of ``ticks`` controller steps on ``device``."""
+    """Per-stage timing percentiles [ms] of ``ticks`` controller steps on ``device``; the frames go in
+    as depth images (``cloud_input="depth"``, the organized cloud a depth camera delivers) or as
+    (M, 3) point arrays (``"points"``)."""
     from toolaware_core.control.controller import _load_runtime_robot
 
     if device == "cuda":
@@ -101,7 +106,11 @@ def bench_latency(
         y = y0 + (s if s <= y1 - y0 else 2 * (y1 - y0) - s)
         T = T_start.copy()
         T[1, 3] = y
-        cmd = ctrl.step(frames[k % len(frames)], q, np.zeros(chain.nq), T, stamp=k * dt, now=k * dt)
+        depth, pts = frames[k % len(frames)]
+        if cloud_input == "depth":
+            cmd = ctrl.step(None, q, np.zeros(chain.nq), T, stamp=k * dt, now=k * dt, depth=depth)
+        else:
+            cmd = ctrl.step(pts, q, np.zeros(chain.nq), T, stamp=k * dt, now=k * dt)
         if k < warmup:
             continue
         q = cmd.q_des
@@ -114,7 +123,8 @@ def bench_latency(
             rec["ik_ms"].append(tm["ik_ms"])
     out: dict[str, Any] = {key: _stats(v) for key, v in rec.items()}
     out["branches"] = branches
-    out["points_per_cloud"] = int(np.mean([len(f) for f in frames]))
+    out["points_per_cloud"] = int(np.mean([len(f[1]) for f in frames]))
+    out["cloud_input"] = cloud_input
     out["ticks"] = ticks
     out["device_name"] = torch.cuda.get_device_name() if device == "cuda" else "cpu"
     if device == "cuda":
@@ -151,14 +161,14 @@ def free_space_tracking_error_mm(
         pass
     from toolaware_core.sim.synthetic import synthetic_frame
 
-    pts = synthetic_frame(wc, [])[1]
+    depth = synthetic_frame(wc, [])[0]
     q = sc.q0.copy()
     ctrl.reset(q)
     kin = ctrl.kin
     for k in range(1, n + 1):
         t = (k - 1) * wc.dt
         cmd_sc = sc.command(t, kin.fk(q))
-        q = ctrl.step(pts, q, np.zeros_like(q), cmd_sc.T_base_target, stamp=t, now=t).q_des
+        q = ctrl.step(None, q, np.zeros_like(q), cmd_sc.T_base_target, stamp=t, now=t, depth=depth).q_des
         if k % seg_ticks == 0:
             errs.append(float(np.linalg.norm(kin.fk(q)[:3, 3] - cmd_sc.T_base_target[:3, 3])))
     return max(errs) * 1e3, "kinematic"
@@ -196,11 +206,26 @@ def camera_backends_ms(wc: Workcell, reps: int = 3) -> dict[str, float] | None:
     return out
 
 
-def voxelizer_backends_ms(wc: Workcell, cloud: np.ndarray, reps: int = 5) -> dict[str, float]:
-    """Median wall time [ms] of voxelizing one cloud with each CPU backend."""
-    from toolaware_core.perception.voxelizer import Voxelizer
+def voxelizer_backends_ms(
+    wc: Workcell, frame: tuple[np.ndarray, np.ndarray], reps: int = 5
+) -> dict[str, float]:
+    """Median wall time [ms] of voxelizing one frame with each CPU backend (points, and depth image)."""
+    from toolaware_core.perception.voxelizer import DepthVoxelizer, VoxelGridSpec, Voxelizer
 
+    depth, cloud = frame
     out = {}
+    for b in ("torch", "warp"):
+        try:
+            dv = DepthVoxelizer(VoxelGridSpec.from_workcell(wc), wc.cameras[0], b)  # type: ignore[arg-type]
+        except ImportError:
+            continue
+        dv(depth)
+        ts = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            dv(depth)
+            ts.append((time.perf_counter() - t0) * 1e3)
+        out[f"depth_{b}"] = float(np.median(ts))
     for b in ("numpy", "torch", "warp"):
         try:
             v = Voxelizer.for_workcell(wc, b)  # type: ignore[arg-type]
@@ -212,7 +237,7 @@ def voxelizer_backends_ms(wc: Workcell, cloud: np.ndarray, reps: int = 5) -> dic
             t0 = time.perf_counter()
             v(cloud)
             ts.append((time.perf_counter() - t0) * 1e3)
-        out[b] = float(np.median(ts))
+        out[f"points_{b}"] = float(np.median(ts))
     return out
 
 
@@ -234,6 +259,8 @@ def bench_control(
         "torch_threads": torch.get_num_threads(),
     }
     res["cpu"] = bench_latency(wc, "cpu", ticks, bundle, frames)
+    if not smoke:
+        res["cpu_points_input"] = bench_latency(wc, "cpu", ticks, bundle, frames, cloud_input="points")
     use_cuda = torch.cuda.is_available() if cuda is None else cuda
     res["cuda"] = bench_latency(wc, "cuda", ticks, bundle, frames) if use_cuda else None
     res["gpu_mem_gb"] = res["cuda"]["gpu_mem_gb"] if res["cuda"] else None

@@ -38,7 +38,7 @@ from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinema
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, build_proprio
-from toolaware_core.perception.voxelizer import Backend, Voxelizer, voxelize_torch
+from toolaware_core.perception.voxelizer import Backend, DepthVoxelizer, Voxelizer, voxelize_torch
 from toolaware_core.workcell.io import workcell_hash
 from toolaware_core.workcell.schema import ToolBox, Workcell
 
@@ -168,6 +168,7 @@ class ToolAwareController:
             self.voxelizer = Voxelizer.for_workcell(workcell, backend)
         except ImportError:  # warp-lang not installed (the GPU box): torch on the CPU
             self.voxelizer = Voxelizer.for_workcell(workcell, "torch")
+        self._depth_vox: dict[str, DepthVoxelizer] = {}
         self.tool_box: ToolBox = workcell.tool.default
         self.mode: ModeName = workcell.control.mode
         self._q_hist: np.ndarray = np.tile(chain.q_home, (JOINT_HISTORY, 1))
@@ -213,19 +214,13 @@ class ToolAwareController:
         ``points``, unprojected with the workcell camera ``camera`` (default: the first)."""
         if q is None or T_base_target is None:
             raise ToolawareError("step: q and T_base_target are required")
-        if depth is not None:
-            from toolaware_core.perception.voxelizer import depth_to_points
-
-            cams = {c.name: c for c in self.workcell.cameras}
-            cam = cams.get(camera or self.workcell.cameras[0].name)
-            if cam is None:
-                raise ToolawareError(f"step camera: got {camera!r}; allowed: {sorted(cams)}")
-            points = depth_to_points(depth, cam)
         inp = ControlInput(
             q=np.asarray(q, float),
             dq=np.zeros_like(q, dtype=float) if dq is None else np.asarray(dq, float),
             T_base_target=np.asarray(T_base_target, float),
             points=points,
+            depth=depth,
+            camera=camera,
             stamp=stamp,
             now=now,
             tool_box=tool_box,
@@ -250,20 +245,29 @@ class ToolAwareController:
         fault = self._check(inp)
         if fault is not None:
             return self._hold(fault[0], fault[1], timings, t0)
-        points = np.asarray(inp.points, np.float32).reshape(-1, 3)
         # --- perception (the voxelizers drop non-finite points and count them in the same pass)
         t = time.perf_counter()
-        if self._cuda:
+        if inp.depth is not None:
+            dv = self._depth_voxelizer(inp.camera)
+            g = dv(inp.depth)
+            vox = (g if self._cuda else torch.from_numpy(g))[None]
+            bad = 0 if self.cfg.drop_nonfinite_points else dv.last_nonfinite
+        elif self._cuda:
+            points = np.asarray(inp.points, np.float32).reshape(-1, 3)
             pt = torch.as_tensor(points, device=self.device)
             vox = voxelize_torch(pt, self.voxelizer.spec)[None]
             bad = 0 if self.cfg.drop_nonfinite_points else int((~torch.isfinite(pt).all(dim=1)).sum())
         else:
+            points = np.asarray(inp.points, np.float32).reshape(-1, 3)
             vox = torch.from_numpy(self.voxelizer(points))[None]
             bad = self.voxelizer.last_nonfinite
+        if self._cuda:
+            torch.cuda.synchronize()  # honest stage timings
         timings["voxelize_ms"] = (time.perf_counter() - t) * 1e3
         if bad and not self.cfg.drop_nonfinite_points:
+            what = "depth image" if inp.depth is not None else "points"
             return self._hold(
-                "non_finite_input", f"points contain NaN or infinity ({bad} points)", timings, t0
+                "non_finite_input", f"{what} contain NaN or infinity ({bad} values)", timings, t0
             )
         t = time.perf_counter()
         self._q_hist = np.concatenate([q[None], self._q_hist[:-1]], axis=0)
@@ -336,8 +340,8 @@ class ToolAwareController:
         tb = self.tool_box
         if not (all(math.isfinite(x) for x in tb.size) and all(math.isfinite(x) for x in tb.offset)):
             return "non_finite_input", "tool_box contains NaN or infinity"
-        if inp.points is None or inp.stamp is None:
-            return "no_cloud", "no point cloud (or no stamp) has arrived"
+        if (inp.points is None and inp.depth is None) or inp.stamp is None:
+            return "no_cloud", "no point cloud or depth image (or no stamp) has arrived"
         now = time.monotonic() if inp.now is None else inp.now
         age = now - inp.stamp
         if not math.isfinite(age):
@@ -348,6 +352,23 @@ class ToolAwareController:
                 f"point cloud age {age:.3f} s > control.max_cloud_age_s = {self.workcell.control.max_cloud_age_s} s",
             )
         return None
+
+    def _depth_voxelizer(self, camera: str | None) -> DepthVoxelizer:
+        """The (cached) depth-image voxelizer of a workcell camera."""
+        cams = {c.name: c for c in self.workcell.cameras}
+        name = camera or self.workcell.cameras[0].name
+        if name not in cams:
+            raise ControllerFault(f"camera: got {name!r}; allowed: {sorted(cams)}")
+        if name not in self._depth_vox:
+            spec = self.voxelizer.spec
+            backend: Backend = "torch" if self._cuda else self.cfg.voxel_backend
+            if backend == "numpy":
+                backend = "torch"
+            try:
+                self._depth_vox[name] = DepthVoxelizer(spec, cams[name], backend, str(self.device))
+            except ImportError:  # no warp-lang
+                self._depth_vox[name] = DepthVoxelizer(spec, cams[name], "torch", str(self.device))
+        return self._depth_vox[name]
 
     def _proprio(self, T_base_ee: np.ndarray, T_base_target: np.ndarray) -> torch.Tensor:
         f = torch.float32

@@ -45,8 +45,13 @@ class ControlInput:
     """(4, 4) target flange pose in the robot base frame."""
     points: np.ndarray | None = None
     """(N, 3) float32 point cloud, world frame [m]; None when no cloud has arrived."""
+    depth: np.ndarray | None = None
+    """(H, W) float32 depth image [m] of workcell camera ``camera`` (0 = no return); when given, the
+    tool-aware controller voxelizes it directly (faster) and ``points`` may be None."""
+    camera: str | None = None
+    """Name of the workcell camera of ``depth`` (None: the first camera)."""
     stamp: float | None = None
-    """Capture time of ``points`` [s] (same clock as ``now``)."""
+    """Capture time of the cloud / depth image [s] (same clock as ``now``)."""
     now: float | None = None
     """Controller clock at this tick [s]; None means ``time.monotonic()``."""
     tool_box: ToolBox | None = None

@@ -11,7 +11,7 @@ fastest on the CPU for camera-sized clouds (one 640 x 480 frame), ``torch`` runs
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -58,8 +58,8 @@ def voxelize_numpy(points: np.ndarray, spec: VoxelGridSpec, min_points: int = 1)
     """Reference voxelization: (N, 3) world points -> (nx, ny, nz) float32 occupancy in {0, 1}."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     R, t = spec.T_world_workspace[:3, :3], spec.T_world_workspace[:3, 3]
-    local = (pts - t) @ R + np.asarray(spec.size) / 2
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
+        local = (pts - t) @ R + np.asarray(spec.size) / 2
         f = np.floor(local / spec.resolution)
     shape = np.asarray(spec.shape)
     ok = np.all(np.isfinite(f), axis=1) & np.all(f >= 0, axis=1) & np.all(f < shape, axis=1)
@@ -186,7 +186,7 @@ class Voxelizer:
             else:
                 self._kernel = count_k
                 self._counts = wp.zeros(n, dtype=wp.int32, device="cpu")
-            self._bad = wp.zeros(1, dtype=wp.int32, device="cpu")
+            self._bad: Any = wp.zeros(1, dtype=wp.int32, device="cpu")
             R, t = spec.T_world_workspace[:3, :3], spec.T_world_workspace[:3, 3]
             self._R = wp.mat33(*R.T.astype(np.float32).ravel())
             self._t = wp.vec3(*t.astype(np.float32))
@@ -264,3 +264,159 @@ def depth_to_points(depth: np.ndarray, camera: CameraConfig) -> np.ndarray:
     pc = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
     T = make_transform(camera.pose.xyz, camera.pose.rpy)
     return (pc @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32)).astype(np.float32)
+
+
+_DEPTH_KERNEL = None
+
+
+def _depth_kernel() -> Any:
+    """Build (once) the warp kernel of :class:`DepthVoxelizer`."""
+    global _DEPTH_KERNEL
+    if _DEPTH_KERNEL is not None:
+        return _DEPTH_KERNEL
+    import warp as wp
+
+    wp.config.quiet = True  # type: ignore[attr-defined]
+    wp.init()
+
+    @wp.kernel
+    def depth_mark(
+        depth: wp.array(dtype=float),  # type: ignore[valid-type]
+        z_in: wp.array(dtype=float),  # type: ignore[valid-type]
+        z_out: wp.array(dtype=float),  # type: ignore[valid-type]
+        ray: wp.array(dtype=wp.vec3),  # type: ignore[valid-type]
+        origin: wp.vec3,
+        nx: int,
+        ny: int,
+        nz: int,
+        grid: wp.array(dtype=wp.uint8),  # type: ignore[valid-type]
+        bad: wp.array(dtype=wp.int32),  # type: ignore[valid-type]
+    ) -> None:
+        i = wp.tid()
+        z = depth[i]
+        if not wp.isfinite(z):
+            wp.atomic_add(bad, 0, 1)
+        if z > 0.0 and z >= z_in[i] and z <= z_out[i]:
+            f = origin + z * ray[i]
+            fx = f[0]
+            fy = f[1]
+            fz = f[2]
+            if fx >= 0.0 and fx < float(nx) and fy >= 0.0 and fy < float(ny) and fz >= 0.0 and fz < float(nz):
+                grid[(int(fx) * ny + int(fy)) * nz + int(fz)] = wp.uint8(1)
+
+    _DEPTH_KERNEL = depth_mark
+    return depth_mark
+
+
+class DepthVoxelizer:
+    """Voxelization straight from a depth image of a fixed camera (an organized cloud).
+
+    Per pixel the ray in voxel units and the depth interval in which it crosses the workspace box
+    are computed once, so each frame costs two comparisons for pixels that look past the box and a
+    multiply-add for the others. Gives the same grid as unprojecting the image with
+    :func:`depth_to_points` and calling :class:`Voxelizer` (a test checks it).
+
+    Args:
+        spec: the grid.
+        camera: the camera (resolution, intrinsics, pose T_world_camera).
+        backend: ``warp`` (CPU) or ``torch`` (``device``).
+        device: torch device for the torch backend.
+    """
+
+    def __init__(
+        self, spec: VoxelGridSpec, camera: CameraConfig, backend: Backend = "warp", device: str = "cpu"
+    ) -> None:
+        if backend not in ("warp", "torch"):
+            raise ToolawareError(f"depth voxelizer backend: got {backend!r}; allowed: 'warp', 'torch'")
+        self.spec, self.camera, self.backend = spec, camera, backend
+        w, h = camera.resolution
+        fx, fy, cx, cy = camera.focal_lengths()
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        rays_cam = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1).reshape(-1, 3)
+        T_ws_cam = np.linalg.inv(spec.T_world_workspace) @ make_transform(camera.pose.xyz, camera.pose.rpy)
+        half = np.asarray(spec.size) / 2
+        self.origin = (T_ws_cam[:3, 3] + half) / spec.resolution  # camera centre, voxel units
+        self.rays = rays_cam @ T_ws_cam[:3, :3].T / spec.resolution  # per unit depth, voxel units
+        n = np.asarray(spec.shape, float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (0.0 - self.origin) / self.rays, (n - self.origin) / self.rays
+        z_in = np.nanmax(np.minimum(t1, t2), axis=1)
+        z_out = np.nanmin(np.maximum(t1, t2), axis=1)
+        eps = 1e-4  # a little slack: the cell test below is exact
+        self.z_in = np.maximum(z_in - eps, 0.0)
+        self.z_out = np.where(z_out + eps > self.z_in, z_out + eps, -1.0)
+        self.shape = (h, w)
+        self.last_nonfinite = 0
+        """Non-finite depths seen by the last call (they are dropped)."""
+        if backend == "warp":
+            import warp as wp
+
+            self._wp = wp
+            self._kernel = _depth_kernel()
+            self._zin: Any = wp.array(self.z_in.astype(np.float32), dtype=float, device="cpu")
+            self._zout: Any = wp.array(self.z_out.astype(np.float32), dtype=float, device="cpu")
+            self._ray: Any = wp.array(self.rays.astype(np.float32), dtype=wp.vec3, device="cpu")
+            self._o = wp.vec3(*self.origin.astype(np.float32))
+            self._grid: Any = wp.zeros(int(np.prod(spec.shape)), dtype=wp.uint8, device="cpu")
+            self._bad: Any = wp.zeros(1, dtype=wp.int32, device="cpu")
+        else:
+            import torch
+
+            self._t = {
+                k: torch.as_tensor(v, dtype=torch.float32, device=device)
+                for k, v in (
+                    ("z_in", self.z_in),
+                    ("z_out", self.z_out),
+                    ("ray", self.rays),
+                    ("o", self.origin),
+                )
+            }
+
+    def __call__(self, depth: Any) -> Any:
+        """(H, W) depth [m] (numpy; a torch tensor for the torch backend) -> (nx, ny, nz) float32 grid."""
+        if self.backend == "torch":
+            return self._torch(depth)
+        wp = self._wp
+        d = np.ascontiguousarray(np.asarray(depth, dtype=np.float32))
+        if d.shape != self.shape:
+            raise ToolawareError(
+                f"depth shape: got {d.shape}; allowed: {self.shape} for camera {self.camera.name!r}"
+            )
+        self._grid.zero_()
+        self._bad.zero_()
+        nx, ny, nz = self.spec.shape
+        wp.launch(
+            self._kernel,
+            dim=d.size,
+            inputs=[
+                wp.array(d.reshape(-1), dtype=float, device="cpu", copy=False),
+                self._zin,
+                self._zout,
+                self._ray,
+                self._o,
+                nx,
+                ny,
+                nz,
+                self._grid,
+                self._bad,
+            ],
+            device="cpu",
+        )
+        self.last_nonfinite = int(self._bad.numpy()[0])
+        return self._grid.numpy().astype(np.float32).reshape(self.spec.shape)
+
+    def _torch(self, depth: Any) -> Any:
+        import torch
+
+        t = self._t
+        z = torch.as_tensor(depth, dtype=torch.float32, device=t["ray"].device).reshape(-1)
+        self.last_nonfinite = int((~torch.isfinite(z)).sum())
+        ok = (z > 0) & (z >= t["z_in"]) & (z <= t["z_out"])
+        f = torch.floor(t["o"] + z[ok, None] * t["ray"][ok])
+        shape = torch.as_tensor(self.spec.shape, device=z.device)
+        inside = (f >= 0).all(dim=1) & (f < shape).all(dim=1)
+        idx = f[inside].long()
+        flat = (idx[:, 0] * self.spec.shape[1] + idx[:, 1]) * self.spec.shape[2] + idx[:, 2]
+        grid = torch.zeros(int(np.prod(self.spec.shape)), dtype=torch.float32, device=z.device)
+        grid[flat] = 1.0
+        return grid.reshape(self.spec.shape)

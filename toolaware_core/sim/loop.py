@@ -165,6 +165,8 @@ class SimLoop:
             seed=scenario.seed,
             camera_noise=camera_noise,
         )
+        self.pass_depth = camera_decimation == 1
+        """Hand the controller the depth image as well as the points (full resolution only)."""
         self.robot = SimRobotDriver(self.world)
         self.camera = SimDepthSource(self.world)
         self.dt = workcell.dt
@@ -222,6 +224,9 @@ class SimLoop:
             dq=state.dq,
             T_base_target=T_target,
             points=None if cloud is None else cloud.points,
+            # the depth image itself (faster to voxelize) when it has the workcell camera's resolution
+            depth=None if cloud is None or not self.pass_depth else self.camera.last_depth,
+            camera=w.camera.cam.name,
             stamp=None if cloud is None else cloud.stamp,
             now=t,
             tool_box=w.tool_box,

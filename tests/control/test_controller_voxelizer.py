@@ -1,0 +1,76 @@
+"""Voxelizers (numpy, torch, warp; points and depth images) against a brute-force reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolaware_core.geometry.transforms import make_transform
+from toolaware_core.perception.voxelizer import (
+    DepthVoxelizer,
+    Voxelizer,
+    VoxelGridSpec,
+    depth_to_points,
+    voxelize_numpy,
+)
+from toolaware_core.workcell import Workcell
+
+
+def _brute(points: np.ndarray, spec: VoxelGridSpec) -> np.ndarray:
+    """Loop over voxels: occupied if a point lies in the voxel's box (local frame)."""
+    g = np.zeros(spec.shape, np.float32)
+    Tinv = np.linalg.inv(spec.T_world_workspace)
+    loc = points.astype(np.float64) @ Tinv[:3, :3].T + Tinv[:3, 3] + np.asarray(spec.size) / 2
+    for i in range(spec.shape[0]):
+        for j in range(spec.shape[1]):
+            for k in range(spec.shape[2]):
+                lo = np.array([i, j, k]) * spec.resolution
+                inside = np.all((loc >= lo) & (loc < lo + spec.resolution), axis=1)
+                g[i, j, k] = float(inside.any())
+    return g
+
+
+@pytest.fixture
+def rotated_spec(tiny_workcell: Workcell) -> VoxelGridSpec:
+    s = VoxelGridSpec.from_workcell(tiny_workcell)
+    return VoxelGridSpec(make_transform((0.5, 0.05, 0.3), (0.1, -0.2, 0.3)), s.size, s.resolution, s.shape)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch", "warp"])
+def test_points_backends_match_brute_force(rotated_spec: VoxelGridSpec, backend: str) -> None:
+    rng = np.random.default_rng(1)
+    pts = rng.uniform([-0.2, -0.8, -0.3], [1.2, 0.8, 0.9], (3000, 3)).astype(np.float32)
+    pts[::97] = np.nan
+    pts[5] = [np.inf, 0.0, 0.0]
+    ref = _brute(pts[np.all(np.isfinite(pts), axis=1)], rotated_spec)
+    v = Voxelizer(rotated_spec, backend)  # type: ignore[arg-type]
+    g = v(pts)
+    np.testing.assert_array_equal(g, ref)
+    assert v.last_nonfinite == len(pts[::97]) + 1
+    assert 0 < ref.sum() < ref.size
+    np.testing.assert_array_equal(Voxelizer(rotated_spec, backend, min_points=1)(np.zeros((0, 3))), 0)  # type: ignore[arg-type]
+
+
+def test_min_points_counts(rotated_spec: VoxelGridSpec) -> None:
+    c = rotated_spec.voxel_centres()[2, 3, 1]
+    pts = np.array([c, c + 0.01, rotated_spec.voxel_centres()[0, 0, 0]], np.float32)
+    for b in ("numpy", "torch", "warp"):
+        g = Voxelizer(rotated_spec, b, min_points=2)(pts)  # type: ignore[arg-type]
+        assert g.sum() == 1 and g[2, 3, 1] == 1
+
+
+@pytest.mark.parametrize("backend", ["torch", "warp"])
+def test_depth_voxelizer_equals_unprojected_points(tiny_workcell: Workcell, backend: str) -> None:
+    cam = tiny_workcell.cameras[0]
+    w, h = cam.resolution
+    rng = np.random.default_rng(2)
+    depth = rng.uniform(0.3, 2.5, (h, w)).astype(np.float32)
+    depth[rng.random((h, w)) < 0.1] = 0.0
+    depth[0, 0] = np.nan
+    spec = VoxelGridSpec.from_workcell(tiny_workcell)
+    ref = voxelize_numpy(depth_to_points(np.nan_to_num(depth, nan=0.0), cam), spec)
+    dv = DepthVoxelizer(spec, cam, backend)  # type: ignore[arg-type]
+    g = dv(depth)
+    g = g.numpy() if hasattr(g, "numpy") else g
+    np.testing.assert_array_equal(g, ref)
+    assert dv.last_nonfinite == 1 and ref.sum() > 10
