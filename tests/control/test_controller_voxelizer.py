@@ -8,8 +8,8 @@ import pytest
 from toolaware_core.geometry.transforms import make_transform
 from toolaware_core.perception.voxelizer import (
     DepthVoxelizer,
-    Voxelizer,
     VoxelGridSpec,
+    Voxelizer,
     depth_to_points,
     voxelize_numpy,
 )
