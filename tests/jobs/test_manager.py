@@ -184,25 +184,31 @@ def test_store_survives_reopen(tmp_path: Path) -> None:
     s.close()
 
 
-def test_selftest_command_both_ways(tmp_path: Path) -> None:
+def test_selftest_command_both_ways(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     import subprocess
     import sys
 
+    from app.cli import main
     from toolaware_core.workcell.summary import REPO_ROOT
 
-    env = {**os.environ, "TOOLAWARE_JOB_DIR": str(tmp_path)}
-    for cmd in (["-m", "app", "jobs", "selftest"], ["-m", "app.commands.jobs_selftest"]):
-        out = subprocess.run(
-            [sys.executable, *cmd, "--steps", "2", "--step-seconds", "0"],
-            cwd=REPO_ROOT,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert out.returncode == 0 and out.stdout.count("PROGRESS ") == 2, out.stderr
-        assert "ARTIFACT " in out.stdout and (tmp_path / "result.json").is_file()
-        bad = subprocess.run(
-            [sys.executable, *cmd, "--steps", "0"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120
-        )
-        assert bad.returncode == 2 and "--steps" in bad.stderr
+    monkeypatch.setenv("TOOLAWARE_JOB_DIR", str(tmp_path))
+    # as the manager starts it: its own module, in a child process
+    cmd = [sys.executable, "-m", "app.commands.jobs_selftest"]
+    out = subprocess.run(
+        [*cmd, "--steps", "2", "--step-seconds", "0"],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0 and out.stdout.count("PROGRESS ") == 2, out.stderr
+    assert "ARTIFACT " in out.stdout and (tmp_path / "result.json").is_file()
+    bad = subprocess.run([*cmd, "--steps", "0"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--steps" in bad.stderr
+    # as a user runs it: `toolaware jobs selftest`
+    (tmp_path / "result.json").unlink()
+    assert main(["jobs", "selftest", "--steps", "3", "--step-seconds", "0"]) == 0
+    assert capsys.readouterr().out.count("PROGRESS ") == 3 and (tmp_path / "result.json").is_file()
+    assert main(["jobs", "selftest", "--steps", "2", "--step-seconds", "0", "--fail-at", "2"]) == 3
