@@ -17,6 +17,11 @@ from app.studio.server import Studio, StudioConfig
 from app.studio.util import free_port
 
 
+def _tick(live: Any) -> int:
+    snap = live.sim.snapshot() if live.sim is not None else None
+    return int(snap.tick) if snap is not None else 0
+
+
 def _pct(xs: list[float], q: float) -> float | None:
     return round(float(np.percentile(xs, q)), 2) if xs else None
 
@@ -43,35 +48,46 @@ def bench_studio(
             extra={"scenario": scenario},
         )
     )
+    shots = Path(screenshots) if screenshots is not None else None
     try:
+        live = studio.live
+        assert live is not None
+        if shots is not None:  # the Configure panel before anything runs, with one placed obstacle
+            shots.mkdir(parents=True, exist_ok=True)
+            studio.configure.add_obstacle("cylinder", np.array([0.55, 0.25, 0.0]))
+            with StudioBrowser(studio.url) as br:
+                time.sleep(2.0)
+                br.screenshot(shots / "studio_configure.png")
+            studio.editor.undo()
+        # A: the live loop alone (no browser connected)
+        live.start()
+        if not live.worker.idle(first_frame_timeout_s) or live.sim is None:
+            raise RuntimeError("the live loop did not start")
+        time.sleep(1.0)
+        tick_a, wall_a = _tick(live), time.monotonic()
+        time.sleep(min(5.0, seconds))
+        control_hz_alone = (_tick(live) - tick_a) / (time.monotonic() - wall_a)
+        # B: a browser connected, streaming the Live tab
         t_load = time.monotonic()
         with StudioBrowser(studio.url) as br:
             load_s = time.monotonic() - t_load
-            shots = Path(screenshots) if screenshots is not None else None
-            if shots is not None:
-                shots.mkdir(parents=True, exist_ok=True)
-                time.sleep(2.0)
-                br.screenshot(shots / "studio_configure.png")
             br.click_tab("Live")
-            br.click_button("Start")
             deadline = time.monotonic() + first_frame_timeout_s
             while not br.frames() and time.monotonic() < deadline:
                 time.sleep(0.1)
             if not br.frames():
                 raise RuntimeError(f"no live frame reached the browser within {first_frame_timeout_s} s")
-            live = studio.live
-            assert live is not None and live.sim is not None
             time.sleep(1.0)  # settle
-            tick0, wall0 = live.sim.snapshot().tick, time.monotonic()
+            tick0, wall0, pushed0 = _tick(live), time.monotonic(), live.frames
             f0 = len(br.frames())
             for _ in tqdm(range(int(seconds * 10)), desc="streaming", unit="x0.1s", leave=False):
                 time.sleep(0.1)
-            tick1, wall1 = live.sim.snapshot().tick, time.monotonic()
+            tick1, wall1, pushed1 = _tick(live), time.monotonic(), live.frames
             frames = br.frames()[f0:]
-            stream_hz = (
-                (len(frames) - 1) / ((frames[-1][0] - frames[0][0]) / 1000) if len(frames) > 1 else 0.0
-            )
+            span_s = (frames[-1][0] - frames[0][0]) / 1000 if len(frames) > 1 else 0.0
+            stream_hz = (len(frames) - 1) / span_s if span_s > 0 else 0.0
             control_hz = (tick1 - tick0) / (wall1 - wall0)
+            pushed_hz = (pushed1 - pushed0) / (wall1 - wall0)
             br.click_tab("Configure")
             lat: list[float] = []
             timeouts = 0
@@ -83,7 +99,7 @@ def bench_studio(
                     timeouts += 1
                 else:
                     lat.append(ms)
-            tick2, wall2 = live.sim.snapshot().tick, time.monotonic()
+            tick2, wall2 = _tick(live), time.monotonic()
             if shots is not None:
                 br.click_tab("Live")
                 time.sleep(1.5)
@@ -99,12 +115,14 @@ def bench_studio(
         "stream_hz": round(stream_hz, 2),
         "control_hz": round(control_hz, 2),
         "control_hz_during_edits": round((tick2 - tick1) / (wall2 - wall1), 2),
+        "control_hz_without_browser": round(control_hz_alone, 2),
         "gui_event_latency_ms": {
             "p50": _pct(lat, 50),
             "p99": _pct(lat, 99),
             "n": len(lat),
             "timeouts": timeouts,
         },
+        "server_push_hz": round(pushed_hz, 2),
         "render_hz": render_hz,
         "stream_window_s": seconds,
         "frames_received": len(frames),

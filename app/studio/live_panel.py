@@ -33,10 +33,12 @@ OCC_MIN_P = 0.2
 """Voxels with a predicted obstacle probability below this are not drawn."""
 OCC_MAX_VOXELS = 4000
 """At most this many (the most probable) occupancy voxels are drawn per frame."""
-CLOUD_MAX_POINTS = 4000
+CLOUD_MAX_POINTS = 3000
 """At most this many cloud points are drawn (an even stride through the snapshot's cloud)."""
 PLOT_SECONDS = 10.0
 """Length of the critic plot window [s]."""
+STATUS_PERIOD_S = 0.1
+"""The Live status text is rewritten at most this often [s] (markdown is costly to re-render)."""
 
 _CUBE_V = np.array(
     [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=np.float32
@@ -146,6 +148,8 @@ class LivePanel:
         n = int(PLOT_SECONDS * editor.workcell.control.rate_hz)
         self._samples: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=n)
         self._n_samples = 0
+        self._latest: Any = None
+        self._last_status = 0.0
         self._last_tick = -1
         self._tick_clock: collections.deque[tuple[float, int]] = collections.deque(maxlen=60)
         self.frames = 0
@@ -189,7 +193,6 @@ class LivePanel:
                 scales={"x": {"time": False}, "y": {"range": [0.0, 1.0]}},
                 aspect=1.6,
             )
-            self.stream_md = server.gui.add_markdown("")
             self.model_md = server.gui.add_markdown(self._model_text())
         self.target = server.scene.add_transform_controls(
             "/live/target", scale=0.15, visible=False, depth_test=False
@@ -258,6 +261,7 @@ class LivePanel:
             self.sim, self._sim_workcell = sim, wc
             self._centres = voxel_centres(wc)
             self._samples.clear()
+            self._latest = None
             self.error_md.content = ""
         return self.sim
 
@@ -367,6 +371,7 @@ class LivePanel:
     def _on_tick(self, snap: Any) -> None:
         self._samples.append((float(snap.t), float(snap.v_body), float(snap.v_tool)))
         self._n_samples += 1
+        self._latest = snap  # the render thread reads this without taking the runtime's lock
 
     # -- render thread --------------------------------------------------------------------------
     def _render_loop(self) -> None:
@@ -386,10 +391,9 @@ class LivePanel:
 
     def render_once(self) -> bool:
         """Push the latest snapshot to the browser; False when there is nothing new."""
-        sim = self.sim
-        if sim is None:
+        if self.sim is None:
             return False
-        snap = sim.snapshot()
+        snap = self._latest
         if snap is None or snap.tick == self._last_tick:
             return False
         self._last_tick = snap.tick
@@ -415,21 +419,23 @@ class LivePanel:
             if samples:
                 a = np.asarray(samples, dtype=np.float64)
                 self.plot.data = (a[:, 0], a[:, 1], a[:, 2], np.full(len(a), thr))
-            timings = dict(getattr(snap, "timings", {}) or {})
-            total = timings.get("total_ms", float("nan"))
-            branch = str(snap.branch).upper()
-            self.status.content = (
-                f"**{'Running' if self._running else 'Stopped'}** · {snap.scenario} ({snap.phase}) · "
-                f"t {snap.t:.1f} s · **branch {branch}**{' · HOLD ' + str(snap.fault) if snap.hold else ''}\n\n"
-                f"control {self.control_hz:.1f} Hz · latency {total:.1f} ms · "
-                f"V_body {snap.v_body:.2f} · V_tool {snap.v_tool:.2f} · min dist {snap.min_distance:.3f} m · "
-                f"{snap.outcome}"
-            )
-            stream = f"live frame {self.frames} · critic samples {self._n_samples}"
-            self.stream_md.content = stream
+            if now - self._last_status >= STATUS_PERIOD_S:
+                self._last_status = now
+                self.status.content = self._status_text(snap)
             if self.status_bar is not None:
-                self.status_bar.set(live=stream)
+                self.status_bar.set(live=f"live frame {self.frames} · critic samples {self._n_samples}")
         return True
+
+    def _status_text(self, snap: Any) -> str:
+        timings = dict(getattr(snap, "timings", {}) or {})
+        total = timings.get("total_ms", float("nan"))
+        hold = f" · HOLD ({snap.fault})" if snap.hold else ""
+        return (
+            f"**{'Running' if self._running else 'Stopped'}** · {snap.scenario} ({snap.phase}) · "
+            f"t {snap.t:.1f} s · **branch {str(snap.branch).upper()}**{hold}\n\n"
+            f"control {self.control_hz:.1f} Hz · latency {total:.1f} ms · V_body {snap.v_body:.2f} · "
+            f"V_tool {snap.v_tool:.2f} · min dist {snap.min_distance:.3f} m · {snap.outcome}"
+        )
 
     def _draw_occupancy(self, occupancy: Any) -> None:
         """Update the occupancy cubes in place; the node is re-created only when its capacity (a power
