@@ -306,4 +306,5 @@ def bench_api(cfg: ApiBenchConfig, workcell_path: Path) -> dict[str, Any]:
             out["sqlite_after_kill9"] = _kill9(tmp, workcells)
     out["goals"] = {"command_latency_p99_ms": 30.0, "stream_hz": out["rate_hz"]}
     out["cpu_count"] = os.cpu_count()
+    out["load_average_1min"] = os.getloadavg()[0]  # the machine is shared: say how busy it was
     return out
