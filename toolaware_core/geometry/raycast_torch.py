@@ -1,147 +1,160 @@
-"""Ray-primitive intersection, batched in torch: the first hit distance along each ray.
+"""Ray-primitive intersection, batched in torch: the first hit along each ray.
 
-Every function takes ray origins ``ro`` (..., 3) and unit directions ``rd`` (..., 3) [m] and
-broadcastable primitive parameters, and returns the ray parameter ``t`` (...) [m] of the first
-intersection in front of the origin, or ``+inf`` where the ray misses. Origins inside a primitive
-return ``+inf`` too (a camera is never inside geometry). Primitive packing follows
-:mod:`toolaware_core.geometry.sdf_torch`.
+The camera casts fans of rays from one origin, so the kernels take the ray directions as three
+component planes ``dx, dy, dz`` (K, S) (K ray groups of S rays) and per-group primitive parameters
+(K, ...), and return the **inverse** first-hit distance ``s = 1 / t`` (K, S) [1/m], 0 where the ray
+misses. Inverse depth makes "nearest hit" a ``max`` and "miss" a 0 that needs no branch: the kernels
+use only arithmetic, ``clamp`` and multiplication by hit masks, because masked selects
+(``torch.where``) cost about ten times an arithmetic op on the CPU (and square roots of negative
+numbers, NaN, take a slow path: discriminants are clamped and tested instead). Origins inside a primitive give 0 (a camera is never inside geometry).
+
+:func:`first_hit` wraps the kernels for arbitrary rays and returns ``t`` [m] (``inf`` on a miss).
+Primitive packing follows :mod:`toolaware_core.geometry.sdf_torch`.
 """
 
 from __future__ import annotations
 
 import torch
 
-INF = float("inf")
-
-_EPS = 1e-9
+from toolaware_core.geometry.sdf_torch import PRISM_DIM
 
 
-def _safe_inv(d: torch.Tensor) -> torch.Tensor:
-    """1 / d with tiny components replaced by +-1e9 (slab tests stay finite, no 0 * inf = NaN)."""
-    d = torch.where(d.abs() < _EPS, torch.full_like(d, _EPS), d)
-    return 1.0 / d
+def _inv(t: torch.Tensor) -> torch.Tensor:
+    """1 / t for hits in front (t > 0), else 0 (t <= 0, NaN or inf)."""
+    return torch.nan_to_num(1.0 / t, nan=0.0, posinf=0.0).clamp(min=0.0)
 
 
-def _slab(o: torch.Tensor, inv: torch.Tensor, half: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Entry and exit t of a ray with the slabs |x_i| <= half_i (last axis = coordinates)."""
-    t1 = (-half - o) * inv
-    t2 = (half - o) * inv
-    return torch.minimum(t1, t2).max(dim=-1).values, torch.maximum(t1, t2).min(dim=-1).values
+def _col(x: torch.Tensor, i: int) -> torch.Tensor:
+    return x[:, i : i + 1]
 
 
-def _first(t_in: torch.Tensor, t_out: torch.Tensor) -> torch.Tensor:
-    hit = (t_in <= t_out) & (t_in > 0)
-    return torch.where(hit, t_in, torch.full_like(t_in, INF))
+def _slab_axis(o: torch.Tensor, d: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Entry and exit t of the slab |x| <= h for x = o + t d (fmin/fmax ignore 0 * inf = NaN)."""
+    inv = 1.0 / d
+    t1 = (-h - o) * inv
+    t2 = (h - o) * inv
+    return torch.fmin(t1, t2), torch.fmax(t1, t2)
 
 
-def ray_box_local(ro: torch.Tensor, rd: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
-    """First hit with an axis-aligned box centred at the origin of the rays' frame (half extents (..., 3))."""
-    t_in, t_out = _slab(ro, _safe_inv(rd), half)
-    return _first(t_in, t_out)
+def _box_local(
+    ox: torch.Tensor, oy: torch.Tensor, oz: torch.Tensor, vx: torch.Tensor, vy: torch.Tensor, vz: torch.Tensor,
+    hx: torch.Tensor, hy: torch.Tensor, hz: torch.Tensor,
+) -> torch.Tensor:  # fmt: skip
+    ax, bx = _slab_axis(ox, vx, hx)
+    ay, by = _slab_axis(oy, vy, hy)
+    az, bz = _slab_axis(oz, vz, hz)
+    t_in = torch.fmax(torch.fmax(ax, ay), az)
+    t_out = torch.fmin(torch.fmin(bx, by), bz)
+    return _inv(t_in) * (t_in <= t_out)
 
 
-def ray_obb(
-    ro: torch.Tensor, rd: torch.Tensor, centre: torch.Tensor, R: torch.Tensor, half: torch.Tensor
-) -> torch.Tensor:
-    """First hit with oriented boxes: centre (..., 3), rotation R (..., 3, 3) (box axes in world), half (..., 3)."""
-    o = torch.einsum("...ji,...j->...i", R, ro - centre)
-    d = torch.einsum("...ji,...j->...i", R, rd)
-    return ray_box_local(o, d, half)
+def fan_capsule(
+    o: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, dz: torch.Tensor,
+    pa: torch.Tensor, pb: torch.Tensor, r: torch.Tensor,
+) -> torch.Tensor:  # fmt: skip
+    """Inverse first-hit distance (K, S) of ray fans from origin ``o`` (3,) with capsules pa-pb (K, 3), r (K,).
 
-
-def ray_capsule(
-    ro: torch.Tensor, rd: torch.Tensor, pa: torch.Tensor, pb: torch.Tensor, r: torch.Tensor
-) -> torch.Tensor:
-    """First hit with capsules (segment pa-pb (..., 3), radius r (...)); I. Quilez's capIntersect.
-
-    The ray meets the capsule only if it meets its infinite cylinder; where that hit lies beyond an
-    end of the segment, the first hit is on that end's sphere.
+    The capsule is the union of its lateral cylinder (hit points with 0 < y < |ba|^2 along the axis)
+    and its two end spheres; the first hit of a union is the nearest of the parts' first hits
+    (after I. Quilez's capIntersect).
     """
     ba = pb - pa
-    oa = ro - pa
-    return _capsule_from_dots(
-        (ba * rd).sum(-1), (oa * rd).sum(-1), (ba * ba).sum(-1), (ba * oa).sum(-1), (oa * oa).sum(-1), r
-    )
-
-
-def ray_capsule_fan(
-    ro: torch.Tensor, rd: torch.Tensor, pa: torch.Tensor, pb: torch.Tensor, r: torch.Tensor
-) -> torch.Tensor:
-    """:func:`ray_capsule` for K capsules against a fan of S rays from one origin (a camera).
-
-    Args:
-        ro: (3,) common origin; rd: (K, S, 3) unit directions; pa, pb: (K, 3); r: (K,).
-
-    Returns:
-        (K, S) hit distances [m].
-    """
-    ba = pb - pa
-    oa = ro - pa
-    dots = torch.bmm(rd, torch.stack([ba, oa], -1))  # (K, S, 2): one matrix product for both
-    per = lambda x: x[:, None]  # noqa: E731
-    return _capsule_from_dots(
-        dots[..., 0],
-        dots[..., 1],
-        per((ba * ba).sum(-1)),
-        per((ba * oa).sum(-1)),
-        per((oa * oa).sum(-1)),
-        per(r),
-    )
-
-
-def _capsule_from_dots(
-    bard: torch.Tensor,
-    rdoa: torch.Tensor,
-    baba: torch.Tensor,
-    baoa: torch.Tensor,
-    oaoa: torch.Tensor,
-    r: torch.Tensor,
-) -> torch.Tensor:
-    rr = r * r
+    oa = o - pa
+    bx, by, bz = _col(ba, 0), _col(ba, 1), _col(ba, 2)
+    bard = dx * bx + dy * by + dz * bz
+    rdoa = dx * _col(oa, 0) + dy * _col(oa, 1) + dz * _col(oa, 2)
+    baba = (ba * ba).sum(-1, keepdim=True)
+    baoa = (ba * oa).sum(-1, keepdim=True)
+    oaoa = (oa * oa).sum(-1, keepdim=True)
+    rr = (r * r)[:, None]
+    c = baba * oaoa - baoa * baoa - rr * baba
     a = baba - bard * bard
     b = baba * rdoa - baoa * bard
-    c = baba * oaoa - baoa * baoa - rr * baba
     h = b * b - a * c
-    t = (-b - torch.sqrt(h.clamp(min=0))) / a.clamp(min=1e-12)
+    t = (-b - torch.sqrt(h.clamp(min=0))) / a
     y = baoa + t * bard
-    body = (y > 0) & (y < baba)
-    # cap sphere at pa (y <= 0) or pb (y >= baba): oc = oa or oa - ba
-    far = y >= baba
-    bs = torch.where(far, rdoa - bard, rdoa)
-    cs = torch.where(far, oaoa - 2 * baoa + baba, oaoa) - rr
-    hs = bs * bs - cs
-    ts = -bs - torch.sqrt(hs.clamp(min=0))
-    t = torch.where(body, t, ts)
-    ok = torch.where(body, h >= 0, hs >= 0) & (t > 0)
-    return torch.where(ok, t, torch.full_like(t, INF))
+    s = _inv(t) * ((h >= 0) & (y > 0) & (y < baba))
+    ha = rdoa * rdoa - (oaoa - rr)
+    ta = -rdoa - torch.sqrt(ha.clamp(min=0))
+    bs = rdoa - bard
+    hb = bs * bs - (oaoa - 2 * baoa + baba - rr)
+    tb = -bs - torch.sqrt(hb.clamp(min=0))
+    return torch.maximum(s, torch.maximum(_inv(ta) * (ha >= 0), _inv(tb) * (hb >= 0)))
 
 
-def ray_prism(ro: torch.Tensor, rd: torch.Tensor, prism: torch.Tensor, is_cyl: torch.Tensor) -> torch.Tensor:
-    """First hit with upright prisms (packed as in ``sdf_torch``): boxes (rr = 0) or cylinders (hx = hy = 0).
+def fan_obb(
+    o: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, dz: torch.Tensor,
+    centre: torch.Tensor, R: torch.Tensor, half: torch.Tensor,
+) -> torch.Tensor:  # fmt: skip
+    """Inverse first-hit distance (K, S) with oriented boxes: centre (K, 3), R (K, 3, 3) (box axes as
+    columns, world frame), half extents (K, 3)."""
+    ol = ((o - centre)[:, :, None] * R).sum(1)  # R^T (o - c): (K, 3)
+    v = [dx * R[:, 0, i : i + 1] + dy * R[:, 1, i : i + 1] + dz * R[:, 2, i : i + 1] for i in range(3)]
+    return _box_local(_col(ol, 0), _col(ol, 1), _col(ol, 2), *v, _col(half, 0), _col(half, 1), _col(half, 2))
+
+
+def fan_prism_box(
+    o: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, dz: torch.Tensor, prism: torch.Tensor
+) -> torch.Tensor:
+    """Inverse first-hit distance (K, S) with upright box prisms (K, PRISM_DIM) (``rr`` = 0)."""
+    c, s = _col(prism, 2), _col(prism, 3)
+    ex, ey = o[0] - _col(prism, 0), o[1] - _col(prism, 1)
+    ox, oy, oz = c * ex + s * ey, -s * ex + c * ey, o[2] - _col(prism, 7)
+    vx, vy = c * dx + s * dy, c * dy - s * dx
+    return _box_local(ox, oy, oz, vx, vy, dz, _col(prism, 4), _col(prism, 5), _col(prism, 8))
+
+
+def fan_prism_cylinder(
+    o: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, dz: torch.Tensor, prism: torch.Tensor
+) -> torch.Tensor:
+    """Inverse first-hit distance (K, S) with upright cylinders (K, PRISM_DIM) (radius ``rr``, hx = hy = 0)."""
+    ox, oy = o[0] - _col(prism, 0), o[1] - _col(prism, 1)
+    a = dx * dx + dy * dy
+    b = ox * dx + oy * dy
+    cc = ox * ox + oy * oy - _col(prism, 6) ** 2
+    h = b * b - a * cc  # < 0: misses the infinite cylinder
+    sq = torch.sqrt(h.clamp(min=0))
+    z_in, z_out = _slab_axis(o[2] - _col(prism, 7), dz, _col(prism, 8))
+    t_in = torch.fmax((-b - sq) / a, z_in)
+    t_out = torch.fmin((-b + sq) / a, z_out)
+    return _inv(t_in) * ((t_in <= t_out) & (h >= 0))
+
+
+def first_hit(
+    ro: torch.Tensor,
+    rd: torch.Tensor,
+    *,
+    capsule: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+    obb: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+    prism: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> torch.Tensor:
+    """First-hit distance [m] (``inf``: miss) of rays from ``ro`` (3,) along ``rd`` (R, 3) with a scene.
 
     Args:
-        ro, rd: (..., 3) rays.
-        prism: (..., PRISM_DIM) packed prisms.
-        is_cyl: (...) bool, True where the prism is a cylinder (the footprint is a disc of radius rr).
+        capsule: (p0 (C, 3), p1 (C, 3), radius (C,)).
+        obb: (centre (B, 3), R (B, 3, 3), half (B, 3)).
+        prism: (prisms (M, PRISM_DIM), is_cylinder (M,) bool).
+
+    Returns:
+        (R,) distances.
     """
-    dx = ro[..., 0] - prism[..., 0]
-    dy = ro[..., 1] - prism[..., 1]
-    c, s = prism[..., 2], prism[..., 3]
-    ox, oy = c * dx + s * dy, -s * dx + c * dy
-    vx, vy = c * rd[..., 0] + s * rd[..., 1], -s * rd[..., 0] + c * rd[..., 1]
-    oz = ro[..., 2] - prism[..., 7]
-    o = torch.stack([ox, oy, oz], dim=-1)
-    inv = _safe_inv(torch.stack([vx, vy, rd[..., 2]], dim=-1))
-    half = torch.stack([prism[..., 4], prism[..., 5], prism[..., 8]], dim=-1)
-    box_in, box_out = _slab(o, inv, half)
-    # infinite vertical cylinder of radius rr, intersected with the z slab
-    a = (vx * vx + vy * vy).clamp(min=1e-12)
-    b = ox * vx + oy * vy
-    cc = ox * ox + oy * oy - prism[..., 6] ** 2
-    h = b * b - a * cc
-    sq = torch.sqrt(h.clamp(min=0))
-    z_in, z_out = _slab(oz[..., None], inv[..., 2:], prism[..., 8:9])
-    cyl_in = torch.maximum((-b - sq) / a, z_in)
-    cyl_out = torch.minimum((-b + sq) / a, z_out)
-    cyl_out = torch.where(h >= 0, cyl_out, torch.full_like(cyl_out, -INF))
-    return _first(torch.where(is_cyl, cyl_in, box_in), torch.where(is_cyl, cyl_out, box_out))
+    s = torch.zeros(rd.shape[0], dtype=rd.dtype, device=rd.device)
+    planes = [rd[None, :, i] for i in range(3)]
+
+    def fan(k: int) -> list[torch.Tensor]:
+        return [p.expand(k, -1) for p in planes]
+
+    if capsule is not None and capsule[0].shape[0]:
+        p0, p1, r = capsule
+        s = torch.maximum(s, fan_capsule(ro, *fan(p0.shape[0]), p0, p1, r).amax(0))
+    if obb is not None and obb[0].shape[0]:
+        c, R, h = obb
+        s = torch.maximum(s, fan_obb(ro, *fan(c.shape[0]), c, R, h).amax(0))
+    if prism is not None and prism[0].shape[0]:
+        pr, cyl = prism
+        pr = pr.reshape(-1, PRISM_DIM)
+        if bool((~cyl).any()):
+            s = torch.maximum(s, fan_prism_box(ro, *fan(int((~cyl).sum())), pr[~cyl]).amax(0))
+        if bool(cyl.any()):
+            s = torch.maximum(s, fan_prism_cylinder(ro, *fan(int(cyl.sum())), pr[cyl]).amax(0))
+    return 1.0 / s

@@ -26,7 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from toolaware_core.geometry.raycast_torch import ray_capsule_fan, ray_obb, ray_prism
+from toolaware_core.geometry.raycast_torch import (
+    fan_capsule,
+    fan_obb,
+    fan_prism_box,
+    fan_prism_cylinder,
+    first_hit,
+)
 from toolaware_core.geometry.transforms import make_transform
 from toolaware_core.workcell.schema import CameraConfig, Workcell
 from toolaware_core.world.config import CameraSimConfig
@@ -164,10 +170,12 @@ class DepthCamera:
         self.n_rays = int(self.ray_index.numel())
         self.t_static = torch.full_like(self.dz, float("inf"))
         if fixtures is not None and fixtures[0].shape[0] > 0:
-            fp, fc = fixtures
-            ro = self.origin.expand_as(self.dirs)[:, :, None, :]
-            ts = ray_prism(ro, self.dirs[:, :, None, :], fp[None, None], fc[None, None])
-            self.t_static = ts.min(dim=-1).values
+            self.t_static = first_hit(self.origin, self.dirs.reshape(-1, 3), prism=fixtures).reshape(
+                self.dz.shape
+            )
+        self.s_static = torch.nan_to_num(1.0 / self.t_static, posinf=0.0)
+        """(T, S) inverse fixture-hit distance [1/m] (0: no fixture on the ray)."""
+        self.planes = self.dirs.permute(2, 0, 1).contiguous()  # (3, T, S)
         # visibility: each voxel centre's nearest ray, and its distance from the camera
         vc = (centres - o) @ R_wc
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -245,7 +253,7 @@ class DepthCamera:
         """Noise-free first-hit distance along every ray, (N, T, S) [m] (``inf`` = no return)."""
         N = prims.cap_p0.shape[0]
         S = self.dirs.shape[1]
-        depth = self.t_static[None].expand(N, -1, -1).reshape(N * self.n_tiles, S).clone()
+        inv_depth = self.s_static[None].expand(N, -1, -1).reshape(N * self.n_tiles, S).clone()
         cube = _CUBE.to(self.device)
         groups = []
         if prims.cap_p0.shape[1]:
@@ -269,33 +277,32 @@ class DepthCamera:
                 ],
                 -1,
             )
-            groups.append(("prism", pts, prims.prism_on))
+            groups.append(("pbox", pts, prims.prism_on & ~prims.prism_cyl))
+            groups.append(("pcyl", pts, prims.prism_on & prims.prism_cyl))
         o = self.origin
         chunk = max(self.cfg.max_pair_rays // S, 1)
         for kind, pts, on in groups:
+            if not bool(on.any()):
+                continue
             n_idx, p_idx, t_idx = self._pairs(self._tile_rects(pts), on)
             for a in range(0, int(n_idx.numel()), chunk):
                 n, p, ti = n_idx[a : a + chunk], p_idx[a : a + chunk], t_idx[a : a + chunk]
-                rd = self.dirs[ti]  # (K, S, 3)
+                dx, dy, dz = self.planes[0][ti], self.planes[1][ti], self.planes[2][ti]
                 if kind == "cap":
-                    th = ray_capsule_fan(o, rd, prims.cap_p0[n, p], prims.cap_p1[n, p], prims.cap_r[n, p])
+                    sh = fan_capsule(o, dx, dy, dz, prims.cap_p0[n, p], prims.cap_p1[n, p], prims.cap_r[n, p])
                 elif kind == "box":
-                    th = ray_obb(
-                        o,
-                        rd,
-                        prims.box_c[n, p][:, None],
-                        prims.box_R[n, p][:, None],
-                        prims.box_h[n, p][:, None],
-                    )
+                    sh = fan_obb(o, dx, dy, dz, prims.box_c[n, p], prims.box_R[n, p], prims.box_h[n, p])
+                elif kind == "pbox":
+                    sh = fan_prism_box(o, dx, dy, dz, prims.prism[n, p])
                 else:
-                    th = ray_prism(o, rd, prims.prism[n, p][:, None], prims.prism_cyl[n, p][:, None])
+                    sh = fan_prism_cylinder(o, dx, dy, dz, prims.prism[n, p])
                 row = (n * self.n_tiles + ti)[:, None].expand(-1, S)
-                depth.scatter_reduce_(0, row, th, reduce="amin")
-        return depth.reshape(N, self.n_tiles, S)
+                inv_depth.scatter_reduce_(0, row, sh, reduce="amax")
+        return (1.0 / inv_depth).reshape(N, self.n_tiles, S)
 
     # ---------------------------------------------------------------- sensing
     def _returns(self, t_clean: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """Noisy return distance along each valid ray (N, R) [m] (NaN: no return) and ray directions (R, 3)."""
+        """Noisy return distance along each valid ray (N, R) [m] (inf or NaN: no return) and directions (R, 3)."""
         N = t_clean.shape[0]
         t = t_clean.reshape(N, -1)[:, self.ray_index]
         dz = self.dz_valid
@@ -305,14 +312,14 @@ class DepthCamera:
         noise = torch.randn(z.shape, generator=gen, device=z.device, dtype=z.dtype)
         u = torch.rand(z.shape, generator=gen, device=z.device, dtype=z.dtype)
         z = z + (cam.noise_base_m + cam.noise_quadratic * z * z) * noise
-        if cam.speckle > 0:
-            speckle = (u >= cam.dropout) & (u < cam.dropout + cam.speckle)
-            z = torch.where(speckle, zmin + (u - cam.dropout) * ((zmax - zmin) / cam.speckle), z)
+        if cam.speckle > 0:  # a few pixels: index them instead of a masked select over every ray
+            sp = torch.nonzero((u >= cam.dropout) & (u < cam.dropout + cam.speckle), as_tuple=True)
+            z = z.index_put(sp, zmin + (u[sp] - cam.dropout) * ((zmax - zmin) / cam.speckle))
         ret = (u >= cam.dropout) & (z >= zmin) & (z <= zmax)  # False for NaN / inf
-        return torch.where(ret, z / dz, torch.full_like(z, float("nan"))), self.dirs_valid
+        return z / dz / ret, self.dirs_valid  # x / False = inf: no return
 
     def points(self, t_clean: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        """Noisy returns (N, R, 3) world frame [m] (NaN rows: no return) of the valid rays."""
+        """Noisy returns (N, R, 3) world frame [m] (non-finite rows: no return) of the valid rays."""
         tn, d = self._returns(t_clean, gen)
         return self.origin + tn[..., None] * d
 
@@ -325,10 +332,10 @@ class DepthCamera:
         flat = torch.zeros_like(tn)
         for axis, (n, mul) in enumerate(((nx, ny * nz), (ny, nz), (nz, 1))):
             g = torch.floor(self.g_origin[axis] + tn * self.g_dir[axis])
-            ok &= (g >= 0) & (g < n)  # False for NaN
+            ok &= (g >= 0) & (g < n)  # False for NaN / inf
             flat += g * mul
-        flat = torch.where(ok, flat, torch.zeros_like(flat)).long()
-        return ok, flat
+        flat = torch.nan_to_num(flat, nan=0.0, posinf=0.0, neginf=0.0) * ok
+        return ok, flat.long()
 
     def visible(self, t_clean: torch.Tensor) -> torch.Tensor:
         """(N, V) bool: voxel centres in the line of sight of this camera (in front of the first hit

@@ -1,0 +1,41 @@
+"""``toolaware bench world``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+COMMAND = ("bench", "world")
+HELP = "batched training world throughput (env-steps/s with and without camera), rays, memory"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+    p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--envs", type=int, default=128, help="number of environments N")
+    p.add_argument("--steps", type=int, default=40, help="timed steps per measurement")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--seed", type=int, default=0, help="world seed")
+    p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from toolaware_core.errors import ToolawareError
+    from toolaware_core.workcell import load_workcell
+    from toolaware_core.world.bench import bench_world
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.envs < 1:
+        raise ToolawareError(f"--envs: got {args.envs}; allowed: an integer >= 1")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ToolawareError(f"--device: got {args.device!r}; allowed: 'cpu' (no CUDA device here)")
+    res = bench_world(
+        load_workcell(args.workcell), device=args.device, envs=args.envs, steps=args.steps, seed=args.seed
+    )
+    print(json.dumps(res, indent=2))
+    return 0
