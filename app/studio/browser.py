@@ -113,6 +113,19 @@ class StudioBrowser:
         """Wait until the GUI is connected (status line) and the WebGL canvas exists."""
         self.page.get_by_text("rev ", exact=False).first.wait_for()
         self.page.locator("canvas").first.wait_for()
+        self.dismiss_notifications()
+
+    def dismiss_notifications(self, timeout_ms: float = 3000.0) -> None:
+        """Close toasts such as "Software WebGL rendering detected" (they cover the view)."""
+        from playwright.sync_api import Error as PlaywrightError
+
+        try:
+            close = self.page.locator(".mantine-Notification-closeButton")
+            close.first.wait_for(timeout=timeout_ms)
+            for i in range(close.count()):
+                close.nth(i).click(timeout=timeout_ms)
+        except PlaywrightError:
+            pass  # none shown
 
     def click_tab(self, name: str) -> None:
         """Open the tab called ``name``."""

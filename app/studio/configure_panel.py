@@ -21,6 +21,7 @@ from app.studio.scene import WorkcellScene, rpy_from_wxyz, workspace_corner_poin
 from app.studio.status import StatusBar
 from app.studio.widgets import Binder
 from toolaware_core.errors import WorkcellError
+from toolaware_core.geometry.transforms import make_transform
 from toolaware_core.workcell import Pose, SceneObstacle, Workcell
 from toolaware_core.workcell.summary import WORKCELLS_DIR
 
@@ -344,21 +345,23 @@ class ConfigurePanel:
 
     def move_corner(self, key: str, p_world: np.ndarray) -> EditResult:
         """Move one workspace corner (``ws_min`` or ``ws_max``) to ``p_world`` [m], snapping the size to
-        whole voxels and keeping the opposite corner fixed (workspace axes = world axes when rpy = 0)."""
-        wc = self.editor.workcell
-        ws = wc.workspace
-        lo, hi = workspace_corner_points(wc)
-        if key == "ws_min":
-            lo = p_world
-        else:
-            hi = p_world
+        whole voxels and keeping the opposite corner fixed (computed in the box frame, so a rotated
+        workspace keeps its orientation)."""
+        ws = self.editor.workcell.workspace
+        T = make_transform(ws.pose.xyz, ws.pose.rpy)
+        R, c = T[:3, :3], T[:3, 3]
+        half = np.asarray(ws.size) / 2
+        p_local = R.T @ (np.asarray(p_world, dtype=np.float64) - c)
         r = ws.resolution
-        raw = hi - lo
-        size = tuple(max(r, round(abs(float(s)) / r) * r) for s in raw)
-        anchor = hi if key == "ws_min" else lo
-        sign = -1.0 if key == "ws_min" else 1.0
-        centre = tuple(float(a + sign * s / 2) for a, s in zip(anchor, size, strict=True))
-        res = self.editor.set_many({"workspace.size": _r(size, 6), "workspace.pose.xyz": _r(centre, 6)})
+        if key == "ws_min":
+            anchor, raw, sign = half, half - p_local, -1.0
+        else:
+            anchor, raw, sign = -half, p_local + half, 1.0
+        size = np.array([max(r, round(max(float(s), 0.0) / r) * r) for s in raw])
+        centre = c + R @ (anchor + sign * size / 2)
+        res = self.editor.set_many(
+            {"workspace.size": _r(tuple(size), 6), "workspace.pose.xyz": _r(tuple(centre), 6)}
+        )
         self.binder.report(res, self.ws_err)
         self._place_gizmos(self.editor.workcell)
         return res

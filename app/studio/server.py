@@ -60,7 +60,7 @@ class Studio:
         self.server.scene.configure_default_lights(True, cast_shadow=False)
         ws = self.editor.workcell.workspace.pose.xyz
         self.server.initial_camera.look_at = ws
-        self.server.initial_camera.position = (ws[0] + 1.6, ws[1] - 1.5, ws[2] + 1.1)
+        self.server.initial_camera.position = (ws[0] + 1.3, ws[1] - 1.2, ws[2] + 0.9)
         self.status = StatusBar(self.server.gui)
         tabs = self.server.gui.add_tab_group()
         self.configure = ConfigurePanel(

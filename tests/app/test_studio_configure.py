@@ -84,6 +84,22 @@ def test_workspace_corner_gizmo_snaps_to_voxels(configure: ConfigurePanel) -> No
     np.testing.assert_allclose(ws.size, (0.7, 1.0, 0.6), atol=1e-9)
     np.testing.assert_allclose(ws.pose.xyz, (0.55, 0.0, 0.3), atol=1e-9)
     assert ws.grid_shape == (7, 10, 6)
+    # dragging the min corner past the max corner does not flip the box: the size floors at one voxel
+    assert configure.move_corner("ws_min", np.array([2.0, -0.5, 0.0])).ok
+    assert configure.editor.workcell.workspace.size[0] == 0.1
+
+
+def test_corner_gizmo_on_rotated_workspace(configure: ConfigurePanel) -> None:
+    yaw = math.pi / 2
+    assert configure.editor.set("workspace.pose.rpy", (0.0, 0.0, yaw)).ok
+    wc = configure.editor.workcell
+    lo, hi = workspace_corner_points(wc)
+    # box x axis = world y: growing the box along its x by 0.2 m moves the max corner +0.2 in world y
+    assert configure.move_corner("ws_max", hi + np.array([0.0, 0.2, 0.0])).ok
+    ws = configure.editor.workcell.workspace
+    np.testing.assert_allclose(ws.size, (0.8, 1.0, 0.6), atol=1e-9)
+    lo2, _ = workspace_corner_points(configure.editor.workcell)
+    np.testing.assert_allclose(lo2, lo, atol=1e-9)  # the opposite corner stayed
 
 
 def test_undo_redo_buttons(configure: ConfigurePanel) -> None:

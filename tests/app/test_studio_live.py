@@ -4,6 +4,7 @@ buttons queue commands that reach the sim, the critic plot gets every tick, occu
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -123,3 +124,14 @@ def test_command_worker_coalesces_and_survives_errors() -> None:
     assert w.idle()
     assert ran == [4] and errors and "ZeroDivisionError" in errors[0]
     w.close()
+
+
+def test_use_model_rebuilds_with_bundle(live: tuple[LivePanel, list[FakeLiveSim]], tmp_path: Path) -> None:
+    panel, made = live
+    panel.start()
+    assert panel.worker.idle()
+    bundle = tmp_path / "bundle.pt"
+    panel.use_model(bundle)
+    assert panel.worker.idle()
+    assert len(made) == 2 and made[1].bundle == bundle and made[1].started and not made[0].started
+    assert str(bundle) in panel.model_md.content
