@@ -6,6 +6,8 @@ it; this process is the client (httpx for REST, ``websockets`` for the stream).
 - ``command_latency_ms``: time from sending ``PUT /sessions/{id}/target`` to receiving the first
   stream frame whose ``applied_seq`` shows that command (includes waiting for the next control tick,
   so at 50 Hz it is bounded below by 0 and above by about 20 ms plus transport).
+- ``frame_to_client_ms``: from a frame being made (after its control tick) to its arrival at the
+  client: the service's own share of the latency (JSON, event loop, WebSocket, loopback).
 - ``stream_hz``: frames per second received on one session's stream at ``every=1``.
 - ``sessions``: the largest number of concurrent sessions whose streams all delivered at least
   95 % of the control rate over the measuring window (tried 1, 2, 4, ... up to the maximum).
@@ -116,6 +118,7 @@ class _StreamReader:
         self.times: list[float] = []
         self.applied = 0
         self.applied_at: dict[int, float] = {}
+        self.transport_ms: list[float] = []
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
 
@@ -123,9 +126,12 @@ class _StreamReader:
         try:
             for msg in self.ws:
                 t = time.perf_counter()
-                seq = int(json.loads(msg)["applied_seq"])
+                wall = time.time()
+                frame = json.loads(msg)
+                seq = int(frame["applied_seq"])
                 with self.cond:
                     self.times.append(t)
+                    self.transport_ms.append((wall - float(frame["stamp"])) * 1e3)
                     if seq > self.applied:
                         for s in range(self.applied + 1, seq + 1):
                             self.applied_at[s] = t
@@ -180,6 +186,7 @@ def _latency_and_stream(srv: _Server, cfg: ApiBenchConfig) -> dict[str, Any]:
     time.sleep(cfg.stream_s)
     with reader.cond:
         ts = np.asarray(reader.times[n0:])
+        tr = np.asarray(reader.transport_ms)
     reader.close()
     srv.http.delete(f"/api/v1/sessions/{sid}")
     a = np.asarray(lat)
@@ -195,6 +202,7 @@ def _latency_and_stream(srv: _Server, cfg: ApiBenchConfig) -> dict[str, Any]:
             "n": int(a.size),
             "not_seen_within_2s": lost,
         },
+        "frame_to_client_ms": {"p50": float(np.percentile(tr, 50)), "p99": float(np.percentile(tr, 99))},
         "stream_hz": float((ts.size - 1) / (ts[-1] - ts[0])) if ts.size > 1 else 0.0,
         "stream_interval_ms": {"p50": float(np.percentile(iv, 50)), "p99": float(np.percentile(iv, 99))}
         if iv.size
