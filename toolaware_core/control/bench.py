@@ -125,6 +125,11 @@ def bench_latency(
     out["branches"] = branches
     out["points_per_cloud"] = int(np.mean([len(f[1]) for f in frames]))
     out["cloud_input"] = cloud_input
+    vox = (
+        next(iter(ctrl._depth_vox.values())) if cloud_input == "depth" and ctrl._depth_vox else ctrl.voxelizer
+    )
+    out["voxelizer"] = f"{type(vox).__name__}[{vox.backend}]"
+    out["kinematics"] = type(kin).__name__
     out["ticks"] = ticks
     out["device_name"] = torch.cuda.get_device_name() if device == "cuda" else "cpu"
     if device == "cuda":

@@ -250,7 +250,7 @@ class ToolAwareController:
         if inp.depth is not None:
             dv = self._depth_voxelizer(inp.camera)
             g = dv(inp.depth)
-            vox = (g if self._cuda else torch.from_numpy(g))[None]
+            vox = (g if isinstance(g, torch.Tensor) else torch.from_numpy(g))[None]
             bad = 0 if self.cfg.drop_nonfinite_points else dv.last_nonfinite
         elif self._cuda:
             points = np.asarray(inp.points, np.float32).reshape(-1, 3)

@@ -97,7 +97,7 @@ def _warp_kernel():  # noqa: ANN202 - a warp kernel object
         return _WARP_KERNEL
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no greeting or module-load lines on stdout
     wp.init()
 
     @wp.kernel
@@ -276,7 +276,7 @@ def _depth_kernel() -> Any:
         return _DEPTH_KERNEL
     import warp as wp
 
-    wp.config.quiet = True  # type: ignore[attr-defined]
+    wp.config.log_level = wp.LOG_WARNING  # no greeting or module-load lines on stdout
     wp.init()
 
     @wp.kernel
@@ -294,8 +294,6 @@ def _depth_kernel() -> Any:
     ) -> None:
         i = wp.tid()
         z = depth[i]
-        if not wp.isfinite(z):
-            wp.atomic_add(bad, 0, 1)
         if z > 0.0 and z >= z_in[i] and z <= z_out[i]:
             f = origin + z * ray[i]
             fx = f[0]
@@ -303,6 +301,8 @@ def _depth_kernel() -> Any:
             fz = f[2]
             if fx >= 0.0 and fx < float(nx) and fy >= 0.0 and fy < float(ny) and fz >= 0.0 and fz < float(nz):
                 grid[(int(fx) * ny + int(fy)) * nz + int(fz)] = wp.uint8(1)
+        elif not (z > -1.0e30 and z < 1.0e30):  # NaN or infinity (rare: only then the atomic)
+            wp.atomic_add(bad, 0, 1)
 
     _DEPTH_KERNEL = depth_mark
     return depth_mark

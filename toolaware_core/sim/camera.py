@@ -78,7 +78,7 @@ def _warp_kernel() -> Any:
         return _KERNEL
     import warp as wp
 
-    wp.config.quiet = True  # type: ignore[attr-defined]
+    wp.config.log_level = wp.LOG_WARNING  # no greeting or module-load lines on stdout
     wp.init()
 
     @wp.kernel
