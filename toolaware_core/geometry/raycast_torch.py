@@ -90,7 +90,9 @@ def fan_obb(
     columns, world frame), half extents (K, 3)."""
     ol = ((o - centre)[:, :, None] * R).sum(1)  # R^T (o - c): (K, 3)
     v = [dx * R[:, 0, i : i + 1] + dy * R[:, 1, i : i + 1] + dz * R[:, 2, i : i + 1] for i in range(3)]
-    return _box_local(_col(ol, 0), _col(ol, 1), _col(ol, 2), *v, _col(half, 0), _col(half, 1), _col(half, 2))
+    return _box_local(
+        _col(ol, 0), _col(ol, 1), _col(ol, 2), v[0], v[1], v[2], _col(half, 0), _col(half, 1), _col(half, 2)
+    )
 
 
 def fan_prism_box(
@@ -141,8 +143,8 @@ def first_hit(
     s = torch.zeros(rd.shape[0], dtype=rd.dtype, device=rd.device)
     planes = [rd[None, :, i] for i in range(3)]
 
-    def fan(k: int) -> list[torch.Tensor]:
-        return [p.expand(k, -1) for p in planes]
+    def fan(k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return planes[0].expand(k, -1), planes[1].expand(k, -1), planes[2].expand(k, -1)
 
     if capsule is not None and capsule[0].shape[0]:
         p0, p1, r = capsule

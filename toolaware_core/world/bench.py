@@ -19,7 +19,7 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _run(world: BatchedWorld, steps: int) -> dict[str, float]:
+def _run(world: BatchedWorld, steps: int) -> dict[str, Any]:
     """Step with the nominal controller's actions; time ``world.step`` only (wall and process CPU)."""
     dev = world.device
     wall = cpu = 0.0

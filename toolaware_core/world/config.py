@@ -20,11 +20,13 @@ class ServoConfig:
     """The joint servo model (gravity-free, like the paper's simulation).
 
     Each tick of ``dt`` the servo steers the joint velocity toward the fastest velocity from which the
-    joint can still stop at the target under the acceleration limit:
-    ``v* = sign(e) * min(|e| / dt, sqrt(2 a_max |e|), dq_max)`` with ``e = q_des - q``; the velocity
-    then moves toward ``v*`` by at most ``a_max * dt`` and the position integrates it
-    (``q += dq * dt``), then is clamped to the position limits (velocity zeroed there).
-    ``a_max = dq_max / accel_time_s`` per joint.
+    joint can still stop at the target under the acceleration limit, in discrete time:
+    ``v* = sign(e) * min(|e| / dt, max(a dt (sqrt(1/4 + 2 e_b / (a dt^2)) - 1/2), a dt), dq_max)`` with
+    ``e = q_des - q``, ``e_b = max(|e| - a dt^2 / 8, 0)`` and ``a = a_max`` (braking from ``v = k a dt``
+    covers at most ``a dt^2 (k (k + 1) / 2 + 1/8)``); the
+    velocity then moves toward ``v*`` by at most ``a_max * dt`` and the position integrates it
+    (``q += dq * dt``), then is clamped to the position limits (velocity zeroed there). A fixed target
+    is approached without overshoot. ``a_max = dq_max / accel_time_s`` per joint.
     """
 
     accel_time_s: float = 0.15

@@ -39,7 +39,13 @@ class JointServo:
         q_des = torch.minimum(torch.maximum(q_des, self.q_lower), self.q_upper)
         e = q_des - q
         ae = e.abs()
-        v_star = torch.minimum(torch.minimum(ae / dt, torch.sqrt(2.0 * self.a_max * ae)), self.dq_max)
+        adt = self.a_max * dt
+        # braking from v covers at most dt^2 a (k (k + 1) / 2 + 1/8) with k = v / (a dt): keep it <= |e|
+        e_b = (ae - adt * dt / 8).clamp(min=0)
+        v_brake = adt * (torch.sqrt(0.25 + 2.0 * e_b / (adt * dt)) - 0.5)
+        # within one velocity increment of the target it may arrive in one tick (stopping takes one more)
+        v_brake = torch.maximum(v_brake, adt)
+        v_star = torch.minimum(torch.minimum(ae / dt, v_brake), self.dq_max)
         v_star = torch.sign(e) * v_star
         dv = torch.maximum(torch.minimum(v_star - dq, self.a_max * dt), -self.a_max * dt)
         dq_new = dq + dv
