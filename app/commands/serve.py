@@ -22,6 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-jobs", type=int, default=d.max_concurrent_jobs, help="jobs running at once (K)")
     p.add_argument("--max-sessions", type=int, default=d.max_sessions, help="live sessions at once")
     p.add_argument(
+        "--max-queued", type=int, default=d.max_queued_jobs, help="jobs waiting at once (more: 429)"
+    )
+    p.add_argument("--protect-reads", action="store_true", help="require the token for GET requests too")
+    p.add_argument(
         "--session-backend", choices=("auto", "mujoco", "kinematic"), default="auto", help="live loop backend"
     )
     p.add_argument("--max-seconds", type=float, default=None, help="stop after this long (for tests)")
@@ -43,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
         workcells_root=Path(args.workcells),
         max_concurrent_jobs=args.max_jobs,
         max_sessions=args.max_sessions,
+        max_queued_jobs=args.max_queued,
+        protect_reads=args.protect_reads,
     )
     backend: SessionBackend | None = {
         "auto": None,

@@ -7,7 +7,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.responses import JSONResponse, Response
 from fastapi.routing import APIRoute
@@ -15,6 +15,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 import toolaware_core
+from app.service.auth import require_token_for_reads
 from app.service.config import ServiceConfig
 from app.service.context import Ctx, ServiceContext
 from app.service.limits import BodySizeLimit, clip_text
@@ -127,6 +128,7 @@ def create_app(
         version=toolaware_core.__version__ if hasattr(toolaware_core, "__version__") else "0.1.0",
         description="Workcells, training and evaluation jobs, and live tool-aware collision-avoidance sessions.",
         lifespan=lifespan,
+        dependencies=[Depends(require_token_for_reads)],
     )
     _install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=cfg.max_request_bytes)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hmac
 
 from fastapi import HTTPException, Request, WebSocket, status
+from starlette.requests import HTTPConnection
 
 
 def _ok(given: str | None, token: str) -> bool:
@@ -28,6 +29,19 @@ def require_token(request: Request) -> None:
             detail="missing or wrong bearer token (send 'Authorization: Bearer <token>')",
             headers={"WWW-Authenticate": "Bearer"},
         )
+
+
+def require_token_for_reads(conn: HTTPConnection) -> None:
+    """App-wide dependency: with ``protect_reads``, every HTTP request needs the token (streams check
+    it themselves, see :func:`websocket_allowed`)."""
+    if conn.scope["type"] == "http" and conn.app.state.ctx.config.protect_reads:
+        token = conn.app.state.ctx.config.token
+        if not _ok(_bearer(conn.headers.get("authorization")), token):
+            raise HTTPException(
+                status_code=status.HTTP_401_UNAUTHORIZED,
+                detail="missing or wrong bearer token (send 'Authorization: Bearer <token>')",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
 
 
 def websocket_allowed(ws: WebSocket) -> bool:

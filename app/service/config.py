@@ -47,7 +47,11 @@ class ServiceConfig:
     max_sessions: int = 8
     """Live sessions at once."""
     max_request_bytes: int = 1 << 20
-    """Largest accepted request body [bytes]."""
+    """Largest accepted request body (and WebSocket message) [bytes]."""
+    max_queued_jobs: int = 100
+    """Jobs waiting at once; more submissions are refused (429) until the queue drains."""
+    protect_reads: bool = False
+    """Require the token for reads too (job logs, artifacts, workcells), not only for changes and streams."""
     job_poll_s: float = 0.1
     """Job monitor period [s]."""
 
@@ -69,6 +73,12 @@ class ServiceConfig:
             raise ServiceConfigError(
                 f"max_sessions: got {self.max_sessions!r}; allowed: an integer in [0, 256]"
             )
+        if not 1 <= self.max_queued_jobs <= 100_000:
+            raise ServiceConfigError(
+                f"max_queued_jobs: got {self.max_queued_jobs!r}; allowed: an integer in [1, 100000]"
+            )
+        if self.protect_reads and not self.token:
+            raise ServiceConfigError("protect_reads: got True without a token; allowed: set a token as well")
         if not 1024 <= self.max_request_bytes <= 1 << 28:
             raise ServiceConfigError(
                 f"max_request_bytes: got {self.max_request_bytes!r}; allowed: an integer in [1024, 268435456]"

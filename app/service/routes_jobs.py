@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Depends, HTTPException, Query
 from fastapi.responses import FileResponse
 
 from app.service.auth import require_token
@@ -44,10 +44,12 @@ def job_kinds(ctx: Ctx) -> list[dict[str, Any]]:
     response_model=Job,
     summary="Submit a job",
     dependencies=[Depends(require_token)],
-    responses=errors(400, 401, 413, 422),
+    responses=errors(400, 401, 413, 422, 429),
 )
 def create_job(body: JobCreate, ctx: Ctx) -> dict[str, Any]:
     """Queue a job; it starts as soon as fewer than K jobs run. Returns the record (``queued``)."""
+    if len(ctx.jobs.list("queued")) >= ctx.config.max_queued_jobs:
+        raise HTTPException(429, f"{ctx.config.max_queued_jobs} jobs are already queued; wait or cancel some")
     params: dict[str, Any] = dict(body.params)
     if body.budget_minutes is not None:
         params["budget_minutes"] = body.budget_minutes

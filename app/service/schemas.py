@@ -214,7 +214,7 @@ _ERROR_TEXT = {
     409: "conflict with the current state (in use, already finished)",
     413: "request body too large",
     422: "invalid input; detail names the field, the value and what is allowed",
-    429: "too many sessions",
+    429: "too many sessions or queued jobs",
 }
 
 

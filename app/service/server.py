@@ -53,7 +53,12 @@ def make_server(
     from app.service.app import create_app
 
     app = create_app(config, session_backend, jobs=jobs)
-    kw: dict[str, Any] = {"log_level": "warning", "ws": "websockets-sansio", "lifespan": "on"}
+    kw: dict[str, Any] = {
+        "log_level": "warning",
+        "ws": "websockets-sansio",
+        "lifespan": "on",
+        "ws_max_size": config.max_request_bytes,
+    }
     kw.update(uvicorn_kw)
     return uvicorn.Server(uvicorn.Config(app, host=config.host, port=config.port, **kw))
 

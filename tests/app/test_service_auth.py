@@ -54,3 +54,13 @@ def test_token_on_mutations_and_stream(roots: tuple[Path, Path]) -> None:  # noq
         with c.websocket_connect(f"/api/v1/sessions/{sid}/stream", headers=good) as ws:
             assert "tick" in ws.receive_json()
         assert c.delete(f"/api/v1/sessions/{sid}", headers=good).status_code == 204
+
+
+def test_protect_reads(roots: tuple[Path, Path]) -> None:  # noqa: F811
+    with pytest.raises(ServiceConfigError, match="protect_reads"):
+        ServiceConfig(protect_reads=True)
+    with make_client(roots, token=TOKEN, protect_reads=True) as c:
+        assert c.get("/api/v1/workcells").status_code == 401
+        assert c.get("/api/v1/jobs").status_code == 401
+        ok = c.get("/api/v1/workcells", headers={"Authorization": f"Bearer {TOKEN}"})
+        assert ok.status_code == 200 and ok.json()[0]["name"] == "cell"

@@ -139,3 +139,14 @@ def test_restart_restores_records(roots: tuple[Path, Path]) -> None:
         assert jobs[ok["id"]]["status"] == "succeeded"
         assert jobs[long["id"]]["status"] == "interrupted"
         assert "step 1/1" in c.get(f"{J}/{ok['id']}/log").json()["text"]
+
+
+def test_queue_is_bounded(roots: tuple[Path, Path]) -> None:
+    with make_client(roots, max_queued_jobs=2) as c:
+        long = {"kind": "selftest", "params": {"steps": 5000, "step_seconds": 0.05}}
+        first = c.post(J, json=long).json()
+        wait_for(lambda: job_status(c, first["id"], "running"))
+        assert c.post(J, json=long).status_code == 201
+        assert c.post(J, json=long).status_code == 201
+        r = c.post(J, json=long)
+        assert r.status_code == 429 and "already queued" in r.json()["detail"]
