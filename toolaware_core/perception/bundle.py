@@ -195,3 +195,44 @@ class ModelBundle:
         b = cls.from_dict(d, workcell, source=str(p))
         b.perception.to(device)
         return b
+
+
+def models_dir() -> Path:
+    """The repository's ``models/`` folder (shipped bundles)."""
+    from toolaware_core.workcell.summary import REPO_ROOT
+
+    return REPO_ROOT / "models"
+
+
+def shipped_bundle_path(workcell_path: str | os.PathLike[str]) -> Path:
+    """``models/<workcell file stem>.pt``, the shipped bundle of a workcell file (may not exist)."""
+    return models_dir() / f"{Path(workcell_path).stem}.pt"
+
+
+def load_shipped_bundle(
+    workcell: Workcell, workcell_path: str | os.PathLike[str] | None = None, device: str = "cpu"
+) -> ModelBundle:
+    """The shipped bundle for ``workcell``: ``models/<stem>.pt`` when ``workcell_path`` is given, else the
+    first ``models/*.pt`` whose hash matches. BundleError (naming what was tried) when there is none."""
+    if workcell_path is not None:
+        p = shipped_bundle_path(workcell_path)
+        if not p.is_file():
+            raise BundleError(
+                f"no shipped model bundle {str(p)!r} for workcell {workcell.name!r}: train one with "
+                f"'toolaware train perception --workcell {workcell_path}' or pass --bundle"
+            )
+        return ModelBundle.load(p, workcell, device)
+    h = workcell_hash(workcell)
+    for p in sorted(models_dir().glob("*.pt")):
+        try:
+            d = torch.load(p, map_location="cpu", weights_only=True)
+        except Exception:  # noqa: BLE001 - skip unreadable files while searching
+            continue
+        if isinstance(d, dict) and d.get("workcell_hash") == h:
+            b = ModelBundle.from_dict(d, workcell, source=str(p))
+            b.perception.to(device)
+            return b
+    raise BundleError(
+        f"no model bundle in {str(models_dir())!r} was trained for workcell {workcell.name!r} (hash {h}); "
+        "train one with 'toolaware train perception --workcell FILE'"
+    )

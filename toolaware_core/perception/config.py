@@ -90,8 +90,13 @@ class PerceptionTrainConfig:
     rollout_steps: int = 16
     """Control ticks collected per iteration and environment (the model's own prediction is fed back
     as memory at every tick, so training sees the memory it will see at run time)."""
-    updates_per_iter: int = 4
-    """Gradient steps per collected rollout."""
+    updates_per_iter: int = 8
+    """Fewest gradient steps per collected rollout."""
+    max_updates_per_iter: int = 32
+    """Most gradient steps per collected rollout."""
+    update_time_ratio: float = 1.0
+    """After the fewest steps, keep stepping while the update time is below this multiple of the
+    rollout's collection time (adapts the data reuse to where the time goes; capped above)."""
     minibatch: int = 2048
     """Samples per gradient step."""
     lr: float = 1e-3
@@ -102,7 +107,7 @@ class PerceptionTrainConfig:
     """Gradient-norm clip."""
     gamma: float = 0.96
     """Safety-critic discount per 50 Hz tick: effective horizon 1 / (1 - gamma) = 25 ticks = 0.5 s."""
-    target_tau: float = 0.02
+    target_tau: float = 0.05
     """Polyak rate of the critic target network per gradient step."""
     critic_weight: float = 1.0
     """Weight of the two critic BCE losses against the occupancy loss."""
@@ -110,7 +115,7 @@ class PerceptionTrainConfig:
     """Occupied cells are weighted sqrt(#free / #occupied) of the batch, at most this."""
     memory_dropout: float = 0.05
     """Probability per episode tick that the memory input is replaced by zeros (robustness to resets)."""
-    budget_minutes: float = 5.0
+    budget_minutes: float = 4.0
     """Wall-clock budget of the whole run [min] (training stops, evaluates and saves when it is spent)."""
     max_iters: int = 100_000
     """Upper bound on iterations (the budget usually ends training first)."""
@@ -126,7 +131,15 @@ class PerceptionTrainConfig:
     """Seed of the training world and of the weights (evaluation uses other seeds)."""
 
     def __post_init__(self) -> None:
-        for name in ("num_envs", "rollout_steps", "updates_per_iter", "minibatch", "max_iters", "log_every"):
+        for name in (
+            "num_envs",
+            "rollout_steps",
+            "updates_per_iter",
+            "max_updates_per_iter",
+            "minibatch",
+            "max_iters",
+            "log_every",
+        ):
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise PerceptionConfigError(name, v, "a positive integer")
@@ -138,6 +151,14 @@ class PerceptionTrainConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise PerceptionConfigError(name, v, "a finite number > 0")
+        if self.max_updates_per_iter < self.updates_per_iter:
+            raise PerceptionConfigError(
+                "max_updates_per_iter",
+                self.max_updates_per_iter,
+                f">= updates_per_iter ({self.updates_per_iter})",
+            )
+        if not (math.isfinite(self.update_time_ratio) and self.update_time_ratio >= 0):
+            raise PerceptionConfigError("update_time_ratio", self.update_time_ratio, "a finite number >= 0")
         if not 0.0 <= self.memory_dropout < 1.0:
             raise PerceptionConfigError("memory_dropout", self.memory_dropout, "a probability in [0, 1)")
 
@@ -152,7 +173,8 @@ class PerceptionTrainConfig:
         base: dict[str, Any] = dict(
             num_envs=16,
             rollout_steps=8,
-            updates_per_iter=2,
+            updates_per_iter=4,
+            max_updates_per_iter=16,
             minibatch=64,
             budget_minutes=2.0,
             checkpoint_every_s=30.0,

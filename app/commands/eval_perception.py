@@ -1,0 +1,56 @@
+"""``toolaware eval perception``: held-out occupancy IoU, robot/tool false positives, critic AUROC, speed."""
+
+from __future__ import annotations
+
+import argparse
+
+COMMAND = ("eval", "perception")
+HELP = "evaluate a perception bundle on held-out episodes (prints JSON, writes a calibration PNG)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+    p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
+    p.add_argument("--bundle", default=None, help="model bundle (default: the shipped models/<stem>.pt)")
+    p.add_argument("--envs", type=int, default=32, help="parallel held-out environments")
+    p.add_argument("--steps", type=int, default=300, help="control ticks per environment (50 Hz)")
+    p.add_argument("--seed", type=int, default=100_003, help="world seed (training never uses it)")
+    p.add_argument("--device", default="cpu", choices=("auto", "cpu", "cuda"), help="device of the rollouts")
+    p.add_argument("--plot", default=None, help="calibration PNG (default: runs/eval/perception_<stem>.png)")
+    p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from toolaware_core.errors import ToolawareError
+    from toolaware_core.perception.bundle import ModelBundle, load_shipped_bundle
+    from toolaware_core.perception.evaluate import calibration_plot, evaluate_model
+    from toolaware_core.perception.train import resolve_device
+    from toolaware_core.workcell import load_workcell
+
+    if args.envs < 1 or args.steps < 1:
+        raise ToolawareError(f"--envs / --steps: got {args.envs} / {args.steps}; allowed: integers >= 1")
+    wc = load_workcell(args.workcell)
+    if args.bundle:
+        bundle = ModelBundle.load(args.bundle, wc)
+        src = args.bundle
+    else:
+        bundle = load_shipped_bundle(wc, args.workcell)
+        from toolaware_core.perception.bundle import shipped_bundle_path
+
+        src = str(shipped_bundle_path(args.workcell))
+    dev = resolve_device(args.device)
+    res = evaluate_model(
+        bundle.perception, wc, num_envs=args.envs, steps=args.steps, seed=args.seed, device=dev
+    )
+    stem = Path(args.workcell).stem
+    plot = Path(args.plot) if args.plot else Path("runs") / "eval" / f"perception_{stem}.png"
+    calibration_plot(res, plot, title=f"{wc.name}: {Path(src).name}")
+    out: dict[str, object] = {k: (round(v, 6) if isinstance(v, float) else v) for k, v in res.metrics.items()}
+    out["episodes"] = int(res.metrics["episodes"])
+    out.update({"bundle": src, "trained": bundle.trained, "calibration_png": str(plot), "device": dev})
+    print(json.dumps(out, indent=2, allow_nan=True))
+    return 0

@@ -1,0 +1,77 @@
+"""``toolaware train perception``: joint training of the occupancy encoder-decoder and safety critics."""
+
+from __future__ import annotations
+
+import argparse
+
+COMMAND = ("train", "perception")
+HELP = "train the perception model and body/tool safety critics for a workcell (writes a model bundle)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+    p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
+    p.add_argument(
+        "--smoke", action="store_true", help="tiny configuration that finishes in minutes on a CPU"
+    )
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="torch device")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt if it exists")
+    p.add_argument(
+        "--out", default=None, help="output folder (default: $TOOLAWARE_JOB_DIR or runs/perception/<stem>)"
+    )
+    p.add_argument("--budget-minutes", type=float, default=None, help="wall-clock budget of this run [min]")
+    p.add_argument("--num-envs", type=int, default=None, help="parallel environments")
+    p.add_argument("--seed", type=int, default=None, help="training seed")
+    p.add_argument("--bundle-out", default=None, help="also copy the bundle to this path (e.g. models/X.pt)")
+    p.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation at the end")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+    import os
+    import shlex
+    import shutil
+    import sys
+    from pathlib import Path
+
+    from toolaware_core.jobs.progress import JOB_DIR_ENV
+    from toolaware_core.perception.config import PerceptionTrainConfig
+    from toolaware_core.perception.train import train_perception
+    from toolaware_core.workcell import load_workcell
+
+    wc = load_workcell(args.workcell)
+    cfg = PerceptionTrainConfig.smoke() if args.smoke else PerceptionTrainConfig()
+    over = {
+        k: v
+        for k, v in (
+            ("budget_minutes", args.budget_minutes),
+            ("num_envs", args.num_envs),
+            ("seed", args.seed),
+        )
+        if v is not None
+    }
+    cfg = dataclasses.replace(cfg, **over)
+    out = (
+        args.out or os.environ.get(JOB_DIR_ENV) or str(Path("runs") / "perception" / Path(args.workcell).stem)
+    )
+    command = "toolaware " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    summary = train_perception(
+        wc,
+        out,
+        cfg,
+        device=args.device,
+        resume=args.resume,
+        command=command,
+        evaluate_at_end=not args.no_eval,
+        progress=sys.stderr.isatty() or True,
+    )
+    if args.bundle_out:
+        dst = Path(args.bundle_out)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(summary["bundle"], dst)
+        summary["bundle_copy"] = str(dst)
+    print(json.dumps(summary, indent=2, allow_nan=True))
+    return 0

@@ -1,0 +1,102 @@
+"""Data collection and training on the tiny workcell with a 4-env world (built once per module)."""
+
+import json
+
+import pytest
+import torch
+
+from toolaware_core.perception.bundle import ModelBundle
+from toolaware_core.perception.config import PerceptionTrainConfig
+from toolaware_core.perception.critic import occupancy_pos_weight
+from toolaware_core.perception.data import NominalRollouts
+from toolaware_core.perception.model import PerceptionModel
+from toolaware_core.perception.train import losses, train_perception
+from toolaware_core.world import BatchedWorld, WorldConfig
+
+
+@pytest.fixture(scope="module")
+def tiny_world(tiny_workcell):
+    return BatchedWorld(tiny_workcell, 4, "cpu", seed=5, config=WorldConfig(target_pool=16))
+
+
+@pytest.fixture(scope="module")
+def tiny_rollout(tiny_workcell, tiny_world):
+    """An untrained model and 5 ticks it collected (its predictions are the memory)."""
+    torch.manual_seed(0)
+    model = PerceptionModel.from_workcell(tiny_workcell)
+    return model, NominalRollouts(tiny_world).collect(model, 5)
+
+
+def _factory(world):
+    return lambda wc, n, dev, seed: world
+
+
+def test_rollout_memory_is_the_models_own_prediction(tiny_rollout):
+    model, batch = tiny_rollout
+    assert batch.voxels.shape == (6, 4, 6, 10, 6) and batch.occupancy.shape == (5, 4, 6, 10, 6)
+    assert torch.all(batch.memory[0] == 0)  # fresh episodes start with empty memory
+    with torch.no_grad():
+        for t in range(5):
+            pred = model(batch.voxels[t].float(), batch.memory[t].float(), batch.proprio[t]).occupancy()
+            for n in range(4):
+                if batch.done[t, n]:
+                    assert torch.all(batch.memory[t + 1, n] == 0)
+                else:
+                    torch.testing.assert_close(batch.memory[t + 1, n].float(), pred[n], atol=1e-3, rtol=0)
+    # the recorded state cost of tick t + 1 is the cost returned by the step from tick t
+    ok = ~batch.done[:-1]
+    assert torch.equal(batch.state_cost[1:][ok], batch.step_cost[:-1][ok])
+
+
+def test_gradient_steps_decrease_the_loss(tiny_workcell, tiny_rollout):
+    _, batch = tiny_rollout
+    torch.manual_seed(1)
+    model = PerceptionModel.from_workcell(tiny_workcell)
+    target = PerceptionModel.from_workcell(tiny_workcell)
+    target.load_state_dict(model.state_dict())
+    cfg = PerceptionTrainConfig.smoke()
+    pw = occupancy_pos_weight(batch.occupancy, cfg.occ_pos_weight_max)
+    idx = torch.arange(5 * 4)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = None
+    for _ in range(60):
+        terms = losses(model, target, batch, idx, cfg, pw)
+        first = float(terms["loss"].detach()) if first is None else first
+        opt.zero_grad()
+        terms["loss"].backward()
+        opt.step()
+    last = float(losses(model, target, batch, idx, cfg, pw)["loss"].detach())
+    assert last < 0.5 * first
+
+
+def test_smoke_training_writes_bundle_and_resumes(tiny_workcell, tiny_world, tmp_path):
+    cfg = PerceptionTrainConfig.smoke(
+        num_envs=4,
+        rollout_steps=3,
+        updates_per_iter=2,
+        max_updates_per_iter=2,
+        minibatch=8,
+        max_iters=2,
+        eval_envs=4,
+        eval_steps=4,
+    )
+    s1 = train_perception(
+        tiny_workcell, tmp_path, cfg, device="cpu", world_factory=_factory(tiny_world), progress=False
+    )
+    assert s1["iterations"] == 2 and (tmp_path / "checkpoint.pt").is_file()
+    s2 = train_perception(
+        tiny_workcell,
+        tmp_path,
+        cfg,
+        device="cpu",
+        resume=True,
+        world_factory=_factory(tiny_world),
+        progress=False,
+    )
+    assert s2["iterations"] == 4 and s2["runs"] == 2
+    b = ModelBundle.load(tmp_path / "bundle.pt", tiny_workcell)
+    assert b.trained and b.extra["iterations"] == 4
+    for key in ("iou_visible", "iou_occluded_seen", "robot_tool_false_positive_rate", "critic_auroc_body"):
+        assert key in b.metrics
+    assert json.loads((tmp_path / "train_summary.json").read_text())["iterations"] == 4
+    assert any((tmp_path / "tb").iterdir())

@@ -1,0 +1,127 @@
+"""Training data: rollouts of the nominal controller in the batched world, generated on the fly.
+
+The nominal controller (the world's batched differential IK toward random targets, both modes, random
+tools, static and moving obstacles) drives every environment. At every tick the perception model runs
+on the current observation with its own previous prediction as memory, exactly as at run time, so the
+memory inputs of the training data are the model's own (closed-loop) predictions; the memory is reset
+to zeros when an episode starts. A rollout of T ticks is kept on the world's device as a
+:class:`RolloutBatch` and used for a few gradient steps before the next one is collected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+if TYPE_CHECKING:
+    from toolaware_core.perception.model import PerceptionModel
+
+BODY, TOOL = 0, 1
+"""Columns of the critic costs: body collision and tool-region violation (COST_NAMES 0 and 1)."""
+
+
+@dataclass
+class RolloutBatch:
+    """T ticks of N environments (tick-major). Grids are (T, N, nx, ny, nz).
+
+    Observation tensors have T + 1 ticks: the last one is only the bootstrap state of the critic
+    targets of tick T - 1.
+    """
+
+    voxels: torch.Tensor
+    """(T + 1, N, nx, ny, nz) uint8 camera occupancy (robot and tool included)."""
+    memory: torch.Tensor
+    """(T + 1, N, nx, ny, nz) float16 previous occupancy prediction fed to the model."""
+    proprio: torch.Tensor
+    """(T + 1, N, P) float32 proprioception."""
+    occupancy: torch.Tensor
+    """(T, N, nx, ny, nz) bool obstacle + table label (ESDF < res / 2)."""
+    visible: torch.Tensor
+    """(T, N, nx, ny, nz) bool cells seen in the current frame."""
+    state_cost: torch.Tensor
+    """(T, N, 2) float {0, 1} cost of each recorded state (body, tool); 0 right after a reset."""
+    step_cost: torch.Tensor
+    """(T, N, 2) cost of the state the step from tick t reached."""
+    done: torch.Tensor
+    """(T, N) bool: the step from tick t ended the episode."""
+    mode: torch.Tensor
+    """(T, N) float interaction mode of tick t (MODE_ENGAGE / MODE_PROTECTIVE)."""
+
+    @property
+    def num_ticks(self) -> int:
+        """T."""
+        return int(self.occupancy.shape[0])
+
+    @property
+    def num_envs(self) -> int:
+        """N."""
+        return int(self.occupancy.shape[1])
+
+
+class NominalRollouts:
+    """Collects :class:`RolloutBatch` es from a batched world under the nominal controller.
+
+    Args:
+        world: a ``BatchedWorld`` (docs/interfaces.md, "Batched world").
+        memory_dropout: probability per env and tick that the memory fed to the model is zeros.
+        seed: seed of the memory-dropout draws.
+    """
+
+    def __init__(self, world: Any, memory_dropout: float = 0.0, seed: int = 0) -> None:
+        self.world = world
+        self.memory_dropout = float(memory_dropout)
+        self.gen = torch.Generator(device="cpu").manual_seed(int(seed))
+        self.obs = world.reset()
+        self.labels = world.labels  # ground truth of the reset observation
+        n = self.obs.q.shape[0]
+        self.memory = torch.zeros_like(self.obs.voxels)
+        self.state_cost = torch.zeros(n, 2, device=self.obs.voxels.device)
+        self.episodes_started = n
+        self.device = self.obs.voxels.device
+
+    def _drop(self, mem: torch.Tensor) -> torch.Tensor:
+        if self.memory_dropout <= 0:
+            return mem
+        n = mem.shape[0]
+        keep = torch.rand(n, generator=self.gen) >= self.memory_dropout
+        return mem * keep.to(mem.device, mem.dtype).view(n, *([1] * (mem.dim() - 1)))
+
+    @torch.no_grad()
+    def collect(self, model: PerceptionModel, ticks: int) -> RolloutBatch:
+        """Run ``ticks`` control ticks; the model (in eval mode for the rollout) provides the memory."""
+        was_training = model.training
+        model.eval()
+        T = int(ticks)
+        obs0 = self.obs
+        n = obs0.q.shape[0]
+        g = tuple(obs0.voxels.shape[1:])
+        dev = self.device
+        vox = torch.empty((T + 1, n, *g), dtype=torch.uint8, device=dev)
+        mem = torch.empty((T + 1, n, *g), dtype=torch.float16, device=dev)
+        pro = torch.empty((T + 1, n, obs0.proprio.shape[1]), dtype=torch.float32, device=dev)
+        occ = torch.empty((T, n, *g), dtype=torch.bool, device=dev)
+        vis = torch.empty((T, n, *g), dtype=torch.bool, device=dev)
+        k = torch.empty((T, n, 2), dtype=torch.float32, device=dev)
+        c = torch.empty((T, n, 2), dtype=torch.float32, device=dev)
+        dn = torch.empty((T, n), dtype=torch.bool, device=dev)
+        md = torch.empty((T, n), dtype=torch.float32, device=dev)
+        for t in range(T):
+            o = self.obs
+            m_in = self._drop(self.memory)
+            vox[t], mem[t], pro[t] = o.voxels > 0.5, m_in, o.proprio
+            occ[t], vis[t] = self.labels.occupancy, self.labels.visible
+            k[t], md[t] = self.state_cost, o.mode.float()
+            pred = model(o.voxels, m_in, o.proprio).occupancy()
+            out = self.world.step(self.world.nominal_action())
+            cost = out.costs[:, :2].float()
+            c[t], dn[t] = cost, out.dones
+            d = out.dones[:, None]
+            self.state_cost = torch.where(d, 0.0, cost)
+            self.memory = torch.where(d.view(n, 1, 1, 1), 0.0, pred)
+            self.obs, self.labels = out.obs, out.labels
+            self.episodes_started += int(out.dones.sum())
+        vox[T], mem[T], pro[T] = self.obs.voxels > 0.5, self.memory, self.obs.proprio
+        model.train(was_training)
+        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md)

@@ -1,0 +1,236 @@
+"""Held-out evaluation of a perception model: occupancy IoU, robot/tool false positives, critic AUROC.
+
+The model runs closed loop (its own prediction is the next tick's memory) on episodes of the batched
+world driven by the nominal controller, with seeds that training never uses. Metrics (pooled over all
+ticks and environments):
+
+    iou_visible               IoU of (sigmoid(occ_logits) > 0.5) and the obstacle + table label over the
+                              cells seen in the current frame;
+    iou_occluded_seen         the same over cells not seen now but seen earlier in the episode (memory);
+    robot_tool_false_positive_rate
+                              share of the cells the camera reports occupied because of the robot or its
+                              tool (occupied in the input grid, within half a voxel diagonal of the
+                              capsules or the tool box, not obstacle in the label) predicted occupied;
+    critic_auroc_body / _tool AUROC of V_body / V_tool for "a violation within the next 0.5 s (25 ticks)
+                              under the nominal controller" (tool: Protective-mode ticks only, the only
+                              mode where the tool constraint exists);
+    inference_ms_cpu_batch1   median latency of one forward pass, batch 1, one CPU thread.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from toolaware_core.perception.features import MODE_PROTECTIVE
+from toolaware_core.perception.metrics import auroc, calibration_bins, violation_within
+from toolaware_core.perception.model import PerceptionModel
+from toolaware_core.perception.self_geometry import SelfDistance
+from toolaware_core.workcell import Workcell
+
+HORIZON_TICKS = 25
+"""0.5 s at 50 Hz: the horizon of the critic's evaluation label."""
+OCC_BINS = 10
+
+
+@dataclass
+class EvalResult:
+    """Metrics and the raw series behind them."""
+
+    metrics: dict[str, float]
+    """The JSON metrics (see module docstring)."""
+    v_body: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """(T, N) V_body per tick."""
+    v_tool: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """(T, N) V_tool per tick."""
+    label_body: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
+    """(T, N) violation-within-0.5 s label of the body constraint."""
+    label_tool: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
+    """(T, N) same for the tool constraint."""
+    valid_body: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
+    """(T, N) where the body label is known."""
+    valid_tool: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
+    """(T, N) where the tool label is known and the mode is Protective."""
+    occ_bins: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    """Occupancy reliability on visible cells: (mean predicted, observed frequency, count) per bin."""
+
+
+def inference_ms_cpu_batch1(model: PerceptionModel, repeats: int = 300, warmup: int = 50) -> dict[str, float]:
+    """Latency of one forward pass (batch 1, one CPU thread): median and p90 [ms]."""
+    m = _cpu_copy(model)
+    g = m.grid_shape
+    vox = (torch.rand(1, *g) < 0.1).float()
+    mem = torch.rand(1, *g)
+    pro = torch.zeros(1, m.proprio_dim)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.inference_mode():
+            for _ in range(warmup):
+                m(vox, mem, pro)
+            ts = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                m(vox, mem, pro)
+                ts.append(time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(threads)
+    a = np.sort(np.asarray(ts)) * 1e3
+    return {"median": float(np.median(a)), "p90": float(a[int(0.9 * (len(a) - 1))])}
+
+
+def _cpu_copy(model: PerceptionModel) -> PerceptionModel:
+    import copy
+
+    m = copy.deepcopy(model).cpu().eval()
+    return m
+
+
+@torch.no_grad()
+def evaluate_model(
+    model: PerceptionModel,
+    workcell: Workcell,
+    num_envs: int = 32,
+    steps: int = 300,
+    seed: int = 100_003,
+    device: str = "cpu",
+    world_factory: Any = None,
+    measure_speed: bool = True,
+) -> EvalResult:
+    """Run ``num_envs`` x ``steps`` held-out ticks and compute the metrics (see module docstring)."""
+    from toolaware_core.perception.train import default_world_factory
+
+    make_world = world_factory or default_world_factory
+    model = model.to(device).eval()
+    world = make_world(workcell, num_envs, device, seed)
+    sd = model.self_distance
+    if sd is None:
+        sd = SelfDistance.from_workcell(workcell).to(device)
+    near = workcell.workspace.resolution * math.sqrt(3) / 2
+    obs = world.reset()
+    lab = world.labels
+    n = obs.q.shape[0]
+    mem = torch.zeros_like(obs.voxels)
+    seen = torch.zeros_like(obs.voxels, dtype=torch.bool)
+    k = torch.zeros(n, 2, device=obs.voxels.device)
+    cnt = {
+        key: torch.zeros((), dtype=torch.float64, device=device)
+        for key in ("vi", "vu", "oi", "ou", "rt", "rtfp")
+    }
+    occ_hist = torch.zeros(OCC_BINS, dtype=torch.float64, device=device)
+    occ_pos = torch.zeros(OCC_BINS, dtype=torch.float64, device=device)
+    occ_psum = torch.zeros(OCC_BINS, dtype=torch.float64, device=device)
+    T = int(steps)
+    vb = np.zeros((T, n))
+    vt = np.zeros((T, n))
+    kc = np.zeros((T, n, 2))
+    sc = np.zeros((T, n, 2))
+    dn = np.zeros((T, n), bool)
+    md = np.zeros((T, n))
+    episodes = n
+    for t in range(T):
+        res = model(obs.voxels, mem, obs.proprio)
+        prob = res.occupancy()
+        pred = prob > 0.5
+        y = lab.occupancy.bool()
+        vis = lab.visible.bool()
+        cnt["vi"] += (pred & y & vis).sum()
+        cnt["vu"] += ((pred | y) & vis).sum()
+        occl_seen = seen & ~vis
+        cnt["oi"] += (pred & y & occl_seen).sum()
+        cnt["ou"] += ((pred | y) & occl_seen).sum()
+        rt = (obs.voxels > 0.5) & (sd(obs.proprio) < near) & ~y
+        cnt["rt"] += rt.sum()
+        cnt["rtfp"] += (rt & pred).sum()
+        b = (prob[vis] * OCC_BINS).long().clamp(0, OCC_BINS - 1)
+        occ_hist += torch.bincount(b, minlength=OCC_BINS).double()
+        occ_pos += torch.bincount(b, weights=y[vis].double(), minlength=OCC_BINS)
+        occ_psum += torch.bincount(b, weights=prob[vis].double(), minlength=OCC_BINS)
+        seen |= vis
+        vb[t], vt[t] = res.v_body.cpu().numpy(), res.v_tool.cpu().numpy()
+        kc[t], md[t] = k.cpu().numpy(), obs.mode.float().cpu().numpy()
+        step = world.step(world.nominal_action())
+        cost = step.costs[:, :2].float()
+        sc[t], dn[t] = cost.cpu().numpy(), step.dones.cpu().numpy()
+        d = step.dones
+        k = torch.where(d[:, None], 0.0, cost)
+        mem = torch.where(d.view(n, 1, 1, 1), 0.0, prob)
+        seen = seen & ~d.view(n, 1, 1, 1)
+        obs, lab = step.obs, step.labels
+        episodes += int(d.sum())
+    lb, valid_b = violation_within(kc[..., 0], sc[..., 0], dn, HORIZON_TICKS)
+    lt, valid_t = violation_within(kc[..., 1], sc[..., 1], dn, HORIZON_TICKS)
+    valid_t = valid_t & (np.abs(md - MODE_PROTECTIVE) < 0.5)
+
+    def ratio(a: str, b: str) -> float:
+        den = float(cnt[b])
+        return float(cnt[a]) / den if den > 0 else float("nan")
+
+    metrics: dict[str, float] = {
+        "iou_visible": ratio("vi", "vu"),
+        "iou_occluded_seen": ratio("oi", "ou"),
+        "robot_tool_false_positive_rate": ratio("rtfp", "rt"),
+        "critic_auroc_body": auroc(vb[valid_b], lb[valid_b]),
+        "critic_auroc_tool": auroc(vt[valid_t], lt[valid_t]),
+        "critic_positive_rate_body": float(lb[valid_b].mean()) if valid_b.any() else float("nan"),
+        "critic_positive_rate_tool": float(lt[valid_t].mean()) if valid_t.any() else float("nan"),
+        "robot_tool_cells": float(cnt["rt"]),
+        "episodes": float(episodes),
+        "ticks": float(T * n),
+    }
+    if measure_speed:
+        sp = inference_ms_cpu_batch1(model)
+        metrics["inference_ms_cpu_batch1"] = sp["median"]
+        metrics["inference_ms_cpu_batch1_p90"] = sp["p90"]
+    h = occ_hist.cpu().numpy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        occ_bins = (occ_psum.cpu().numpy() / h, occ_pos.cpu().numpy() / h, h)
+    return EvalResult(metrics, vb, vt, lb, lt, valid_b, valid_t, occ_bins)
+
+
+def calibration_plot(result: EvalResult, path: str | Path, title: str = "") -> Path:
+    """Reliability diagrams (PNG): critics vs the 0.5 s violation label, occupancy on visible cells."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+    ax = axes[0]
+    for name, v, lab, ok in (
+        ("V_body", result.v_body, result.label_body, result.valid_body),
+        ("V_tool (Protective)", result.v_tool, result.label_tool, result.valid_tool),
+    ):
+        if ok.any():
+            mp, fr, c = calibration_bins(v[ok], lab[ok], 10)
+            keep = c > 0
+            ax.plot(mp[keep], fr[keep], "o-", label=f"{name} (n={int(ok.sum())})")
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+    ax.set_xlabel("critic value V")
+    ax.set_ylabel("observed: violation within 0.5 s")
+    ax.set_title("safety critics")
+    ax.legend(loc="upper left", fontsize=8)
+    ax = axes[1]
+    if result.occ_bins is not None:
+        mp, fr, c = result.occ_bins
+        keep = c > 0
+        ax.plot(mp[keep], fr[keep], "o-", label="visible cells")
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+    ax.set_xlabel("predicted occupancy")
+    ax.set_ylabel("observed occupied")
+    ax.set_title("occupancy")
+    ax.legend(loc="upper left", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

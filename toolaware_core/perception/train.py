@@ -1,0 +1,329 @@
+"""Joint training of the occupancy encoder-decoder and the two safety critics (paper, Training).
+
+One iteration:
+    1. collect ``rollout_steps`` ticks of ``num_envs`` nominal-controller environments, the model's own
+       prediction fed back as memory (:class:`~toolaware_core.perception.data.NominalRollouts`);
+    2. ``updates_per_iter`` Adam steps on random minibatches of that rollout, each minimizing
+           L = BCE_w(occ_logits, occupancy label)                               (weighted, see critic.py)
+             + critic_weight * [BCE(logit V_body, y_body) + BCE(logit V_tool, y_tool)]
+       with the fitted-value-iteration targets y of :func:`~toolaware_core.perception.critic.fvi_targets`
+       evaluated with a Polyak-averaged target network on the next tick's observation.
+
+Checkpoints (``checkpoint.pt``: weights, target network, optimizer, counters, elapsed time) are written
+every ``checkpoint_every_s`` and at the end; ``resume=True`` continues from one, so a long run can be
+split into bounded commands. At the end the model is evaluated on held-out seeds and written as a
+:class:`~toolaware_core.perception.bundle.ModelBundle` (``bundle.pt``) with its metrics.
+Logs: a tqdm bar on stderr, TensorBoard scalars under ``tb/``, job-protocol ``PROGRESS`` lines.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from toolaware_core.errors import BundleError
+from toolaware_core.perception.bundle import ModelBundle
+from toolaware_core.perception.config import PerceptionConfig, PerceptionTrainConfig
+from toolaware_core.perception.critic import (
+    fvi_targets,
+    occupancy_pos_weight,
+    polyak_update,
+    weighted_bce_with_logits,
+)
+from toolaware_core.perception.data import BODY, TOOL, NominalRollouts, RolloutBatch
+from toolaware_core.perception.model import PerceptionModel
+from toolaware_core.workcell import Workcell, workcell_hash
+
+CHECKPOINT_NAME = "checkpoint.pt"
+BUNDLE_NAME = "bundle.pt"
+
+WorldFactory = Callable[[Workcell, int, str, int], Any]
+"""(workcell, num_envs, device, seed) -> BatchedWorld."""
+
+
+def default_world_factory(wc: Workcell, num_envs: int, device: str, seed: int) -> Any:
+    """The batched training world of issue 3."""
+    from toolaware_core.world import BatchedWorld
+
+    return BatchedWorld(wc, num_envs=num_envs, device=device, seed=seed)
+
+
+def resolve_device(device: str) -> str:
+    """``auto`` -> ``cuda`` when available, else ``cpu``."""
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return device
+
+
+@dataclass
+class TrainState:
+    """Counters kept in the checkpoint."""
+
+    iteration: int = 0
+    """Iterations done (over all resumed runs)."""
+    samples: int = 0
+    """Ticks x envs trained on."""
+    elapsed_s: float = 0.0
+    """Training wall-clock time over all runs [s]."""
+    runs: int = 0
+    """Number of (resumed) runs so far."""
+
+
+def losses(
+    model: PerceptionModel,
+    target: PerceptionModel,
+    batch: RolloutBatch,
+    idx: torch.Tensor,
+    cfg: PerceptionTrainConfig,
+    pos_weight: float,
+) -> dict[str, torch.Tensor]:
+    """The three loss terms on flat sample indices ``idx`` (into T x N) of ``batch``."""
+    N = batch.num_envs
+    t, n = idx // N, idx % N
+    vox = batch.voxels[t, n].float()
+    mem = batch.memory[t, n].float()
+    pro = batch.proprio[t, n]
+    out = model(vox, mem, pro)
+    l_occ = weighted_bce_with_logits(out.occ_logits, batch.occupancy[t, n], pos_weight)
+    with torch.no_grad():
+        nxt = target(batch.voxels[t + 1, n].float(), batch.memory[t + 1, n].float(), batch.proprio[t + 1, n])
+        k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]
+        y_body = fvi_targets(k[:, BODY], c[:, BODY], d, nxt.v_body, cfg.gamma)
+        y_tool = fvi_targets(k[:, TOOL], c[:, TOOL], d, nxt.v_tool, cfg.gamma)
+    l_body = F.binary_cross_entropy_with_logits(out.v_body_logit, y_body)
+    l_tool = F.binary_cross_entropy_with_logits(out.v_tool_logit, y_tool)
+    with torch.no_grad():
+        pred = out.occ_logits > 0
+        lab = batch.occupancy[t, n]
+        vis = batch.visible[t, n]
+        inter = (pred & lab & vis).sum().float()
+        union = ((pred | lab) & vis).sum().float().clamp_min(1.0)
+    return {
+        "loss": l_occ + cfg.critic_weight * (l_body + l_tool),
+        "loss_occ": l_occ,
+        "loss_body": l_body,
+        "loss_tool": l_tool,
+        "iou_visible_batch": inter / union,
+        "v_body_mean": out.v_body.mean(),
+        "v_tool_mean": out.v_tool.mean(),
+    }
+
+
+def _save_checkpoint(
+    path: Path, model: PerceptionModel, target: PerceptionModel, opt: Any, **rest: Any
+) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(
+        {"model": model.state_dict(), "target": target.state_dict(), "optim": opt.state_dict(), **rest}, tmp
+    )
+    tmp.replace(path)
+
+
+def train_perception(
+    workcell: Workcell,
+    out_dir: str | Path,
+    config: PerceptionTrainConfig | None = None,
+    model_config: PerceptionConfig | None = None,
+    device: str = "auto",
+    resume: bool = False,
+    command: str = "",
+    world_factory: WorldFactory | None = None,
+    evaluate_at_end: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train (or resume training) for ``workcell``; write checkpoint.pt and bundle.pt into ``out_dir``.
+
+    Returns a summary dict (iterations, samples, elapsed_s, losses, metrics, paths).
+    """
+    from tqdm import tqdm
+
+    from toolaware_core.jobs.progress import emit_artifact, emit_progress
+
+    cfg = config if config is not None else PerceptionTrainConfig()
+    dev = resolve_device(device)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / CHECKPOINT_NAME
+    make_world = world_factory or default_world_factory
+    if dev == "cuda":
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+        torch.backends.cudnn.benchmark = True
+
+    state = TrainState()
+    ck: dict[str, Any] | None = None
+    if resume and ckpt_path.is_file():
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        if ck.get("workcell_hash") != workcell_hash(workcell):
+            raise BundleError(
+                f"{ckpt_path}: checkpoint was made for workcell hash {ck.get('workcell_hash')}, "
+                f"not {workcell_hash(workcell)} ({workcell.name!r}); use another --out or drop --resume"
+            )
+        model_config = PerceptionConfig.from_dict(ck["model_config"])
+        saved_cfg = PerceptionTrainConfig.from_dict(ck["train_config"])
+        # the run's schedule-independent settings may change between chunks; the seed stays
+        cfg = dataclasses.replace(cfg, seed=saved_cfg.seed)
+        state = TrainState(**ck["state"])
+    torch.manual_seed(cfg.seed + 7919 * state.runs)
+    model = PerceptionModel.from_workcell(workcell, model_config).to(dev)
+    world = make_world(workcell, cfg.num_envs, dev, cfg.seed + 1009 * state.runs)
+    rollouts = NominalRollouts(world, cfg.memory_dropout, seed=cfg.seed + state.runs)
+    target = copy.deepcopy(model)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if ck is not None:
+        model.load_state_dict(ck["model"])
+        target.load_state_dict(ck["target"])
+        opt.load_state_dict(ck["optim"])
+    else:
+        batch0 = rollouts.collect(model, max(2, cfg.rollout_steps // 2))
+        p = batch0.proprio.reshape(-1, batch0.proprio.shape[-1])
+        model.set_proprio_normalizer(p.mean(0), p.std(0))
+        target.load_state_dict(model.state_dict())
+    for prm in target.parameters():
+        prm.requires_grad_(False)
+    target.eval()
+    model.train()
+
+    writer = None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tb"))
+    except Exception:  # noqa: BLE001 - TensorBoard is optional
+        writer = None
+
+    budget_s = cfg.budget_minutes * 60.0
+    t0 = time.monotonic()
+    last_ck = t0
+    state.runs += 1
+    extra = {
+        "workcell_hash": workcell_hash(workcell),
+        "model_config": model.config.to_dict(),
+        "train_config": cfg.to_dict(),
+    }
+    bar = tqdm(
+        total=int(budget_s), unit="s", desc="perception", file=sys.stderr, disable=not progress, leave=False
+    )
+    logs: dict[str, float] = {}
+    it_run = 0
+    gen = torch.Generator(device="cpu").manual_seed(cfg.seed + 31 * state.runs)
+    while it_run < cfg.max_iters and time.monotonic() - t0 < budget_s:
+        tc = time.monotonic()
+        batch = rollouts.collect(model, cfg.rollout_steps)
+        t_collect = time.monotonic() - tc
+        pw = occupancy_pos_weight(batch.occupancy, cfg.occ_pos_weight_max)
+        total = batch.num_ticks * batch.num_envs
+        mb = min(cfg.minibatch, total)
+        acc: dict[str, float] = {}
+        tu = time.monotonic()
+        n_up = 0
+        while n_up < cfg.updates_per_iter or (
+            n_up < cfg.max_updates_per_iter and time.monotonic() - tu < cfg.update_time_ratio * t_collect
+        ):
+            idx = torch.randint(0, total, (mb,), generator=gen).to(dev)
+            terms = losses(model, target, batch, idx, cfg, pw)
+            opt.zero_grad(set_to_none=True)
+            terms["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            polyak_update(target, model, cfg.target_tau)
+            for key, v in terms.items():
+                acc[key] = acc.get(key, 0.0) + float(v.detach())
+            n_up += 1
+        acc = {key: v / n_up for key, v in acc.items()}
+        acc["updates"] = float(n_up)
+        acc["collect_s"] = t_collect
+        acc["update_s"] = time.monotonic() - tu
+        state.iteration += 1
+        it_run += 1
+        state.samples += n_up * mb
+        now = time.monotonic()
+        bar.n = min(int(now - t0), int(budget_s))
+        bar.set_postfix(it=state.iteration, loss=f"{acc['loss']:.3f}", iou=f"{acc['iou_visible_batch']:.2f}")
+        acc["pos_weight"] = pw
+        acc["cost_rate_body"] = float(batch.step_cost[..., BODY].mean())
+        acc["cost_rate_tool"] = float(batch.step_cost[..., TOOL].mean())
+        logs = acc
+        if state.iteration % cfg.log_every == 0:
+            if writer is not None:
+                for key, val in acc.items():
+                    writer.add_scalar(f"perception/{key}", val, state.iteration)
+                writer.add_scalar("perception/samples", state.samples, state.iteration)
+            frac = min(1.0, (now - t0) / budget_s)
+            emit_progress(
+                frac,
+                eta_s=max(0.0, budget_s - (now - t0)),
+                metrics={
+                    k: acc[k] for k in ("loss", "loss_occ", "loss_body", "loss_tool", "iou_visible_batch")
+                },
+                message="perception",
+            )
+        if now - last_ck >= cfg.checkpoint_every_s:
+            st = dataclasses.replace(state, elapsed_s=state.elapsed_s + now - t0)
+            _save_checkpoint(ckpt_path, model, target, opt, state=dataclasses.asdict(st), **extra)
+            last_ck = now
+    bar.close()
+    run_s = time.monotonic() - t0
+    state.elapsed_s += run_s
+    _save_checkpoint(ckpt_path, model, target, opt, state=dataclasses.asdict(state), **extra)
+
+    model.eval()
+    metrics: dict[str, float] = {}
+    if evaluate_at_end:
+        from toolaware_core.perception.evaluate import evaluate_model
+
+        res = evaluate_model(
+            model,
+            workcell,
+            num_envs=cfg.eval_envs,
+            steps=cfg.eval_steps,
+            seed=cfg.seed + 100_003,
+            device=dev,
+            world_factory=make_world,
+            measure_speed=False,
+        )
+        metrics = res.metrics
+    bundle = ModelBundle(
+        workcell_hash=workcell_hash(workcell),
+        perception=copy.deepcopy(model).cpu(),
+        workcell_name=workcell.name,
+        metrics=metrics,
+        command=command,
+        extra={
+            "train_config": cfg.to_dict(),
+            "iterations": state.iteration,
+            "samples": state.samples,
+            "train_elapsed_s": state.elapsed_s,
+            "device": dev,
+            "final_losses": logs,
+        },
+    )
+    bpath = bundle.save(out / BUNDLE_NAME)
+    emit_artifact(bpath, kind="bundle")
+    summary = {
+        "iterations": state.iteration,
+        "samples": state.samples,
+        "elapsed_s": round(state.elapsed_s, 1),
+        "run_s": round(run_s, 1),
+        "runs": state.runs,
+        "losses": {k: round(v, 5) for k, v in logs.items() if math.isfinite(v)},
+        "metrics": metrics,
+        "bundle": str(bpath),
+        "checkpoint": str(ckpt_path),
+        "device": dev,
+    }
+    (out / "train_summary.json").write_text(json.dumps(summary, indent=2))
+    if writer is not None:
+        writer.close()
+    return summary
