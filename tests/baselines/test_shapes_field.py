@@ -13,8 +13,8 @@ from toolaware_core.geometry.transforms import make_transform
 
 def _box_surface(size: np.ndarray, n: int = 60) -> np.ndarray:
     g = np.linspace(-0.5, 0.5, n)
-    u, v = np.meshgrid(g, g, indexing="ij")
-    u, v = u.ravel(), v.ravel()
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    u, v = uu.ravel(), vv.ravel()
     faces = []
     for axis in range(3):
         for sign in (-0.5, 0.5):
@@ -63,3 +63,11 @@ def test_grid_sdf_interpolates_a_linear_field_exactly() -> None:
     g = GridSDF.from_function(spec, lambda p: p[:, 0] + 2 * p[:, 1] - p[:, 2])
     q = torch.tensor([[0.13, 0.27, 0.41], [0.05, 0.45, 0.59]])
     np.testing.assert_allclose(g(q).numpy(), (q[:, 0] + 2 * q[:, 1] - q[:, 2]).numpy(), atol=1e-5)
+
+
+def test_grid_sdf_grows_outside_the_grid() -> None:
+    spec = GridSpec((0.0, 0.0, 0.0), 0.1, (3, 3, 3))
+    g = GridSDF.from_function(spec, lambda p: torch.zeros(len(p)))
+    np.testing.assert_allclose(
+        g(torch.tensor([[0.1, 0.1, 0.5], [-0.3, 0.1, 0.1]])).numpy(), [0.3, 0.3], atol=1e-6
+    )

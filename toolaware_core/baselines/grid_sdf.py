@@ -3,7 +3,7 @@
 Perceptions whose distance is costly per point (a set of convex hulls, a neural network) evaluate
 it once per tick on this grid; APF and MPPI then query millions of points per tick cheaply.
 Interpolation (``torch.nn.functional.grid_sample``) is differentiable in the query points, so the
-APF's autograd gradient flows through it. Points outside the grid read the nearest border value.
+APF's autograd gradient flows through it. Points outside the grid read the nearest border value plus their distance to the grid box.
 """
 
 from __future__ import annotations
@@ -81,5 +81,10 @@ class GridSDF:
         vol = self._vol.to(dtype=p_world.dtype, device=p_world.device)
         lo, ext = self._lo.to(p_world), self._ext.to(p_world)
         g = (p_world.reshape(1, -1, 1, 1, 3) - lo) / ext * 2 - 1  # normalized (x, y, z) in [-1, 1]
-        out = F.grid_sample(vol, g, mode="bilinear", padding_mode="border", align_corners=True)
-        return out.reshape(lead)
+        out = F.grid_sample(vol, g, mode="bilinear", padding_mode="border", align_corners=True).reshape(lead)
+        # outside the grid: the border value plus the distance to the grid box (distances grow away)
+        p = p_world.reshape(*lead, 3)
+        outside = torch.linalg.vector_norm(
+            torch.clamp(torch.maximum(lo - p, p - (lo + ext)), min=0.0), dim=-1
+        )
+        return out + outside

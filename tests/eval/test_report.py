@@ -1,0 +1,49 @@
+"""Report layout and plots from a hand-made result."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from toolaware_core.eval.report import table1_markdown, write_report
+from toolaware_core.eval.tracking_grid import GridConfig, grid_targets
+
+
+def test_table1_markdown_rows_and_paper_numbers() -> None:
+    md = table1_markdown({"gt+apf": {"static_success": 80.0, "static_collision": 20.0, "collision_0.2": 40.0,
+                                     "collision_0.4": 60.0, "trials": 5}})  # fmt: skip
+    assert "| GT pose | APF | 80 (100) | 20 (0) | 40 (2) | 60 (18) | 5 |" in md
+
+
+def test_report_with_grid_and_trajectories(tmp_path: Path) -> None:
+    trials = tmp_path / "trials"
+    trials.mkdir()
+    t = np.linspace(0, 1, 20)
+    np.savez(trials / "ours_static.npz", t=t, p_world_ee=np.column_stack([t, t, t]), collision=np.zeros(20, bool),
+             v_body=t, v_tool=t / 2)  # fmt: skip
+    result = {
+        "table1": {"ours": {"static_success": 100.0, "static_collision": 0.0, "trials": 1}},
+        "table2": {"available": False, "reason": "skipped"},
+        "tracking_grid": {
+            "x": 0.5,
+            "y": [0.0, 0.1],
+            "z": [0.1],
+            "errors": {"ours": [[0.001, None]]},
+            "summary": {"ours": {"median_mm": 1.0, "max_mm": 1.0, "points": 1}},
+        },  # fmt: skip
+        "compute": {"protocol": "test", "methods": {}},
+    }
+    md = write_report(result, tmp_path).read_text()
+    for name in ("trajectories_static.png", "critic_traces.png", "grid_ours.png"):
+        assert (tmp_path / name).is_file() and name in md
+    assert "Not measured: skipped" in md
+
+
+def test_grid_targets_cover_the_target_box(workcell) -> None:  # noqa: ANN001
+    ys, zs = grid_targets(workcell, GridConfig())
+    assert np.allclose(np.diff(ys), 0.1) and np.allclose(np.diff(zs), 0.1)
+    assert (
+        ys.min() >= workcell.targets.position_min[1] - 1e-9
+        and zs.max() <= workcell.targets.position_max[2] + 1e-9
+    )

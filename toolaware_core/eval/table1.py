@@ -1,0 +1,162 @@
+"""Table I of the paper: success and collision rates in the dynamic test, every method, in MuJoCo.
+
+Protocol (paper, Evaluation in Dynamic Settings): the flange target sweeps across the workspace at
+0.25 m/s; the obstacle stands at the middle of the path (static) or is spawned at the side and moves
+toward the middle at 0.2 / 0.4 m/s (scenarios ``dynamic_static``, ``dynamic_0.2``, ``dynamic_0.4`` of
+:mod:`toolaware_core.sim.scenarios`). Each method runs the same seeds ``seed0 .. seed0 + trials - 1``
+per condition, lock-step (the simulation waits for the controller), at the workcell's control rate.
+
+A trial is a success when the scenario's goal is reached without collision, a collision when the
+robot body (or the tool in Protective mode) touches an obstacle; rates are in percent of trials.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from toolaware_core.workcell.schema import Workcell
+
+CONDITIONS: dict[str, str] = {"static": "dynamic_static", "0.2": "dynamic_0.2", "0.4": "dynamic_0.4"}
+"""Table I column -> scenario name."""
+
+METHODS: tuple[str, ...] = ("gt+apf", "gt+mppi", "hull+apf", "hull+mppi", "lsdf+apf", "lsdf+mppi", "ours")
+"""Table I rows, as JSON keys ``<perception>+<controller>``."""
+
+PAPER_TABLE1: dict[str, tuple[float, float, float, float]] = {
+    "gt+apf": (100, 0, 2, 18),
+    "gt+mppi": (100, 0, 6, 56),
+    "hull+apf": (54, 16, 78, 82),
+    "hull+mppi": (72, 0, 50, 72),
+    "lsdf+apf": (96, 4, 8, 38),
+    "lsdf+mppi": (100, 0, 16, 65),
+    "ours": (100, 0, 6, 36),
+}
+"""The paper's Table I: (static success, static collision, collision 0.2, collision 0.4) [%]."""
+
+
+def controller_name(method: str) -> str:
+    """Registry name of a Table I key (``gt+apf`` -> ``gt-apf``; ``ours`` stays)."""
+    return method.replace("+", "-")
+
+
+@dataclass(frozen=True)
+class Table1Config:
+    """How Table I is run."""
+
+    trials: int = 50
+    """Trials per condition and method (paper: 50)."""
+    seed0: int = 0
+    """First scenario seed."""
+    methods: tuple[str, ...] = METHODS
+    """Rows to run."""
+    conditions: tuple[str, ...] = ("static", "0.2", "0.4")
+    """Columns to run (keys of CONDITIONS)."""
+    camera_decimation: int = 2
+    """Render every k-th camera pixel (1 = the full 640 x 480; 2 = 320 x 240 rays)."""
+    controller_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Registry options per method key (e.g. ``{"gt+mppi": {"mppi": MppiConfig(...)}}``)."""
+    record_dir: str | None = None
+    """Write the first trial of every (method, condition) as ``<dir>/<method>_<condition>.npz``."""
+
+
+@dataclass(frozen=True)
+class TrialRow:
+    """One trial, flattened for the JSON."""
+
+    method: str
+    condition: str
+    seed: int
+    outcome: str
+    steps: int
+    time_s: float
+    min_clearance: float
+    final_pos_err: float
+    total_ms_p50: float
+    wall_s: float
+
+
+def summarize(rows: list[TrialRow]) -> dict[str, Any]:
+    """Rates [%] per method from trial rows: static_success, static_collision, collision_0.2, collision_0.4."""
+    out: dict[str, Any] = {}
+    for m in sorted({r.method for r in rows}, key=lambda k: METHODS.index(k) if k in METHODS else 99):
+        mine = [r for r in rows if r.method == m]
+        entry: dict[str, Any] = {}
+        counts = {}
+        for cond in ("static", "0.2", "0.4"):
+            rs = [r for r in mine if r.condition == cond]
+            counts[cond] = len(rs)
+            if not rs:
+                continue
+            coll = 100.0 * sum(r.outcome == "collision" for r in rs) / len(rs)
+            succ = 100.0 * sum(r.outcome == "success" for r in rs) / len(rs)
+            if cond == "static":
+                entry["static_success"] = succ
+                entry["static_collision"] = coll
+            else:
+                entry[f"collision_{cond}"] = coll
+                entry[f"success_{cond}"] = succ
+        ran = [n for n in counts.values() if n > 0]
+        entry["trials"] = min(ran) if ran else 0
+        entry["trials_per_condition"] = counts
+        lat = [r.total_ms_p50 for r in mine if np.isfinite(r.total_ms_p50)]
+        entry["latency_ms_p50"] = float(np.median(lat)) if lat else float("nan")
+        out[m] = entry
+    return out
+
+
+def run_table1(
+    workcell: Workcell,
+    cfg: Table1Config | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict[str, Any], list[TrialRow]]:
+    """Run every (method, condition, seed) trial; returns (the ``table1`` dict, the trial rows)."""
+    from toolaware_core.sim.loop import run_trial
+
+    cfg = cfg or Table1Config()
+    rows: list[TrialRow] = []
+    for method in cfg.methods:
+        opts = cfg.controller_options.get(method, {})
+        for cond in cfg.conditions:
+            scen = CONDITIONS[cond]
+            for k in range(cfg.trials):
+                seed = cfg.seed0 + k
+                rec = None
+                if cfg.record_dir is not None and k == 0:
+                    rec = Path(cfg.record_dir) / f"{method.replace('+', '_')}_{cond}.npz"
+                t0 = time.perf_counter()
+                res = run_trial(
+                    workcell,
+                    scen,
+                    controller_name(method),
+                    seed,
+                    controller_options=opts,
+                    camera_decimation=cfg.camera_decimation,
+                    record_path=rec,
+                )
+                row = TrialRow(
+                    method,
+                    cond,
+                    seed,
+                    res.outcome,
+                    res.steps,
+                    res.time_s,
+                    float(res.min_clearance),
+                    float(res.final_pos_err),
+                    float(res.timing_p50_ms.get("total_ms", float("nan"))),
+                    time.perf_counter() - t0,
+                )
+                rows.append(row)
+                if progress is not None:
+                    progress(f"{method} {cond} seed {seed}: {res.outcome} ({row.wall_s:.1f} s)")
+    return summarize(rows), rows
+
+
+def rows_as_dicts(rows: list[TrialRow]) -> list[dict[str, Any]]:
+    """Trial rows as JSON-ready dicts."""
+    return [asdict(r) for r in rows]
