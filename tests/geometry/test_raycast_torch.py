@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from toolaware_core.geometry.raycast_torch import first_hit
 from toolaware_core.geometry.transforms import rpy_to_matrix
 
 
-def _trimesh_first_hit(mesh: trimesh.Trimesh, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+def _trimesh_first_hit(mesh: Any, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     locs, idx, _ = mesh.ray.intersects_location(np.repeat(o[None], len(d), 0), d, multiple_hits=True)
     t = np.full(len(d), np.inf)
     if len(idx):

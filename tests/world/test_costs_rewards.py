@@ -12,6 +12,11 @@ from toolaware_core.world.rewards import compute_rewards
 from toolaware_core.world.scene import pack_prism
 
 
+def _prism(cols: list[torch.Tensor]) -> torch.Tensor:
+    """Packed prisms (N, 1, 9) from 8 columns (N, 1): cx, cy, yaw, hx, hy, rr, zc, hz."""
+    return pack_prism(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6], cols[7])
+
+
 def _T(x: float, y: float, z: float, yaw: float = 0.0) -> torch.Tensor:
     T = torch.eye(4)
     T[0, 0] = T[1, 1] = math.cos(yaw)
@@ -58,7 +63,7 @@ def test_capsule_clearance_matches_sampling(tiny_world: BatchedWorld) -> None:
     w = tiny_world
     a, b, _ = w._capsules(w.q)
     on = torch.ones(w.num_envs, 1, dtype=torch.bool)
-    box = pack_prism(*(torch.full((w.num_envs, 1), v) for v in (0.35, -0.1, 0.3, 0.05, 0.05, 0.0, 0.2, 0.2)))
+    box = _prism([torch.full((w.num_envs, 1), v) for v in (0.35, -0.1, 0.3, 0.05, 0.05, 0.0, 0.2, 0.2)])
     d = C.capsule_clearance(a, b, w.cap_r, box, on, w.fixtures, w.fixture_mask)
     t = torch.linspace(0, 1, 4001)
     pts = a[:, :, None] + t[None, None, :, None] * (b - a)[:, :, None]  # (N, C, S, 3)
@@ -74,8 +79,9 @@ def test_obstacle_on_the_arm_is_a_collision(tiny_world: BatchedWorld) -> None:
     a, b, T_we = w._capsules(w.q)
     mid = (a[:, 2] + b[:, 2]) / 2  # upper arm
     N = w.num_envs
-    w.obst = pack_prism(mid[:, 0:1], mid[:, 1:2], *(torch.full((N, 1), v) for v in (0.0, 0.05, 0.05, 0.0)),
-                        torch.full((N, 1), 0.5), torch.full((N, 1), 0.5))  # fmt: skip
+    w.obst = _prism(
+        [mid[:, 0:1], mid[:, 1:2]] + [torch.full((N, 1), v) for v in (0.0, 0.05, 0.05, 0.0, 0.5, 0.5)]
+    )
     w.obst = torch.cat([w.obst, torch.zeros(N, w.K - 1, 9)], 1)
     w.obst_vel = torch.zeros(N, w.K, 2)
     w.obst_on = torch.zeros(N, w.K, dtype=torch.bool)
@@ -91,8 +97,10 @@ def test_obstacle_at_the_tool_is_a_violation_only_in_protective_mode(tiny_world:
     corner = (T_we[:, :3, :3] @ w.tool.corners()[:, 0, :, None]).squeeze(-1) + T_we[:, :3, 3]
     N = w.num_envs
     # a thin post 1 cm around the first corner (the arm stays clear of it)
-    post = pack_prism(corner[:, 0:1], corner[:, 1:2], *(torch.full((N, 1), v) for v in (0.0, 0.0, 0.0, 0.01)),
-                      corner[:, 2:3] / 2 + 0.0125, corner[:, 2:3] / 2 + 0.0125)  # fmt: skip
+    h = corner[:, 2:3] / 2 + 0.0125
+    post = _prism(
+        [corner[:, 0:1], corner[:, 1:2]] + [torch.full((N, 1), v) for v in (0.0, 0.0, 0.0, 0.01)] + [h, h]
+    )
     w.obst = torch.cat([post, torch.zeros(N, w.K - 1, 9)], 1)
     w.obst_vel = torch.zeros(N, w.K, 2)
     w.obst_on = torch.zeros(N, w.K, dtype=torch.bool)
