@@ -87,6 +87,21 @@ def cancel_job(job_id: str, ctx: Ctx) -> dict[str, Any]:
     return _job(ctx.jobs.cancel(job_id))
 
 
+@router.post(
+    "/jobs/{job_id}/resume",
+    response_model=Job,
+    summary="Resume a job",
+    dependencies=[Depends(require_token)],
+    responses=errors(401, 404, 409, 429),
+)
+def resume_job(job_id: str, ctx: Ctx) -> dict[str, Any]:
+    """Queue an interrupted, failed or cancelled job again in its own directory (training resumes
+    from its checkpoints; the log is appended to)."""
+    if len(ctx.jobs.list("queued")) >= ctx.config.max_queued_jobs:
+        raise HTTPException(429, f"{ctx.config.max_queued_jobs} jobs are already queued; wait or cancel some")
+    return _job(ctx.jobs.resume(job_id))
+
+
 @router.get("/jobs/{job_id}/log", response_model=JobLog, summary="Read the log", responses=errors(404, 422))
 def get_log(
     job_id: str,

@@ -150,3 +150,22 @@ def test_queue_is_bounded(roots: tuple[Path, Path]) -> None:
         assert c.post(J, json=long).status_code == 201
         r = c.post(J, json=long)
         assert r.status_code == 429 and "already queued" in r.json()["detail"]
+
+
+def test_resume_continues_in_the_same_directory(client: TestClient) -> None:
+    job = client.post(J, json={"kind": "selftest", "params": {"steps": 5000, "step_seconds": 0.05}}).json()
+    wait_for(lambda: job_status(client, job["id"], "running"))
+    assert client.post(f"{J}/{job['id']}/resume").status_code == 409  # running
+    client.delete(f"{J}/{job['id']}")
+    wait_for(lambda: job_status(client, job["id"], "cancelled"))
+    r = client.post(f"{J}/{job['id']}/resume")
+    assert r.status_code == 200 and r.json()["status"] in ("queued", "running") and r.json()["error"] is None
+    run = wait_for(lambda: job_status(client, job["id"], "running"))
+    assert run["started_at"] is not None
+    log = client.get(f"{J}/{job['id']}/log").json()["text"]
+    assert log.count("# toolaware job") == 2  # one log, appended to
+    client.delete(f"{J}/{job['id']}")
+    assert client.post(f"{J}/nonsense/resume").status_code == 404
+    ok = client.post(J, json={"kind": "selftest", "params": {"steps": 1}}).json()
+    wait_for(lambda: job_status(client, ok["id"], "succeeded"))
+    assert client.post(f"{J}/{ok['id']}/resume").status_code == 409

@@ -277,6 +277,33 @@ class JobManager:
             self._wake.set()
             return rec
 
+    def resume(self, job_id: str) -> JobRecord:
+        """Queue a finished-but-unsuccessful job again, in the same directory with the same command.
+
+        ``toolaware train`` continues from the checkpoints it left there; the log is appended to.
+
+        Raises:
+            JobNotFound: unknown id.
+            JobStateError: the job is queued, running or succeeded.
+        """
+        with self._lock:
+            rec = self.get(job_id)
+            if rec.status not in ("interrupted", "failed", "cancelled"):
+                raise JobStateError(
+                    f"job {job_id!r} is {rec.status}; only interrupted, failed or cancelled jobs can be resumed"
+                )
+            new = self._set(
+                job_id,
+                status="queued",
+                started_at=None,
+                finished_at=None,
+                pid=None,
+                returncode=None,
+                error=None,
+            )
+        self._wake.set()
+        return new
+
     def get(self, job_id: str) -> JobRecord:
         """The record of one job (raises :class:`JobNotFound`)."""
         rec = self.store.get(job_id) if isinstance(job_id, str) and JOB_ID_RE.match(job_id) else None
