@@ -28,9 +28,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from toolaware_core.jobs.errors import JobError, JobNotFound, JobParamError, JobStateError
+from toolaware_core.jobs.errors import JobNotFound, JobParamError, JobStateError
 from toolaware_core.jobs.kinds import DEFAULT_KINDS, JobContext, JobKind
 from toolaware_core.jobs.paths import JOB_ID_RE, inside, workcell_file
+from toolaware_core.jobs.process import acquire_runs_lock, proc_has_job, signal_group
 from toolaware_core.jobs.progress import JOB_DIR_ENV, JOB_ID_ENV, ArtifactNote, ProgressUpdate, parse_line
 from toolaware_core.jobs.store import ACTIVE_STATUSES, FINISHED_STATUSES, JobRecord, JobStore
 
@@ -38,8 +39,6 @@ LOG_NAME = "log.txt"
 """File name of a job's log inside its directory."""
 DB_NAME = "jobs.sqlite"
 """File name of the records database inside the runs root."""
-LOCK_NAME = "jobs.lock"
-"""Lock file that makes one manager the owner of a runs root."""
 
 
 def _repo_root() -> Path:
@@ -89,44 +88,6 @@ def _new_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + secrets.token_hex(3)
 
 
-def _proc_has_job(pid: int, job_id: str) -> bool:
-    """True when process ``pid`` exists and carries ``TOOLAWARE_JOB_ID=job_id`` (Linux /proc)."""
-    try:
-        env = Path(f"/proc/{pid}/environ").read_bytes()
-    except OSError:
-        return False
-    return f"{JOB_ID_ENV}={job_id}".encode() in env.split(b"\x00")
-
-
-def _acquire_runs_lock(root: Path) -> IO[str]:
-    """Hold ``runs/jobs.lock`` for the manager's lifetime, so one runs root has one manager.
-
-    The OS releases the lock when the process dies (even by SIGKILL), so a crash never leaves a
-    stale lock behind.
-    """
-    f = (root / LOCK_NAME).open("a+")
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        f.seek(0)
-        holder = f.read().strip() or "?"
-        f.close()
-        raise JobError(
-            f"runs root {str(root)!r} is already managed by another job manager (pid {holder}); share that"
-            " JobManager (e.g. start_service_in_thread(..., jobs=manager)) or use another runs root"
-        ) from None
-    f.seek(0)
-    f.truncate()
-    f.write(str(os.getpid()))
-    f.flush()
-    return f
-
-
-def _signal_group(pid: int, sig: int) -> None:
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(pid, sig)
-
-
 class JobManager:
     """Submit, list, follow and cancel jobs.
 
@@ -143,7 +104,7 @@ class JobManager:
         self.kinds = dict(DEFAULT_KINDS if kinds is None else kinds)
         self.runs_root = Path(config.runs_root)
         self.runs_root.mkdir(parents=True, exist_ok=True)
-        self._lock_file: IO[str] | None = _acquire_runs_lock(self.runs_root)
+        self._lock_file: IO[str] | None = acquire_runs_lock(self.runs_root)
         self.store = JobStore(self.runs_root / DB_NAME)
         self._lock = threading.RLock()
         self._running: dict[str, _Running] = {}
@@ -155,8 +116,8 @@ class JobManager:
         """Records found ``running`` at start-up (now ``interrupted``)."""
         for rec in self.store.mark_interrupted():
             self.recovered.append(rec)
-            if rec.pid and _proc_has_job(rec.pid, rec.id):
-                _signal_group(rec.pid, signal.SIGTERM)
+            if rec.pid and proc_has_job(rec.pid, rec.id):
+                signal_group(rec.pid, signal.SIGTERM)
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> JobManager:
@@ -178,13 +139,13 @@ class JobManager:
         with self._lock:
             if terminate_running:
                 for rj in self._running.values():
-                    _signal_group(rj.proc.pid, signal.SIGTERM)
+                    signal_group(rj.proc.pid, signal.SIGTERM)
                 deadline = time.monotonic() + self.config.cancel_grace_s
                 for rj in list(self._running.values()):
                     try:
                         rj.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
                     except subprocess.TimeoutExpired:
-                        _signal_group(rj.proc.pid, signal.SIGKILL)
+                        signal_group(rj.proc.pid, signal.SIGKILL)
                         rj.proc.wait(timeout=10)
                     self._read_log(rj)
                     self._set(
@@ -273,7 +234,7 @@ class JobManager:
             if rj.cancel_reason is None:
                 rj.cancel_reason = "cancelled on request"
                 rj.kill_at = time.monotonic() + self.config.cancel_grace_s
-                _signal_group(rj.proc.pid, signal.SIGTERM)
+                signal_group(rj.proc.pid, signal.SIGTERM)
             self._wake.set()
             return rec
 
@@ -409,7 +370,7 @@ class JobManager:
                 rc = rj.proc.poll()
                 if rc is None:
                     if rj.kill_at is not None and now > rj.kill_at:
-                        _signal_group(rj.proc.pid, signal.SIGKILL)
+                        signal_group(rj.proc.pid, signal.SIGKILL)
                         rj.kill_at = None
                     continue
                 self._read_log(rj)
