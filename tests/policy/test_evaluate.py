@@ -25,9 +25,9 @@ def short_cell(tiny_workcell: Workcell) -> Workcell:
 
 
 def _factory(wc: Workcell, spread: float):  # type: ignore[no-untyped-def]
-    def make(n: int, seed: int, mode: float) -> ReachWorld:
+    def make(n: int, seed: int, mode: float | None) -> ReachWorld:
         w = ReachWorld(wc, n, episode_steps=50, seed=seed, spread=spread)
-        w.forced_mode = torch.tensor(mode)
+        w.forced_mode = None if mode is None else torch.tensor(mode)
         return w
 
     return make
@@ -39,8 +39,10 @@ def test_eval_ik_holds_target_random_does_not(short_cell: Workcell) -> None:
     res = evaluate(
         _factory(short_cell, 0.0), short_cell, cfg, controllers=("ik_only", "random"), show_progress=False
     )
-    assert res["episodes"] == 12 and res["controller"] == "ik_only"
+    assert res["episodes"] == 24 and res["controller"] == "ik_only"
+    assert res["protective"]["episodes"] + res["engage"]["episodes"] == 24
     for mode in ("protective", "engage"):
+        assert res[mode]["episodes"] >= 4
         assert res[mode]["success"] == pytest.approx(100.0)
         assert res[mode]["collision"] == 0.0
         assert 0.0 < res[mode]["reach_time_s"] < 0.7
@@ -54,7 +56,7 @@ def test_eval_policy_keys_and_switch(short_cell: Workcell) -> None:
     # critic bias: V ~ 0 -> the switch always takes the IK branch, which reaches the target
     with torch.no_grad():
         model.net.bias[-2:] = -20.0
-    world = _factory(short_cell, 0.0)(1, 0, 1.0)
+    world = _factory(short_cell, 0.0)(1, 0, None)
     pcfg = P3OConfig(num_envs=4, num_steps=2, num_minibatches=1, actor_hidden=(16,), critic_hidden=(16,))
     policy = make_policy(short_cell, world.chain, model.latent_dim, proprio_dim(6), pcfg)
     res = evaluate(

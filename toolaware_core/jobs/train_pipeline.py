@@ -23,6 +23,7 @@ import dataclasses
 import datetime as _dt
 import json
 import math
+import os
 import shlex
 import sys
 import time
@@ -77,12 +78,25 @@ class PipelineConfig:
             raise ToolawareError(f"device: got {self.device!r}; allowed: 'cpu', 'cuda' or 'auto'")
 
 
+THREADS_ENV = "TOOLAWARE_TORCH_THREADS"
+"""Environment variable: torch CPU threads for training and evaluation on the CPU (default 1)."""
+
+
 def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda`` when available, else ``cpu``; ``cuda`` without a GPU is an error."""
+    """``auto`` -> ``cuda`` when available, else ``cpu``; ``cuda`` without a GPU is an error.
+
+    On the CPU, torch is limited to ``$TOOLAWARE_TORCH_THREADS`` threads (default 1): the batched world's
+    many small ops run 20x slower with several threads when the cores are shared (measured here).
+    """
     if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
+        device = "cuda" if torch.cuda.is_available() else "cpu"
     if device == "cuda" and not torch.cuda.is_available():
         raise ToolawareError("device: got 'cuda'; allowed: 'cpu' (no CUDA device is visible here)")
+    if device == "cpu":
+        threads = os.environ.get(THREADS_ENV, "1")
+        if not threads.isdigit() or int(threads) < 1:
+            raise ToolawareError(f"{THREADS_ENV}: got {threads!r}; allowed: an integer >= 1")
+        torch.set_num_threads(int(threads))
     return device
 
 

@@ -1,6 +1,6 @@
 """Evaluation with the paper's Table II protocol in the batched world.
 
-Per interaction mode (Protective, Engage) ``episodes`` episodes of ``control.episode_s`` (10 s) are
+About ``episodes`` episodes per interaction mode (Protective, Engage) of ``control.episode_s`` (10 s) are
 run in parallel, each with its own random scene, tool box and free-space target (ESDF > 0.1 m, from the
 world's sampler). The same episodes (same world seed) are run by each controller:
 
@@ -39,8 +39,8 @@ CONTROLLERS = ("ours", "rl_only", "ik_only")
 MODES = {"protective": MODE_PROTECTIVE, "engage": MODE_ENGAGE}
 """Mode names and their feature values."""
 
-WorldFactory = Callable[[int, int, float], Any]
-"""(num_envs, seed, mode value) -> a batched world whose episodes all run in that mode."""
+WorldFactory = Callable[[int, int, float | None], Any]
+"""(num_envs, seed, mode value or None) -> a batched world (None: the mode is drawn per episode)."""
 PerceptionFactory = Callable[[int], PerceptionMemory]
 """num_envs -> the frozen perception with a fresh memory for that many envs."""
 
@@ -68,15 +68,16 @@ class EvalConfig:
 
 
 def _mode_metrics(
-    collided: torch.Tensor, tool: torch.Tensor, success: torch.Tensor, reach_t: torch.Tensor, ik_share: float
+    collided: torch.Tensor, tool: torch.Tensor, success: torch.Tensor, reach_t: torch.Tensor, ik: torch.Tensor
 ) -> dict[str, float]:
     n = max(1, collided.numel())
     ok = success.bool()
     return {
+        "episodes": float(collided.numel()),
         "success": 100.0 * float(ok.sum()) / n,
         "collision": 100.0 * float(collided.sum()) / n,
         "tool_violation": 100.0 * float(tool.sum()) / n,
-        "ik_branch": 100.0 * ik_share,
+        "ik_branch": 100.0 * float(ik.float().mean()) if ik.numel() else 0.0,
         "reach_time_s": float(reach_t[ok].mean()) if bool(ok.any()) else math.nan,
     }
 
@@ -93,7 +94,9 @@ def run_episodes(
     seed: int,
     show_progress: bool = False,
 ) -> dict[str, torch.Tensor | float]:
-    """Run one episode per env with one controller; per-env outcome tensors (N,) and the IK-branch share."""
+    """Run one episode per env with one controller; per-env outcomes (N,): ``collided``, ``tool``,
+    ``success`` (bool), ``reach_t`` [s] (-dt if never), ``mode`` (of the episode), ``ik`` (share of ticks
+    on the IK branch)."""
     obs = world.reset(seed=seed)
     N, nq = obs.q.shape
     device = obs.q.device
@@ -119,7 +122,8 @@ def run_episodes(
     tool = torch.zeros(N, dtype=torch.bool, device=device)
     within_run = torch.zeros(N, dtype=torch.long, device=device)  # consecutive ticks within tolerance
     first_reach = torch.full((N,), -1, dtype=torch.long, device=device)
-    ik_ticks, ticks = 0.0, 0.0
+    mode0 = obs.mode.clone()
+    ik_ticks = torch.zeros(N, device=device)
     rot_tol = math.radians(cfg.rot_tol_deg)
     for t in tqdm(range(steps), desc=f"eval {controller}", disable=not show_progress, leave=False):
         # tolerance check on the current state (before this tick's action)
@@ -145,8 +149,7 @@ def run_episodes(
                     world.kin, obs.q, a, obs.T_base_target, v, cfg.switch_threshold, q_lower, q_upper,
                     max_joint_step, max_ee_step, cfg.ik_iterations,
                 )  # fmt: skip
-                ik_ticks += float((use_ik & alive).sum())
-                ticks += float(alive.sum())
+                ik_ticks += (use_ik & alive).float()
         out = world.step(q_des)
         costs = out.costs
         collided |= alive & (costs[:, 0] > 0)
@@ -163,7 +166,8 @@ def run_episodes(
         "tool": tool,
         "success": success,
         "reach_t": reach_t,
-        "ik_share": ik_ticks / ticks if ticks > 0 else 0.0,
+        "mode": mode0,
+        "ik": ik_ticks / float(steps),
     }
 
 
@@ -179,46 +183,50 @@ def evaluate(
 ) -> dict[str, Any]:
     """The Table II metrics of each controller and mode.
 
+    Both modes run in one batched world (``make_world(n, seed, None)``: the mode is drawn per episode,
+    Engage or Protective with probability 1/2), ``2 * episodes`` envs in chunks of ``max_envs``; each env's
+    first-episode mode decides which table it counts in. Every controller runs the same episodes.
+
     Returns:
         ``{"episodes": n, "protective": {...}, "engage": {...}, "rl_only": {"protective": ..., "engage": ...},
         "ik_only": {...}, ...}``: the first controller's metrics at the top level (``ours`` by default),
-        the others under their names; values in percent (``reach_time_s`` in seconds).
+        the others under their names; rates in percent, ``reach_time_s`` in seconds, ``episodes`` per mode.
     """
-    results: dict[str, Any] = {"episodes": cfg.episodes}
+    total = 2 * cfg.episodes
+    results: dict[str, Any] = {"episodes": total}
     for ctrl in controllers:
+        parts: dict[str, list[torch.Tensor]] = {
+            "collided": [],
+            "tool": [],
+            "success": [],
+            "reach_t": [],
+            "mode": [],
+            "ik": [],
+        }
+        done, chunk = 0, 0
+        while done < total:
+            n = min(cfg.max_envs, total - done)
+            seed = cfg.seed + 1000 * chunk
+            world = make_world(n, seed, None)
+            uses_policy = ctrl in ("ours", "rl_only")
+            perception = make_perception(n) if (make_perception is not None and uses_policy) else None
+            r = run_episodes(
+                world, ctrl, workcell, cfg, policy=policy, perception=perception, seed=seed,
+                show_progress=show_progress,
+            )  # fmt: skip
+            for k in parts:
+                v = r[k]
+                assert isinstance(v, torch.Tensor)
+                parts[k].append(v.cpu())
+            done += n
+            chunk += 1
+        cat = {k: torch.cat(v) for k, v in parts.items()}
         per_mode: dict[str, dict[str, float]] = {}
         for mode_name, mode_value in MODES.items():
-            parts: dict[str, list[torch.Tensor]] = {"collided": [], "tool": [], "success": [], "reach_t": []}
-            ik_num, ik_den = 0.0, 0.0
-            done = 0
-            chunk = 0
-            while done < cfg.episodes:
-                n = min(cfg.max_envs, cfg.episodes - done)
-                seed = cfg.seed + 1000 * chunk + (0 if mode_name == "protective" else 500)
-                world = make_world(n, seed, mode_value)
-                perception = (
-                    make_perception(n)
-                    if (make_perception is not None and ctrl in ("ours", "rl_only"))
-                    else None
-                )
-                r = run_episodes(
-                    world, ctrl, workcell, cfg, policy=policy, perception=perception, seed=seed,
-                    show_progress=show_progress,
-                )  # fmt: skip
-                for k in parts:
-                    v = r[k]
-                    assert isinstance(v, torch.Tensor)
-                    parts[k].append(v.cpu())
-                share = r["ik_share"]
-                assert isinstance(share, float)
-                ik_num += share * n
-                ik_den += n
-                done += n
-                chunk += 1
-            cat = {k: torch.cat(v) for k, v in parts.items()}
-            per_mode[mode_name] = _mode_metrics(
-                cat["collided"], cat["tool"], cat["success"], cat["reach_t"], ik_num / max(1.0, ik_den)
-            )
+            sel = cat["mode"] == mode_value
+            m = _mode_metrics(cat["collided"][sel], cat["tool"][sel], cat["success"][sel], cat["reach_t"][sel],
+                              cat["ik"][sel])  # fmt: skip
+            per_mode[mode_name] = m
         if ctrl == controllers[0]:
             results.update(per_mode)
             results["controller"] = ctrl
