@@ -29,7 +29,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock (default: lock-step)")
     p.add_argument("--record", default=None, help="write the trajectory of the (first) trial to this .npz")
-    p.add_argument("--camera-decimation", type=int, default=1, help="render every k-th camera pixel (speed)")
+    p.add_argument(
+        "--camera-decimation",
+        type=int,
+        default=None,
+        help="render every k-th camera pixel (default: 1 in lock-step, 4 with --realtime)",
+    )
     p.add_argument("--camera-backend", default="mujoco", choices=["mujoco", "warp"], help="ray caster")
     p.add_argument("--json", action="store_true", help="print one JSON object only")
 
@@ -84,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             max_steps=args.max_steps,
             record_path=args.record if k == 0 else None,
             controller_options=opts,
-            camera_decimation=args.camera_decimation,
+            camera_decimation=args.camera_decimation or 1,
             camera_backend=args.camera_backend,
         )
         results.append(r)

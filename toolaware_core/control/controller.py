@@ -58,7 +58,9 @@ class ControllerConfig:
     drop_nonfinite_points: bool = False
     """True drops NaN/inf points (some cameras mark invalid pixels so); False treats them as a fault."""
     torch_threads: int | None = 1
-    """torch.set_num_threads at construction (one core, as measured); None leaves it."""
+    """torch.set_num_threads at construction (process-wide); None leaves it. One thread: the
+    networks are small, and on a busy 2-core machine two intra-op threads made one inference take
+    0.38 s instead of 2 ms (OpenMP threads spinning against each other)."""
 
 
 def _load_bundle(bundle: object, workcell: Workcell) -> object:
