@@ -1,7 +1,7 @@
 """``toolaware bench studio``: the studio with the live loop and a connected headless browser.
 
-Prints one JSON object: ``stream_hz`` (live frames - robot, cloud, occupancy and critic plot together -
-received per second by the browser), ``control_hz`` (control ticks per wall-clock second while the
+Prints one JSON object: ``stream_hz`` (live frames - robot and critic plot - received per second by
+the browser), ``occupancy_stream_hz`` (point cloud + predicted occupancy updates received per second), ``control_hz`` (control ticks per wall-clock second while the
 browser is connected), ``gui_event_latency_ms`` (p50, p99: from typing a tool size in the browser to the
 browser receiving the workcell revision that follows the redrawn tool box).
 """
@@ -21,7 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=10.0, help="length of the streaming window [s]")
     p.add_argument("--edits", type=int, default=30, help="GUI edits timed for the latency")
     p.add_argument("--scenario", default="dynamic_0.2", help="live scenario")
-    p.add_argument("--render-hz", type=float, default=30.0, help="studio render rate [Hz]")
+    p.add_argument("--render-hz", type=float, default=30.0, help="robot / critic plot push rate [Hz]")
+    p.add_argument("--geometry-hz", type=float, default=15.0, help="cloud / occupancy push rate [Hz]")
     p.add_argument(
         "--screenshots", default=None, help="folder for PNGs of the Configure, Live and Train panels"
     )
@@ -39,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
         edits=args.edits,
         scenario=args.scenario,
         render_hz=args.render_hz,
+        geometry_hz=args.geometry_hz,
         screenshots=args.screenshots,
     )
     print(json.dumps(res, indent=2))

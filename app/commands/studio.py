@@ -17,6 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--max-seconds", type=float, default=None, help="stop after this many seconds (tests, demos)"
     )
+    p.add_argument("--geometry-hz", type=float, default=15.0, help="point cloud / occupancy update rate [Hz]")
     p.add_argument("--no-live", action="store_true", help="without the Live panel")
     p.add_argument("--no-train", action="store_true", help="without the Train panel")
 
@@ -33,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
             workcell=Path(args.workcell),
             host=args.host,
             port=port,
+            geometry_hz=args.geometry_hz,
             live=not args.no_live,
             train=not args.no_train,
         )

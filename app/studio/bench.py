@@ -22,6 +22,12 @@ def _tick(live: Any) -> int:
     return int(snap.tick) if snap is not None else 0
 
 
+def _rate(events: list[tuple[float, int]]) -> float:
+    """Events per second between the first and the last one (browser clock in ms)."""
+    span_s = (events[-1][0] - events[0][0]) / 1000 if len(events) > 1 else 0.0
+    return (len(events) - 1) / span_s if span_s > 0 else 0.0
+
+
 def _pct(xs: list[float], q: float) -> float | None:
     return round(float(np.percentile(xs, q)), 2) if xs else None
 
@@ -33,6 +39,7 @@ def bench_studio(
     edits: int = 30,
     scenario: str = "dynamic_0.2",
     render_hz: float = 30.0,
+    geometry_hz: float = 15.0,
     screenshots: str | Path | None = None,
     first_frame_timeout_s: float = 90.0,
 ) -> dict[str, Any]:
@@ -43,6 +50,7 @@ def bench_studio(
             workcell=Path(workcell),
             port=free_port(),
             render_hz=render_hz,
+            geometry_hz=geometry_hz,
             train=screenshots is not None,
             runs_dir=runs_tmp,
             extra={"scenario": scenario},
@@ -79,13 +87,13 @@ def bench_studio(
                 raise RuntimeError(f"no live frame reached the browser within {first_frame_timeout_s} s")
             time.sleep(1.0)  # settle
             tick0, wall0, pushed0 = _tick(live), time.monotonic(), live.frames
-            f0 = len(br.frames())
+            f0, o0 = len(br.frames()), len(br.occupancy_frames())
             for _ in tqdm(range(int(seconds * 10)), desc="streaming", unit="x0.1s", leave=False):
                 time.sleep(0.1)
             tick1, wall1, pushed1 = _tick(live), time.monotonic(), live.frames
             frames = br.frames()[f0:]
-            span_s = (frames[-1][0] - frames[0][0]) / 1000 if len(frames) > 1 else 0.0
-            stream_hz = (len(frames) - 1) / span_s if span_s > 0 else 0.0
+            stream_hz = _rate(frames)
+            occupancy_hz = _rate(br.occupancy_frames()[o0:])
             control_hz = (tick1 - tick0) / (wall1 - wall0)
             pushed_hz = (pushed1 - pushed0) / (wall1 - wall0)
             br.click_tab("Configure")
@@ -113,6 +121,7 @@ def bench_studio(
         shutil.rmtree(runs_tmp, ignore_errors=True)
     return {
         "stream_hz": round(stream_hz, 2),
+        "occupancy_stream_hz": round(occupancy_hz, 2),
         "control_hz": round(control_hz, 2),
         "control_hz_during_edits": round((tick2 - tick1) / (wall2 - wall1), 2),
         "control_hz_without_browser": round(control_hz_alone, 2),
@@ -124,6 +133,7 @@ def bench_studio(
         },
         "server_push_hz": round(pushed_hz, 2),
         "render_hz": render_hz,
+        "geometry_hz": geometry_hz,
         "stream_window_s": seconds,
         "frames_received": len(frames),
         "critic_samples_shown": samples,

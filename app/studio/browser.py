@@ -37,14 +37,16 @@ def find_chromium() -> str | None:
 _PROBE_JS = """
 () => {
   if (window.__ta) return;
-  const st = {frames: [], revs: [], last: ''};
+  const st = {frames: [], revs: [], occ: []};
   window.__ta = st;
   const scan = () => {
     const txt = document.body.innerText;
     const f = /live frame (\\d+)/.exec(txt);
     const r = /rev (\\d+)/.exec(txt);
+    const o = /occupancy frame (\\d+)/.exec(txt);
     const now = performance.now();
     if (f && (st.frames.length === 0 || st.frames[st.frames.length - 1][1] !== +f[1])) st.frames.push([now, +f[1]]);
+    if (o && (st.occ.length === 0 || st.occ[st.occ.length - 1][1] !== +o[1])) st.occ.push([now, +o[1]]);
     if (r && (st.revs.length === 0 || st.revs[st.revs.length - 1][1] !== +r[1])) st.revs.push([now, +r[1]]);
   };
   new MutationObserver(scan).observe(document.body, {subtree: true, childList: true, characterData: true});
@@ -138,6 +140,10 @@ class StudioBrowser:
     def frames(self) -> list[tuple[float, int]]:
         """(browser time [ms], live frame number) for every frame the page showed."""
         return [(float(t), int(n)) for t, n in self.page.evaluate("() => window.__ta.frames")]
+
+    def occupancy_frames(self) -> list[tuple[float, int]]:
+        """(browser time [ms], occupancy frame number) for every cloud + occupancy update the page showed."""
+        return [(float(t), int(n)) for t, n in self.page.evaluate("() => window.__ta.occ")]
 
     def critic_samples(self) -> int:
         """The critic sample count the page shows (0 before the first frame)."""

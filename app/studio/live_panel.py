@@ -33,8 +33,10 @@ OCC_MIN_P = 0.2
 """Voxels with a predicted obstacle probability below this are not drawn."""
 OCC_MAX_VOXELS = 4000
 """At most this many (the most probable) occupancy voxels are drawn per frame."""
-CLOUD_MAX_POINTS = 3000
-"""At most this many cloud points are drawn (an even stride through the snapshot's cloud)."""
+CLOUD_MAX_POINTS = 2000
+CLOUD_POINT_SIZE = 0.008
+"""Edge of the cube drawn per cloud point [m]."""
+"""Cloud points drawn per frame (an even stride through the snapshot's cloud, repeating if fewer)."""
 PLOT_SECONDS = 10.0
 """Length of the critic plot window [s]."""
 STATUS_PERIOD_S = 0.1
@@ -124,6 +126,7 @@ class LivePanel:
         scene: WorkcellScene,
         *,
         render_hz: float = 30.0,
+        geometry_hz: float = 15.0,
         sim_factory: SimFactory | None = None,
         scenario: str | None = None,
         bundle: Path | None = None,
@@ -134,6 +137,12 @@ class LivePanel:
         self.scene = scene
         self.status_bar = status
         self.render_hz = render_hz
+        self.geometry_hz = geometry_hz
+        """Rate of the cloud and occupancy updates [Hz] (geometry uploads are the browser's costliest
+        work; robot, obstacles, critic plot and status go at ``render_hz``)."""
+        self._last_geometry = 0.0
+        self.geometry_frames = 0
+        """Cloud + occupancy updates pushed to the browser."""
         self.sim_factory = sim_factory or default_sim_factory
         self.bundle = bundle
         """Model bundle used live (None: the runtime's default)."""
@@ -413,8 +422,11 @@ class LivePanel:
                 T = self.scene.robot.T_world_base @ np.asarray(snap.T_base_target)
                 self.target.position = T[:3, 3]
                 self.target.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
-            self._draw_cloud(snap.points)
-            self._draw_occupancy(snap.occupancy)
+            if now - self._last_geometry >= 1.0 / self.geometry_hz:
+                self._last_geometry = now
+                self.geometry_frames += 1
+                self._draw_cloud(snap.points)
+                self._draw_occupancy(snap.occupancy)
             self._draw_obstacles(getattr(snap, "obstacles", ()))
             if samples:
                 a = np.asarray(samples, dtype=np.float64)
@@ -423,7 +435,10 @@ class LivePanel:
                 self._last_status = now
                 self.status.content = self._status_text(snap)
             if self.status_bar is not None:
-                self.status_bar.set(live=f"live frame {self.frames} · critic samples {self._n_samples}")
+                self.status_bar.set(
+                    live=f"live frame {self.frames} · occupancy frame {self.geometry_frames} · "
+                    f"critic samples {self._n_samples}"
+                )
         return True
 
     def _status_text(self, snap: Any) -> str:
@@ -509,20 +524,34 @@ class LivePanel:
             self._ob_handles.pop(i)[1].remove()
 
     def _draw_cloud(self, points: Any) -> None:
-        """Update the point cloud in place (one colour, so only the points change)."""
+        """The camera cloud as instanced tiny cubes of one colour, updated in place.
+
+        Always exactly CLOUD_MAX_POINTS instances (an even stride through the snapshot's cloud,
+        repeating points of a small one), so the browser reuses its instance buffer; viser's point
+        cloud node re-uploads its geometry on every change, which costs most of a frame on software
+        WebGL."""
         pts = None if points is None else np.asarray(points, np.float32)
-        if pts is not None and len(pts) > CLOUD_MAX_POINTS:
-            pts = pts[:: -(-len(pts) // CLOUD_MAX_POINTS)]
         if not self.show_cloud.value or pts is None or len(pts) == 0:
             if self._cloud_handle is not None:
                 self._cloud_handle.visible = False
             return
+        idx = (np.arange(CLOUD_MAX_POINTS) * (len(pts) / CLOUD_MAX_POINTS)).astype(np.int64)
+        pts = np.ascontiguousarray(pts[np.minimum(idx, len(pts) - 1)])
         if self._cloud_handle is None:
-            self._cloud_handle = self.server.scene.add_point_cloud(
-                "/live/cloud", pts, (60, 160, 200), point_size=0.008
+            self._cloud_handle = self.server.scene.add_batched_meshes_simple(
+                "/live/cloud",
+                _CUBE_V * CLOUD_POINT_SIZE,
+                _CUBE_F,
+                batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (CLOUD_MAX_POINTS, 1)),
+                batched_positions=pts,
+                batched_colors=(60, 160, 200),
+                lod="off",
+                flat_shading=True,
+                cast_shadow=False,
+                receive_shadow=False,
             )
             return
-        self._cloud_handle.points = pts
+        self._cloud_handle.batched_positions = pts
         self._cloud_handle.visible = True
 
     # -- teardown -------------------------------------------------------------------------------

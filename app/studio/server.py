@@ -34,7 +34,9 @@ class StudioConfig:
     port: int = 8080
     """TCP port of the web app."""
     render_hz: float = 30.0
-    """Rate at which the live panel pushes the latest snapshot to the browser [Hz]."""
+    """Rate at which the live panel pushes the robot, critic plot and status to the browser [Hz]."""
+    geometry_hz: float = 15.0
+    """Rate of the point cloud and occupancy updates [Hz] (the browser's costliest work)."""
     live: bool = True
     """Build the Live panel (needs the runtime, ``toolaware_core.sim``)."""
     train: bool = True
@@ -81,6 +83,7 @@ class Studio:
                 self.editor,
                 self.scene,
                 render_hz=config.render_hz,
+                geometry_hz=config.geometry_hz,
                 status=self.status,
                 **config.extra,
             )

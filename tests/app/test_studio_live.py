@@ -14,6 +14,7 @@ from app.studio.commands import CommandWorker
 from app.studio.editor import WorkcellEditor
 from app.studio.live_panel import LivePanel, occupancy_instances
 from app.studio.scene import WorkcellScene, voxel_centres
+from app.studio.status import StatusBar
 from tests.app.test_studio_support import FakeLiveSim, viser_server_fixture  # noqa: F401
 from toolaware_core.workcell import SceneObstacle, Workcell
 
@@ -32,7 +33,15 @@ def live(
         return made[-1]
 
     tab = viser_server.gui.add_tab_group().add_tab("Live")
-    panel = LivePanel(viser_server, tab, editor, scene, render_hz=5.0, sim_factory=factory)
+    panel = LivePanel(
+        viser_server,
+        tab,
+        editor,
+        scene,
+        render_hz=5.0,
+        sim_factory=factory,
+        status=StatusBar(viser_server.gui),
+    )
     yield panel, made
     panel.close()
 
@@ -135,3 +144,18 @@ def test_use_model_rebuilds_with_bundle(live: tuple[LivePanel, list[FakeLiveSim]
     assert panel.worker.idle()
     assert len(made) == 2 and made[1].bundle == bundle and made[1].started and not made[0].started
     assert str(bundle) in panel.model_md.content
+
+
+def test_geometry_is_throttled_but_plot_is_not(live: tuple[LivePanel, list[FakeLiveSim]]) -> None:
+    panel, made = live
+    panel.geometry_hz = 0.5  # at most one cloud/occupancy update per 2 s
+    panel.start()
+    assert panel.worker.idle()
+    sim = made[0]
+    for _ in range(3):
+        sim.step()
+        assert panel.render_once()
+    assert panel.frames == 3 and panel.geometry_frames == 1
+    assert len(panel.plot.data[0]) == 3
+    assert panel.status_bar is not None
+    assert "live frame 3 · occupancy frame 1 · critic samples 3" in panel.status_bar.content
