@@ -21,6 +21,7 @@ GROUP_HELP = {
     "eval": "evaluate trained models",
     "train": "train models for a workcell",
     "workcell": "validate and inspect workcell files",
+    "jobs": "job-manager utilities",
     "world": "inspect the batched training world",
 }
 
