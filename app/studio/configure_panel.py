@@ -82,6 +82,8 @@ class ConfigurePanel:
         self.binder = Binder(editor)
         self.gizmos: dict[str, viser.TransformControlsHandle] = {}
         self.selected_obstacle = 0
+        self.cam_index = 0
+        """Index of the camera the Camera fields and gizmo edit."""
         self.add_shape = "off"
         self.status = status if status is not None else StatusBar(server.gui)
         with tab:
@@ -168,26 +170,38 @@ class ConfigurePanel:
         gui, bind = self.server.gui, self.binder.bind
         self.binder.folder = "camera"
         with gui.add_folder("Camera"):
+            names = tuple(c.name for c in self.editor.workcell.cameras)
+            self.cam_select = gui.add_dropdown("Edit camera", names, initial_value=names[0])
             err = self.binder.error_box(gui)
             bind(
                 gui.add_vector3("Position [m]", (0.0, 0.0, 0.0), step=0.01),
-                lambda w: _r(w.cameras[0].pose.xyz),
-                lambda v: {"cameras[0].pose.xyz": v},
+                lambda w: _r(self._cam(w).pose.xyz),
+                lambda v: {f"cameras[{self.cam_index}].pose.xyz": v},
                 err,
             )
             bind(
                 gui.add_vector3("Roll pitch yaw [deg]", (0.0, 0.0, 0.0), step=0.5),
-                lambda w: _deg(w.cameras[0].pose.rpy),
-                lambda v: {"cameras[0].pose.rpy": _rad(v)},
+                lambda w: _deg(self._cam(w).pose.rpy),
+                lambda v: {f"cameras[{self.cam_index}].pose.rpy": _rad(v)},
                 err,
             )
             bind(
                 gui.add_vector2("Field of view [deg]", (87.0, 58.0), min=(1.0, 1.0), max=(179.0, 179.0)),
-                lambda w: _r(w.cameras[0].fov_deg, 2),
-                lambda v: {"cameras[0].fov_deg": v},
+                lambda w: _r(self._cam(w).fov_deg, 2),
+                lambda v: {f"cameras[{self.cam_index}].fov_deg": v},
                 err,
             )
             self.camera_err = err
+
+        @self.cam_select.on_update
+        def _(_: Any) -> None:
+            if self.binder._syncing:
+                return
+            names = [c.name for c in self.editor.workcell.cameras]
+            if self.cam_select.value in names:
+                self.cam_index = names.index(self.cam_select.value)
+                self.binder.sync(self.editor.workcell)
+                self._place_gizmos(self.editor.workcell)
 
     def _build_tool(self) -> None:
         gui, bind = self.server.gui, self.binder.bind
@@ -326,7 +340,7 @@ class ConfigurePanel:
             )
             g.on_update(functools.partial(self._on_corner, key))
             self.gizmos[key] = g
-        cam = self.editor.workcell.cameras[0]
+        cam = self._cam(self.editor.workcell)
         g = sc.add_transform_controls(
             "/gizmos/camera", scale=0.2, position=cam.pose.xyz, wxyz=wxyz_from_rpy(cam.pose.rpy)
         )
@@ -337,6 +351,12 @@ class ConfigurePanel:
         )
         g.on_update(self._on_tool_gizmo)
         self.gizmos["tool"] = g
+
+    def _cam(self, wc: Workcell) -> Any:
+        """The camera being edited (the first one if the selection no longer exists)."""
+        if self.cam_index >= len(wc.cameras):
+            self.cam_index = 0
+        return wc.cameras[self.cam_index]
 
     def _on_corner(self, key: str, event: Any) -> None:
         if event.phase != "end":
@@ -373,9 +393,12 @@ class ConfigurePanel:
         self.move_camera(np.asarray(g.position), np.asarray(g.wxyz))
 
     def move_camera(self, position: np.ndarray, wxyz: np.ndarray) -> EditResult:
-        """Set camera 0's pose from a gizmo pose (world frame [m], unit quaternion)."""
+        """Set the selected camera's pose from a gizmo pose (world frame [m], unit quaternion)."""
         res = self.editor.set_many(
-            {"cameras[0].pose.xyz": _r(tuple(position), 5), "cameras[0].pose.rpy": _r(rpy_from_wxyz(wxyz), 5)}
+            {
+                f"cameras[{self.cam_index}].pose.xyz": _r(tuple(position), 5),
+                f"cameras[{self.cam_index}].pose.rpy": _r(rpy_from_wxyz(wxyz), 5),
+            }
         )
         self.binder.report(res, self.camera_err)
         self._place_gizmos(self.editor.workcell)
@@ -397,7 +420,7 @@ class ConfigurePanel:
         lo, hi = workspace_corner_points(wc)
         self.gizmos["ws_min"].position = lo
         self.gizmos["ws_max"].position = hi
-        cam = wc.cameras[0]
+        cam = self._cam(wc)
         self.gizmos["camera"].position = cam.pose.xyz
         self.gizmos["camera"].wxyz = wxyz_from_rpy(cam.pose.rpy)
         self.gizmos["tool"].position = wc.tool.default.offset
@@ -534,6 +557,10 @@ class ConfigurePanel:
             self.selected_obstacle = max(0, len(wc.scene_obstacles) - 1)
         self.binder._syncing = True
         try:
+            cams = tuple(c.name for c in wc.cameras)
+            if tuple(self.cam_select.options) != cams:
+                self.cam_select.options = cams
+            self.cam_select.value = cams[min(self.cam_index, len(cams) - 1)]  # type: ignore[misc]
             labels = tuple(self._ob_label(i) for i in range(len(wc.scene_obstacles))) or ("(none)",)
             self.ob_select.options = labels
             self.ob_select.value = labels[self.selected_obstacle] if wc.scene_obstacles else "(none)"  # type: ignore[misc]

@@ -3,6 +3,7 @@ workcell; an invalid value is refused, shown next to the field, and the last val
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from app.studio.presets import TOOL_PRESETS
 from app.studio.scene import rpy_from_wxyz, voxel_centres, workspace_corner_points, wxyz_from_rpy
 from tests.app.test_studio_support import configure_fixture, viser_server_fixture  # noqa: F401
 from toolaware_core.geometry.transforms import make_transform
-from toolaware_core.workcell import load_workcell
+from toolaware_core.workcell import Pose, load_workcell
 
 
 def test_resolution_slider_changes_grid(configure: ConfigurePanel) -> None:
@@ -159,3 +160,19 @@ def test_scene_helpers_against_numpy(configure: ConfigurePanel) -> None:
     np.testing.assert_allclose(pts[-1], [0.75, 0.45, 0.55], atol=1e-6)
     rpy = (0.3, -0.4, 1.2)
     np.testing.assert_allclose(rpy_from_wxyz(wxyz_from_rpy(rpy)), rpy, atol=1e-9)
+
+
+def test_second_camera_is_editable(configure: ConfigurePanel) -> None:
+    wc = configure.editor.workcell
+    cam1 = dataclasses.replace(
+        wc.cameras[0], name="second", pose=Pose((0.5, 1.05, 0.65), (-1.9757, 0.0, math.pi))
+    )
+    assert configure.editor.apply(lambda w: dataclasses.replace(w, cameras=(w.cameras[0], cam1))).ok
+    assert configure.cam_select.options == (wc.cameras[0].name, "second")
+    configure.cam_select.value = "second"  # type: ignore[misc]
+    pos = configure.binder.fields["camera/Position [m]"]
+    assert pos.value == (0.5, 1.05, 0.65)
+    pos.value = (0.55, 1.05, 0.65)
+    cams = configure.editor.workcell.cameras
+    assert cams[1].pose.xyz == (0.55, 1.05, 0.65) and cams[0].pose == wc.cameras[0].pose
+    np.testing.assert_allclose(configure.gizmos["camera"].position, (0.55, 1.05, 0.65))
