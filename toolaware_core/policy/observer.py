@@ -73,8 +73,9 @@ class PerceptionMemory:
         """Clear the memory of the envs where mask (N,) is true (all when None)."""
         if mask is None:
             self.memory.fill_(self.initial_occupancy)
-        else:
-            self.memory[mask] = self.initial_occupancy
+        else:  # no host sync: a select instead of boolean indexing
+            keep = ~mask.reshape(-1, *([1] * (self.memory.dim() - 1)))
+            self.memory = torch.where(keep, self.memory, torch.full_like(self.memory, self.initial_occupancy))
 
     @torch.no_grad()
     def observe(self, voxels: torch.Tensor, proprio: torch.Tensor) -> Perceived:

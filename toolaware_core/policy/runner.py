@@ -154,8 +154,13 @@ def train_policy(
     feat = perception.observe(obs.voxels, obs.proprio)
     ep_return = torch.zeros(N, device=device)
     ep_len = torch.zeros(N, device=device)
+    # The bar counts iterations when they bound the run, else seconds of the time budget.
+    by_time = (total_iters - start_iter) * 0.5 > budget_s  # more iterations than could run at 2 it/s
     bar = tqdm(
-        total=max(0, total_iters - start_iter), desc="policy (P3O)", disable=not show_progress, unit="it"
+        total=round(budget_s) if by_time else max(0, total_iters - start_iter),
+        desc="policy (P3O)",
+        disable=not show_progress,
+        unit="s" if by_time else "it",
     )
     it = start_iter
     scalars: dict[str, float] = {}
@@ -163,9 +168,8 @@ def train_policy(
         t_iter = time.perf_counter()
         kappa = kappa_schedule(it, cfg).to(device)
         w_imitation = cfg.imitation_coef * max(0.0, 1.0 - it / max(1, cfg.imitation_iterations))
-        sums: dict[str, float] = {}
-        finished_returns: list[torch.Tensor] = []
-        finished_lens: list[torch.Tensor] = []
+        sums: dict[str, torch.Tensor] = {}
+        fin = torch.zeros(3, device=device)  # finished episodes: sum of returns, sum of lengths, count
         # ---------------- rollout: buffers (num_steps, num_envs, ...) ----------------
         storage.clear()
         with torch.no_grad():
@@ -194,12 +198,11 @@ def train_policy(
                 ep_return += reward
                 ep_len += 1
                 done = out.dones.bool()
-                if bool(done.any()):
-                    finished_returns.append(ep_return[done].clone())
-                    finished_lens.append(ep_len[done].clone())
-                    ep_return[done] = 0.0
-                    ep_len[done] = 0.0
-                    perception.reset(done)
+                d = done.float()
+                fin += torch.stack([(ep_return * d).sum(), (ep_len * d).sum(), d.sum()])
+                ep_return *= 1.0 - d
+                ep_len *= 1.0 - d
+                perception.reset(done)
                 obs = out.obs
                 feat = perception.observe(obs.voxels, obs.proprio)
             last_o = policy.obs(feat.latent, obs.proprio)
@@ -216,17 +219,20 @@ def train_policy(
         env_steps += cfg.batch_size
         dt_iter = time.perf_counter() - t_iter
         steps = float(cfg.num_steps * N)
-        scalars = {f"reward/{k}": v / steps for k, v in sums.items() if k.startswith("r_")}
-        scalars = {k.replace("reward/r_", "reward/"): v for k, v in scalars.items()}
+        host = {k: v.cpu() for k, v in sums.items()}  # one transfer per iteration
+        scalars = {f"reward/{k[2:]}": float(v) / steps for k, v in host.items() if k.startswith("r_")}
+        cost_sums = host["costs"].tolist()
+        kappa_l, j_l = kappa.tolist(), j_costs.tolist()
         for i, name in enumerate(COST_NAMES):
-            scalars[f"cost_rate/{name}"] = sums.get(f"c_{name}", 0.0) / steps
-            scalars[f"kappa/{name}"] = float(kappa[i])
-            scalars[f"j_cost/{name}"] = float(j_costs[i])
-        scalars["reward/total"] = sums.get("reward", 0.0) / steps
-        scalars["track/within_1cm"] = sums.get("within_1cm", 0.0) / steps
-        if finished_returns:
-            scalars["episode/return"] = float(torch.cat(finished_returns).mean())
-            scalars["episode/length"] = float(torch.cat(finished_lens).mean())
+            scalars[f"cost_rate/{name}"] = cost_sums[i] / steps
+            scalars[f"kappa/{name}"] = kappa_l[i]
+            scalars[f"j_cost/{name}"] = j_l[i]
+        scalars["reward/total"] = float(host["reward"]) / steps
+        scalars["track/within_1cm"] = float(host["within_1cm"]) / steps
+        f_ret, f_len, f_n = fin.tolist()
+        if f_n > 0:
+            scalars["episode/return"] = f_ret / f_n
+            scalars["episode/length"] = f_len / f_n
         scalars.update({f"train/{k}": v for k, v in stats.items()})
         scalars["train/lr"] = lr
         scalars["train/imitation_weight"] = w_imitation
@@ -251,8 +257,9 @@ def train_policy(
                     "config": cfg.to_dict(),
                 },
             )
-        bar.update(1)
+        bar.update(min(round(elapsed), bar.total) - bar.n if by_time else 1)
         bar.set_postfix(
+            it=it,
             r=f"{scalars['reward/total']:.2f}",
             coll=f"{scalars['cost_rate/collision']:.4f}",
             kl=f"{stats['kl']:.4f}",
@@ -286,17 +293,19 @@ def train_policy(
     return TrainResult(policy, it, env_steps, time.perf_counter() - t_start, scalars)
 
 
-def _accumulate(sums: dict[str, float], out: Any, costs: torch.Tensor) -> None:
-    """Add this tick's per-term rewards, costs and tracking to the iteration sums (N-summed)."""
-    sums["reward"] = sums.get("reward", 0.0) + float(out.reward.sum())
+def _accumulate(sums: dict[str, torch.Tensor], out: Any, costs: torch.Tensor) -> None:
+    """Add this tick's per-term rewards, costs and tracking to the iteration sums (N-summed, on device)."""
+
+    def add(key: str, v: torch.Tensor) -> None:
+        sums[key] = sums[key] + v if key in sums else v.clone()
+
+    add("reward", out.reward.sum())
     for k, v in out.rewards.items():
-        sums[f"r_{k}"] = sums.get(f"r_{k}", 0.0) + float(v.sum())
-    c = costs.sum(0)
-    for i, name in enumerate(COST_NAMES):
-        sums[f"c_{name}"] = sums.get(f"c_{name}", 0.0) + float(c[i])
+        add(f"r_{k}", v.sum())
+    add("costs", costs.sum(0))
     o = out.obs
     err = (o.T_base_ee[:, :3, 3] - o.T_base_target[:, :3, 3]).norm(dim=-1)
-    sums["within_1cm"] = sums.get("within_1cm", 0.0) + float((err < 0.01).sum())
+    add("within_1cm", (err < 0.01).float().sum())
 
 
 def _update(
@@ -312,7 +321,7 @@ def _update(
     gen: torch.Generator,
 ) -> dict[str, float]:
     """P3O updates over the rollout; returns mean losses, the last KL and the (adapted) learning rate."""
-    acc: dict[str, float] = {}
+    acc: dict[str, torch.Tensor] = {}
     n = 0
     kl_val = 0.0
     for mb in storage.minibatches(cfg.num_minibatches, cfg.num_epochs, gen):
@@ -360,9 +369,9 @@ def _update(
             "clip_fraction": terms.clip_fraction,
         }
         for k, v in vals.items():
-            acc[k] = acc.get(k, 0.0) + float(v.detach())
+            acc[k] = acc[k] + v.detach() if k in acc else v.detach().clone()
         n += 1
-    out = {k: v / max(1, n) for k, v in acc.items()}
+    out = {k: float(v) / max(1, n) for k, v in acc.items()}
     out["kl"] = kl_val
     out["action_std"] = float(policy.ac.log_std.detach().exp().mean())
     out["lr"] = lr
