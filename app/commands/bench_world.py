@@ -18,6 +18,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=40, help="timed steps per measurement")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--seed", type=int, default=0, help="world seed")
+    p.add_argument(
+        "--check", action="store_true", help="also compare the device against the CPU (same state)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -26,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
     from toolaware_core.errors import ToolawareError
     from toolaware_core.workcell import load_workcell
-    from toolaware_core.world.bench import bench_world
+    from toolaware_core.world.bench import bench_world, device_agreement
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -34,8 +37,9 @@ def run(args: argparse.Namespace) -> int:
         raise ToolawareError(f"--envs: got {args.envs}; allowed: an integer >= 1")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise ToolawareError(f"--device: got {args.device!r}; allowed: 'cpu' (no CUDA device here)")
-    res = bench_world(
-        load_workcell(args.workcell), device=args.device, envs=args.envs, steps=args.steps, seed=args.seed
-    )
+    wc = load_workcell(args.workcell)
+    res = bench_world(wc, device=args.device, envs=args.envs, steps=args.steps, seed=args.seed)
+    if args.check:
+        res["agreement_with_cpu"] = device_agreement(wc, device=args.device)
     print(json.dumps(res, indent=2))
     return 0

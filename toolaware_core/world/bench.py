@@ -115,3 +115,42 @@ def bench_world(
         "peak_mem_mb": round(peak, 1),
         "peak_mem_kind": "cuda max_memory_allocated" if dev.type == "cuda" else "process max RSS",
     }
+
+
+def device_agreement(wc: Workcell, device: str = "cuda", envs: int = 64, seed: int = 0) -> dict[str, float]:
+    """Run the same state on the CPU and on ``device``; report the largest differences.
+
+    The scene is drawn on the CPU and copied to the device world (the random streams of the two
+    devices differ), then both take one tick with the same joint targets; the noise-free camera
+    depths of the new state are compared ray by ray.
+    """
+    cfg = WorldConfig(target_pool=256, terminate_on_collision=False)
+    a = BatchedWorld(wc, envs, device="cpu", seed=seed, config=cfg)
+    b = BatchedWorld(wc, envs, device=device, seed=seed, config=cfg)
+    names = ["q", "dq", "q_hist", "q_des_prev", "q_des_prev2", "T_base_target", "mode", "steps", "p_ee_prev"]
+    names += ["obst", "obst_cyl", "obst_on", "obst_vel"]
+    for n in names:
+        setattr(b, n, getattr(a, n).to(b.device))
+    for n in a.tool.__dataclass_fields__:
+        setattr(b.tool, n, getattr(a.tool, n).to(b.device))
+    q_des = a.nominal_action()
+    qd_dev = b.nominal_action().cpu()
+    oa, ob = a.step(q_des), b.step(q_des.to(b.device))
+    idx_a, idx_b = torch.arange(envs), torch.arange(envs, device=b.device)
+    ta = a.cameras[0].cast(a._primitives(idx_a))
+    tb = b.cameras[0].cast(b._primitives(idx_b)).cpu()
+    hit_a, hit_b = torch.isfinite(ta), torch.isfinite(tb)
+    both = hit_a & hit_b
+    return {
+        "nominal_action_max_abs_diff": float((qd_dev - q_des).abs().max()),
+        "q_max_abs_diff": float((ob.obs.q.cpu() - oa.obs.q).abs().max()),
+        "reward_max_abs_diff": float((ob.reward.cpu() - oa.reward).abs().max()),
+        "costs_equal_fraction": float((ob.costs.cpu() == oa.costs).float().mean()),
+        "esdf_max_abs_diff": float((ob.labels.esdf.cpu() - oa.labels.esdf).abs().max()),
+        "min_clearance_max_abs_diff": float(
+            (ob.info["min_clearance"].cpu() - oa.info["min_clearance"]).abs().max()
+        ),
+        "depth_hit_agreement": float((hit_a == hit_b).float().mean()),
+        "depth_max_abs_diff": float((ta[both] - tb[both]).abs().max()) if bool(both.any()) else 0.0,
+        "depth_frac_within_1mm": float(((ta[both] - tb[both]).abs() < 1e-3).float().mean()),
+    }
