@@ -71,7 +71,10 @@ def test_capsule_clearance_matches_sampling(tiny_world: BatchedWorld) -> None:
     base = ~w.fixture_mask[:, 0]  # the base capsule ignores the table
     ref_obst = C.scene_sdf(pts.reshape(w.num_envs, -1, 3), box, on, w.fixtures[:0]).reshape(pts.shape[:3])
     ref = torch.where(base[None, :, None], ref_obst, ref).amin(-1) - w.cap_r
-    torch.testing.assert_close(d, ref, atol=2e-4, rtol=0)
+    near = ref < 0.1  # exact below exact_within = 0.1 m, a lower bound above
+    assert bool(near.any()) and bool((~near).any())
+    torch.testing.assert_close(d[near], ref[near], atol=2e-4, rtol=0)
+    assert bool((d <= ref + 2e-4).all()) and bool((d >= torch.clamp(ref, max=0.1) - 2e-4).all())
 
 
 def test_obstacle_on_the_arm_is_a_collision(tiny_world: BatchedWorld) -> None:

@@ -44,11 +44,15 @@ def capsule_clearance(
     fixtures: torch.Tensor,
     fixture_mask: torch.Tensor,
     rounds: int = 5,
+    exact_within: float = 0.1,
 ) -> torch.Tensor:
     """Signed distance of each capsule to the obstacles and fixtures (N, C) [m] (< 0: penetration).
 
-    One bracketing search (:func:`segment_prism_distance`) over all (capsule, obstacle or fixture)
-    pairs; its error is at most (1/8)^rounds of the capsule length (0.014 mm on a 0.45 m link).
+    A cheap lower bound first: the SDF is 1-Lipschitz, so the segment's distance is at least
+    ``sdf(midpoint) - length / 2``. Pairs whose bound minus the radius is below ``exact_within`` get the
+    bracketing search (:func:`segment_prism_distance`, error at most (1/8)^rounds of the capsule
+    length: 0.014 mm on a 0.45 m link); the others keep the bound. So the result is exact (to that
+    error) wherever it is below ``exact_within`` [m], collision included, and a lower bound above it.
 
     Args:
         p0, p1: (N, C, 3) capsule segments; radius: (C,) [m].
@@ -56,15 +60,25 @@ def capsule_clearance(
         fixtures: (F, PRISM_DIM); fixture_mask: (C, F) bool, pairs that count (the base link standing
             on the table is excluded).
         rounds: search rounds.
+        exact_within: clearance below which the distance is computed exactly [m].
     """
     N, Cn = p0.shape[:2]
     F = fixtures.shape[0]
     allp = torch.cat([prism, fixtures[None].expand(N, F, -1)], 1)  # (N, K + F, PRISM_DIM)
-    mask = torch.cat([on[:, None, :].expand(N, Cn, -1), fixture_mask[None].expand(N, Cn, F)], -1)
-    if allp.shape[1] == 0:
+    M = allp.shape[1]
+    if M == 0:
         return torch.full((N, Cn), BIG, dtype=p0.dtype, device=p0.device) - radius
-    d = segment_prism_distance(p0[:, :, None], p1[:, :, None], allp[:, None], rounds)
-    return torch.where(mask, d, torch.full_like(d, BIG)).amin(-1) - radius
+    mask = torch.cat([on[:, None, :].expand(N, Cn, -1), fixture_mask[None].expand(N, Cn, F)], -1)
+    mid = (p0 + p1) / 2
+    half = (p1 - p0).norm(dim=-1) / 2
+    d = prism_sdf(mid[:, :, None], allp[:, None]) - half[..., None]  # (N, C, M) lower bound
+    d = d + (~mask) * BIG
+    near = torch.nonzero(d - radius[:, None] < exact_within, as_tuple=True)
+    if near[0].numel():
+        n, c, m = near
+        exact = segment_prism_distance(p0[n, c], p1[n, c], allp[n, m], rounds)
+        d = d.index_put(near, exact)
+    return d.amin(-1) - radius
 
 
 def self_collision(

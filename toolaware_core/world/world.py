@@ -96,7 +96,8 @@ class StepOutput:
         dones: (N,) bool, episode ended (time-out or terminal collision).
         timeouts: (N,) bool, ended by the 10 s time limit.
         labels: ground truth for ``obs``.
-        info: diagnostics: ``min_clearance`` (N,) [m] body-to-scene distance, ``tool_clearance`` (N,)
+        info: diagnostics: ``min_clearance`` (N,) [m] body-to-scene distance (exact below 0.1 m, a lower
+            bound above), ``tool_clearance`` (N,)
             smallest tool corner ESDF [m], ``ee_speed`` (N,) [m/s], ``episode_step`` (N,).
     """
 
