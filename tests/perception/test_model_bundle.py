@@ -45,8 +45,12 @@ def test_decoder_equals_explicit_upsample_then_conv(tiny_workcell):
         out = m(vox, prev, pr)
         x = torch.stack([vox, prev, m.self_channel(pr)], dim=1)
         h1 = F.relu(m.conv1(x))
-        d = F.elu(m.dec(out.latent)).reshape(2, m.config.dec_channels, *m.half_shape)
-        f = F.interpolate(torch.cat([d, h1], 1), size=m.grid_shape, mode="nearest")
+        d = F.elu(m.dec(out.latent)).reshape(2, m.config.dec_channels, *m.quarter_shape)
+        d = F.interpolate(d, scale_factor=2, mode="nearest")[
+            :, :, : m.half_shape[0], : m.half_shape[1], : m.half_shape[2]
+        ]
+        f = F.interpolate(torch.cat([d, h1], 1), scale_factor=2, mode="nearest")
+        f = f[:, :, : m.grid_shape[0], : m.grid_shape[1], : m.grid_shape[2]]
         ref = m.cell2(F.relu(m.cell1(torch.cat([f, x], 1)))).squeeze(1)
     torch.testing.assert_close(out.occ_logits, ref, atol=1e-5, rtol=1e-5)
 

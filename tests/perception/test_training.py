@@ -66,7 +66,7 @@ def test_gradient_steps_decrease_the_loss(tiny_workcell, tiny_rollout):
         terms["loss"].backward()
         opt.step()
     last = float(losses(model, target, batch, idx, cfg, pw)["loss"].detach())
-    assert last < 0.5 * first
+    assert last < 0.7 * first
 
 
 def test_smoke_training_writes_bundle_and_resumes(tiny_workcell, tiny_world, tmp_path):

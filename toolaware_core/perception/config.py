@@ -40,16 +40,16 @@ class PerceptionConfig:
 
     latent_dim: int = 128
     """Size L of the latent vector (the policy's scene input)."""
-    enc_channels: tuple[int, int, int] = (16, 32, 16)
+    enc_channels: tuple[int, int, int] = (8, 16, 16)
     """Output channels of the three 3D conv layers (strides 2, 2, 1; kernel 3)."""
     mlp_hidden: int = 128
     """Hidden width of the MLP that maps conv features + proprioception to the latent."""
-    dec_channels: int = 4
-    """Channels of the coarse (half-resolution) grid decoded from the latent."""
+    dec_channels: int = 8
+    """Channels of the coarse (quarter-resolution) grid decoded from the latent."""
     cell_hidden: int = 16
     """Hidden width of the per-cell 1x1x1 head that gives the occupancy logit of every voxel."""
     critic_hidden: int = 64
-    """Hidden width of each safety-critic head (latent -> V logit)."""
+    """Hidden width of the safety-critic MLP (latent -> [V_body, V_tool] logits)."""
     self_distance: bool = True
     """Add a third input channel: each voxel's distance to the robot capsules and the tool box,
     computed from the joint positions and tool box in the proprioception (the paper's "joint states

@@ -9,9 +9,10 @@ Inputs, every control tick (docs/interfaces.md):
 Architecture (paper, Model Implementation): the grid channels [voxels, prev_occ, self distance] go
 through three 3D conv layers (kernel 3, strides 2, 2, 1), are flattened and concatenated with the
 normalized proprioception, and an MLP gives the latent z (N, L). The decoder maps z to a coarse
-(half-resolution) feature grid, joins the first conv layer's features (skip connection), upsamples to
+(quarter-resolution) feature grid, upsamples it to half resolution, joins the first conv layer's
+features (skip connection), upsamples to
 the full grid and a per-cell 1x1x1 head, which also sees the cell's own input channels, gives the
-occupancy logits of obstacles and table (robot and tool removed, occluded space kept). Two heads map z
+occupancy logits of obstacles and table (robot and tool removed, occluded space kept). A critic MLP maps z
 to the logits of V_body and V_tool, the discounted probabilities of a future violation under the
 nominal controller; V = sigmoid(logit) in [0, 1].
 
@@ -115,24 +116,21 @@ class PerceptionModel(nn.Module):
             nn.ELU(),
             nn.Linear(cfg.mlp_hidden, cfg.latent_dim),
         )
-        self.dec = nn.Linear(cfg.latent_dim, cfg.dec_channels * math.prod(self.half_shape))
+        self.dec = nn.Linear(cfg.latent_dim, cfg.dec_channels * math.prod(self.quarter_shape))
         cell_in = cfg.dec_channels + c1 + self.in_channels
         self.cell1 = nn.Conv3d(cell_in, cfg.cell_hidden, 1)
         self.cell2 = nn.Conv3d(cfg.cell_hidden, 1, 1)
-        self.body_head = nn.Sequential(
-            nn.Linear(cfg.latent_dim, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 1)
-        )
-        self.tool_head = nn.Sequential(
-            nn.Linear(cfg.latent_dim, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 1)
+        # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
+        self.critic = nn.Sequential(
+            nn.Linear(cfg.latent_dim, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 2)
         )
         self.register_buffer("proprio_mean", torch.zeros(self.proprio_dim))
         self.register_buffer("proprio_std", torch.ones(self.proprio_dim))
         with torch.no_grad():
             _bias(self.cell2).fill_(math.log(cfg.occ_prior / (1 - cfg.occ_prior)))
-            for head in (self.body_head, self.tool_head):
-                last = head[-1]
-                assert isinstance(last, nn.Linear)
-                last.bias.fill_(-3.0)  # critics start near "safe" (V ~ 0.05)
+            last = self.critic[-1]
+            assert isinstance(last, nn.Linear)
+            last.bias.fill_(-3.0)  # critics start near "safe" (V ~ 0.05)
 
     @classmethod
     def from_workcell(cls, wc: Workcell, config: PerceptionConfig | None = None) -> PerceptionModel:
@@ -172,7 +170,8 @@ class PerceptionModel(nn.Module):
         # Decoder. The per-cell head sees [upsampled coarse features, the cell's own inputs]; its first
         # (linear) layer is applied to the coarse features before the nearest upsampling, which is the
         # same function at an eighth of the cost.
-        d = F.elu(self.dec(z)).reshape(n, self.config.dec_channels, -1)
+        d = F.elu(self.dec(z)).reshape(n, self.config.dec_channels, *self.quarter_shape)
+        d = _upsample2(d, self.half_shape).reshape(n, self.config.dec_channels, -1)
         coarse = torch.cat([d, h1.reshape(n, h1.shape[1], -1)], dim=1)  # (N, Cd + C1, M/8)
         nd = coarse.shape[1]
         w = self.cell1.weight.reshape(self.cell1.out_channels, -1)
@@ -182,8 +181,8 @@ class PerceptionModel(nn.Module):
         g = F.relu(hf + hx + _bias(self.cell1)[:, None, None, None])
         w2 = self.cell2.weight.reshape(1, -1)
         occ = torch.matmul(w2, g.reshape(n, g.shape[1], -1)).reshape(n, *self.grid_shape) + _bias(self.cell2)
-        vb = self.body_head(z).squeeze(-1)
-        vt = self.tool_head(z).squeeze(-1)
+        v = self.critic(z)
+        vb, vt = v[:, 0], v[:, 1]
         return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt)
 
 

@@ -52,8 +52,8 @@ class SelfDistance(nn.Module):
     T_parent_joint: torch.Tensor
     K: torch.Tensor
     K2: torch.Tensor
-    cap_p0: torch.Tensor
-    cap_u: torch.Tensor
+    cap_pts: torch.Tensor
+    eye4: torch.Tensor
     cap_len: torch.Tensor
     cap_idx: torch.Tensor
     cells_sq: torch.Tensor
@@ -72,8 +72,13 @@ class SelfDistance(nn.Module):
         K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
         f32 = torch.float32
         self.register_buffer("T_parent_joint", torch.as_tensor(chain.T_parent_joint, dtype=f32))
-        self.register_buffer("K", torch.as_tensor(K, dtype=f32))
-        self.register_buffer("K2", torch.as_tensor(K @ K, dtype=f32))
+        K4 = np.zeros((self.nq, 4, 4))
+        K4[:, :3, :3] = K
+        K2 = np.zeros((self.nq, 4, 4))
+        K2[:, :3, :3] = K @ K
+        self.register_buffer("K", torch.as_tensor(K4, dtype=f32))
+        self.register_buffer("K2", torch.as_tensor(K2, dtype=f32))
+        self.register_buffer("eye4", torch.eye(4, dtype=f32))
         # Capsules in the frame of the joint their link hangs from (-1: base): start point p0,
         # unit axis u and length L, so that seg(t) = p0 + t u, t in [0, L].
         self.cap_joint = [int(chain.link_joint[c.link]) for c in chain.capsules]
@@ -86,8 +91,10 @@ class SelfDistance(nn.Module):
             p0s.append(a)
             us.append((b - a) / L if L > 1e-9 else np.array([0.0, 0.0, 1.0]))
             lens.append(L)
-        self.register_buffer("cap_p0", torch.as_tensor(np.array(p0s), dtype=f32).reshape(-1, 3))
-        self.register_buffer("cap_u", torch.as_tensor(np.array(us), dtype=f32).reshape(-1, 3))
+        pts = np.zeros((len(p0s), 4, 2))  # homogeneous columns: [p0; 1] and [u; 0]
+        if p0s:
+            pts[:, :3, 0], pts[:, 3, 0], pts[:, :3, 1] = np.array(p0s), 1.0, np.array(us)
+        self.register_buffer("cap_pts", torch.as_tensor(pts, dtype=f32))
         self.register_buffer("cap_len", torch.as_tensor(lens, dtype=f32))
         self.register_buffer("cap_r", torch.as_tensor([c.radius for c in chain.capsules], dtype=f32))
         self.register_buffer("cap_idx", torch.as_tensor([j + 1 for j in self.cap_joint], dtype=torch.long))
@@ -110,24 +117,14 @@ class SelfDistance(nn.Module):
         cb = cw @ Tinv[:3, :3].T + Tinv[:3, 3]
         return cls(chain, cb)
 
-    def joint_frames(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Rotations (N, 3, 3) and origins (N, 3) of every joint frame in the base frame."""
+    def joint_frames(self, q: torch.Tensor) -> torch.Tensor:
+        """T_base_joint (N, nq + 1, 4, 4) of every joint frame (after its rotation); index 0 is the base."""
         s, c = torch.sin(q)[..., None, None], torch.cos(q)[..., None, None]
-        Rq = torch.eye(3, dtype=q.dtype, device=q.device) + s * self.K + (1 - c) * self.K2  # (N, nq, 3, 3)
-        Rpj = self.T_parent_joint[:, :3, :3]
-        tpj = self.T_parent_joint[:, :3, 3]
-        Rs: list[torch.Tensor] = []
-        ts: list[torch.Tensor] = []
+        A = self.T_parent_joint @ (self.eye4 + s * self.K + (1 - c) * self.K2)  # (N, nq, 4, 4) Rodrigues
+        Ts = [self.eye4.expand(q.shape[0], 4, 4)]
         for j in range(self.nq):
-            Rl = Rpj[j] @ Rq[:, j]
-            p = self.parents[j]
-            if p < 0:
-                Rs.append(Rl)
-                ts.append(tpj[j].expand(q.shape[0], 3))
-            else:
-                Rs.append(Rs[p] @ Rl)
-                ts.append(ts[p] + Rs[p] @ tpj[j])
-        return Rs, ts
+            Ts.append(Ts[self.parents[j] + 1] @ A[:, j])
+        return torch.stack(Ts, dim=1)
 
     def forward(self, proprio: torch.Tensor) -> torch.Tensor:
         """Signed distance (N, nx, ny, nz) [m] of each voxel centre to body or tool (negative inside).
@@ -137,15 +134,9 @@ class SelfDistance(nn.Module):
         and d^2 = |p - a|^2 - t (2 s - t).
         """
         n = proprio.shape[0]
-        q = proprio[:, : self.nq]
-        Rs, ts = self.joint_frames(q)
-        eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(n, 3, 3)
-        zero = torch.zeros(n, 3, dtype=q.dtype, device=q.device)
-        R_all = torch.stack([eye, *Rs], dim=1)  # index 0 = base
-        t_all = torch.stack([zero, *ts], dim=1)
-        Rc, tc = R_all[:, self.cap_idx], t_all[:, self.cap_idx]  # (N, C, 3, 3), (N, C, 3)
-        a = (Rc @ self.cap_p0[None, :, :, None]).squeeze(-1) + tc  # (N, C, 3) base frame
-        w = (Rc @ self.cap_u[None, :, :, None]).squeeze(-1)
+        T_all = self.joint_frames(proprio[:, : self.nq])
+        aw = T_all[:, self.cap_idx] @ self.cap_pts  # (N, C, 4, 2)
+        a, w = aw[..., :3, 0], aw[..., :3, 1]  # (N, C, 3) segment start and unit axis, base frame
         pa_pw = self.cells @ torch.cat([a, w], dim=1).transpose(1, 2)  # (N, M, 2C)
         nc = a.shape[1]
         pa, pw = pa_pw[..., :nc], pa_pw[..., nc:]
@@ -153,15 +144,12 @@ class SelfDistance(nn.Module):
         s = pw - (a * w).sum(-1)[:, None]
         t = torch.minimum(s.clamp_min(0.0), self.cap_len)
         d_caps = (ap2 - t * (2 * s - t)).clamp_min(0.0).sqrt() - self.cap_r
-        d_body = d_caps.min(dim=-1).values  # (N, M)
+        d_body = d_caps.amin(dim=-1)  # (N, M)
         # Tool box in the flange frame: local = R^T (p - t) - offset.
-        jf = self.flange_joint
-        Rf = Rs[jf] @ self.T_joint_flange[:3, :3]
-        tf = ts[jf] + Rs[jf] @ self.T_joint_flange[:3, 3]
-        size = proprio[:, self.size_slice]
-        off = proprio[:, self.offset_slice]
-        shift = (tf[:, None] @ Rf) + off[:, None]  # (N, 1, 3)
-        local = self.cells @ Rf - shift  # (N, M, 3)
-        qd = local.abs() - size[:, None] / 2
-        d_tool = qd.clamp_min(0).norm(dim=-1) + qd.max(dim=-1).values.clamp_max(0)
+        Tf = T_all[:, self.flange_joint + 1] @ self.T_joint_flange
+        Rf, tf = Tf[:, :3, :3], Tf[:, None, :3, 3]
+        local = self.cells @ Rf - (tf @ Rf + proprio[:, None, self.offset_slice])  # (N, M, 3)
+        qd = local.abs() - proprio[:, None, self.size_slice] / 2
+        out = qd.clamp_min(0)
+        d_tool = (out * out).sum(-1).sqrt() + qd.amax(dim=-1).clamp_max(0)
         return torch.minimum(d_body, d_tool).reshape(n, *self.grid_shape)
