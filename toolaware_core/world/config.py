@@ -44,7 +44,7 @@ class CameraSimConfig:
     rays_per_face: float = 4.0
     """Rays that hit a voxel face seen head-on at the farthest voxel centre from the camera (nearer
     faces get more): the angular ray spacing is ``res / (d_max * sqrt(rays_per_face))``."""
-    tile: int = 8
+    tile: int = 4
     """Rays are grouped in tile x tile blocks of the ray grid; a primitive is tested only against the
     tiles its screen-space bounds overlap."""
     max_pair_rays: int = 4_000_000
