@@ -160,7 +160,9 @@ class BaselineController:
             PerceptionInput(q=q, stamp=stamp, points=inp.points, obstacles=obstacles, tool=self.tool)
         )
         t1 = time.perf_counter()
-        q_goal = self.planner.step(q, inp.T_base_target)
+        # plan from the last command, not the measured q: a position-servoed arm lags its command,
+        # and re-planning from the lagging measurement would slow every motion down to a crawl
+        q_goal = self.planner.step(self._last, inp.T_base_target)
         t2 = time.perf_counter()
         q_des = self.limiter(self._last, q_goal, self._jac_lin)
         self._last = q_des

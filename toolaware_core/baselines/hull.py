@@ -13,7 +13,9 @@ Per tick (after de Magistris et al. 2017 and Rakita et al. 2021, as the paper's 
 7. the field is the union of the hulls placed at their filtered centroids, plus the fixtures.
 
 The hull's distance is ``max_f (n_f . x + b_f)`` over its faces: exact inside, a lower bound of the
-true distance outside (it errs toward caution). It is sampled on a :class:`GridSDF` once per tick.
+true distance outside (it errs toward caution). It is evaluated directly at the query points (a few
+dozen planes per hull). A cloud is processed once (the tracks are only predicted on ticks without a
+new cloud).
 What the camera does not see is not in the hull: under occlusion the obstacle is underestimated,
 the failure the paper reports for this baseline.
 """
@@ -28,7 +30,6 @@ from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
 
 from toolaware_core.baselines.field import PerceptionInput, fixture_primitives
-from toolaware_core.baselines.grid_sdf import GridSDF, GridSpec
 from toolaware_core.baselines.kalman import CentroidKalman, KalmanConfig
 from toolaware_core.baselines.shapes import union_sdf
 from toolaware_core.geometry.transforms import make_transform
@@ -58,8 +59,6 @@ class HullConfig:
     """Largest centroid jump associated to a track [m]."""
     max_missing_s: float = 0.5
     """Tracks unseen this long are dropped [s]."""
-    grid_res: float = 0.025
-    """Resolution of the sampled field [m]."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     """Centroid filter noise."""
 
@@ -129,14 +128,13 @@ class HullField:
         self.T_world_workspace = make_transform(ws.pose.xyz, ws.pose.rpy)
         self.half = np.asarray(ws.size) / 2 + self.cfg.crop_margin
         self.fixtures = fixture_primitives(workcell)
-        self.spec = GridSpec.around_workspace(workcell, resolution=self.cfg.grid_res)
         self.tracks: list[Track] = []
-        self.grid: GridSDF | None = None
         self.last_clusters: list[np.ndarray] = []
+        self._last_stamp: float | None = None
 
     def reset(self) -> None:
         """Drop every track."""
-        self.tracks, self.grid, self.last_clusters = [], None, []
+        self.tracks, self.last_clusters, self._last_stamp = [], [], None
 
     def obstacle_points(self, points: np.ndarray, q: np.ndarray, tool: tuple | None) -> np.ndarray:
         """Steps 1-3: the cloud (M, 3) with robot, tool, fixtures and outside points removed."""
@@ -169,13 +167,14 @@ class HullField:
     def update(self, inp: PerceptionInput) -> None:
         """Steps 1-7 for one cloud (with no cloud, the tracks are only predicted)."""
         c = self.cfg
-        clusters: list[np.ndarray] = []
-        if inp.points is not None:
-            obst = self.obstacle_points(inp.points, inp.q, inp.tool)
-            clusters = cluster_points(obst, c.cluster_res, c.min_points)
-        self.last_clusters = clusters
         for tr in self.tracks:
             tr.kf.predict(inp.stamp)
+        if inp.points is None or inp.stamp == self._last_stamp:
+            return
+        self._last_stamp = inp.stamp
+        obst = self.obstacle_points(inp.points, inp.q, inp.tool)
+        clusters = cluster_points(obst, c.cluster_res, c.min_points)
+        self.last_clusters = clusters
         meas = []
         for pts in clusters:
             planes = hull_planes(pts)
@@ -204,18 +203,11 @@ class HullField:
             if j not in used_m:
                 self.tracks.append(Track(CentroidKalman(meas[j][0], inp.stamp, c.kalman), meas[j][1]))
         self.tracks = [tr for tr in self.tracks if inp.stamp - tr.kf.last_seen <= c.max_missing_s]
-        self.grid = GridSDF.from_function(self.spec, self._track_distance) if self.tracks else None
-
-    def _track_distance(self, p: torch.Tensor) -> torch.Tensor:
-        ds = []
-        for tr in self.tracks:
-            cen = torch.as_tensor(tr.kf.position, dtype=p.dtype)
-            ds.append(hull_distance(tr.planes_rel, p - cen) - self.cfg.inflate)
-        return torch.stack(ds).min(dim=0).values
 
     def distance(self, p_world: torch.Tensor) -> torch.Tensor:
-        """Distance to the tracked hulls (sampled grid) and the fixtures (exact) [m]."""
+        """Distance to the tracked hulls (at their filtered centroids) and the fixtures (exact) [m]."""
         d = union_sdf(self.fixtures, p_world)
-        if self.grid is not None:
-            d = torch.minimum(d, self.grid(p_world))
+        for tr in self.tracks:
+            cen = torch.as_tensor(tr.kf.position, dtype=p_world.dtype, device=p_world.device)
+            d = torch.minimum(d, hull_distance(tr.planes_rel, p_world - cen) - self.cfg.inflate)
         return d

@@ -12,6 +12,9 @@ q_{t+1} = q_t + u_t dt. Per tick, with K samples over a horizon of T steps (0.5 
                + w_smooth * |u_t - u_{t-1}|^2 dt                                   (smoothness)
     w_k        = softmax(-(C_k - min C) / lambda)
     u_mean    <- (1 - alpha) u_mean + alpha * sum_k w_k u_k
+    sigma_j   <- (1 - beta) sigma_j + beta * sqrt(sum_k w_k mean_t (u_k,t,j - u_mean_t,j)^2)
+                 clipped to [sigma_min, sigma] * u_max   (STORM's covariance update: exploration
+                 shrinks as the samples agree, e.g. near the goal, and grows back when they do not)
     q_des      = q + u_mean[0] dt;   warm start: u_mean shifted by one step for the next tick.
 
 Two samples are always the current mean and "stop" (u = 0), as STORM's null samples.
@@ -41,6 +44,10 @@ class MppiConfig:
     """Noise knots over the horizon (noise is linearly interpolated between them)."""
     sigma: float = 0.3
     """Noise standard deviation as a fraction of the commanded speed limit."""
+    sigma_min: float = 0.03
+    """Floor of the adapted noise std, as a fraction of the speed limit."""
+    cov_step: float = 0.3
+    """Step of the noise-std adaptation toward the weighted sample spread (0 keeps sigma fixed)."""
     temperature: float = 0.05
     """lambda of the softmax weights, relative to the cost spread of the batch."""
     step_size: float = 0.9
@@ -143,6 +150,7 @@ class MppiController:
         self.gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed)
         self.u_mean = torch.zeros(self.T, self.nq, dtype=self.dtype, device=self.device)
         self.u_prev = torch.zeros(self.nq, dtype=self.dtype, device=self.device)
+        self.sigma = self.cfg.sigma * self.u_max.clone()
         self.last_cost = float("nan")
         self._build_groups()
 
@@ -161,12 +169,13 @@ class MppiController:
         """New episode: zero mean (stand still) and zero previous command."""
         self.u_mean.zero_()
         self.u_prev.zero_()
+        self.sigma = self.cfg.sigma * self.u_max.clone()
 
     def sample_noise(self, k: int) -> torch.Tensor:
         """Smooth noise (k, T, nq) [rad/s]: Gaussian knots linearly interpolated over the horizon."""
         c = self.cfg
         knots = torch.randn(k, c.num_knots, self.nq, generator=self.gen, dtype=self.dtype, device=self.device)
-        knots = knots * (c.sigma * self.u_max)
+        knots = knots * self.sigma
         s = torch.linspace(0, c.num_knots - 1, self.T, dtype=self.dtype, device=self.device)
         i0 = s.floor().long().clamp(max=c.num_knots - 2) if c.num_knots > 1 else torch.zeros_like(s).long()
         if c.num_knots == 1:
@@ -233,7 +242,12 @@ class MppiController:
         spread = (cost - beta).mean().clamp(min=1e-6)
         w = torch.softmax(-(cost - beta) / (c.temperature * spread), dim=0)
         self.last_cost = float((w * cost).sum())
-        self.u_mean = (1 - c.step_size) * self.u_mean + c.step_size * (w[:, None, None] * u).sum(dim=0)
+        new_mean = (w[:, None, None] * u).sum(dim=0)
+        if c.cov_step > 0:
+            u_spread = torch.sqrt((w[:, None, None] * (u - new_mean) ** 2).sum(dim=0).mean(dim=0))
+            sig = (1 - c.cov_step) * self.sigma + c.cov_step * u_spread
+            self.sigma = torch.maximum(torch.minimum(sig, c.sigma * self.u_max), c.sigma_min * self.u_max)
+        self.u_mean = (1 - c.step_size) * self.u_mean + c.step_size * new_mean
         u0 = self.u_mean[0].clone()
         self.u_prev = u0
         self.u_mean = torch.cat([self.u_mean[1:], self.u_mean[-1:]], dim=0)  # warm start

@@ -101,6 +101,9 @@ def mppi_step_latency(
     T = chain.link_pose(q, chain.ee_frame)
     T[1, 3] += 0.3
     m.step(q, T)
+    if device != "cpu":
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
     out = []
     for _ in range(ticks):
         t0 = time.perf_counter()
@@ -108,7 +111,12 @@ def mppi_step_latency(
         if device != "cpu":
             torch.cuda.synchronize()
         out.append((time.perf_counter() - t0) * 1e3)
-    return {"samples": samples, "horizon_steps": m.T, "step_ms_median": float(np.median(out)), "ticks": ticks}
+    res = {"samples": samples, "horizon_steps": m.T, "step_ms_median": float(np.median(out)), "ticks": ticks,
+           "device": device, "torch_threads": torch.get_num_threads()}  # fmt: skip
+    if device != "cpu":
+        res["gpu"] = torch.cuda.get_device_name()
+        res["gpu_peak_mem_mb"] = torch.cuda.max_memory_allocated() / 2**20
+    return res
 
 
 def run_compute(
