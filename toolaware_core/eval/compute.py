@@ -80,7 +80,7 @@ def _stats(ms: list[float]) -> dict[str, float]:
 
 def mppi_step_latency(
     workcell: Any, samples: int = 4000, ticks: int = 5, device: str = "cpu"
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """Wall time of one MPPI planning step (GT field, one obstacle) at ``samples`` x 25 steps [ms]."""
     import time
 
