@@ -187,7 +187,8 @@ def report_markdown(workcell: Workcell, report: dict[str, Any]) -> str:
         f"{report['perception'].get('elapsed_s', float('nan')):.0f} s",
         f"- policy: {report['policy']['iterations']} P3O iterations, {report['policy']['env_steps']:,} env steps, "
         f"{report['policy']['wall_s']:.0f} s",
-        f"- evaluation: {ev['episodes']} episodes per mode, 10 s each (paper's Table II protocol)",
+        f"- evaluation: {ev['protective']['episodes']:.0f} Protective and {ev['engage']['episodes']:.0f} Engage "
+        "episodes of 10 s, the same for every controller (paper's Table II protocol)",
         "",
         "| controller | Protective succ. % | coll. % | tool viol. % | Engage succ. % | coll. % |",
         "| --- | --- | --- | --- | --- | --- |",
@@ -350,10 +351,12 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="training device")
     p.add_argument(
-        "--budget-minutes", type=float, default=None, help="wall-clock budget [min] (default 20; smoke 8)"
+        "--budget-minutes", type=float, default=None, help="wall-clock budget [min] (default 20; smoke 7.5)"
     )
     p.add_argument("--smoke", action="store_true", help="small CPU configuration (finishes in minutes)")
-    p.add_argument("--episodes", type=int, default=1000, help="evaluation episodes per mode")
+    p.add_argument(
+        "--episodes", type=int, default=1000, help="evaluation episodes per mode (smoke: at most 16)"
+    )
     p.add_argument(
         "--run-dir", default=None, help="run directory (default runs/<time>-<workcell>; resumes if it exists)"
     )
@@ -364,7 +367,7 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_from_args(args: argparse.Namespace, command: str) -> dict[str, Any]:
     """Build the config from parsed options and run the pipeline."""
-    budget = args.budget_minutes if args.budget_minutes is not None else (8.0 if args.smoke else 20.0)
+    budget = args.budget_minutes if args.budget_minutes is not None else (7.5 if args.smoke else 20.0)
     cfg = PipelineConfig(
         budget_minutes=budget,
         eval_episodes=args.episodes,
@@ -372,7 +375,9 @@ def run_from_args(args: argparse.Namespace, command: str) -> dict[str, Any]:
         device=args.device,
         seed=args.seed,
         policy_envs=args.policy_envs,
-        evaluation_minutes=1.0 if args.smoke else 1.5,
+        # measured on the shared 2-core CPU: the smoke evaluation (4 controllers, 32 episodes) takes ~2.5 min
+        evaluation_minutes=2.5 if args.smoke else 1.5,
+        perception_share=0.27 if args.smoke else 0.3,
     )
     return train_everything(
         args.workcell,
