@@ -49,8 +49,8 @@ class CameraSimConfig:
     tiles its screen-space bounds overlap."""
     max_pair_rays: int = 4_000_000
     """Ray-primitive tests per chunk (bounds peak memory on large batches)."""
-    env_chunk_rays: int = 8_000_000
-    """Rays per chunk of environments in noise and voxelization (bounds peak memory)."""
+    env_chunk_rays: int = 32_000_000
+    """Rays per chunk of environments of one camera frame (bounds peak memory on large batches)."""
 
     def __post_init__(self) -> None:
         if not self.rays_per_face > 0:

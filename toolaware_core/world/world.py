@@ -299,8 +299,13 @@ class BatchedWorld:
         a, b, T_we = self._capsules(q0)
         self._reset_T_be = self._last_T_be
         self.p_ee_prev = self.p_ee_prev.index_put((idx,), T_we[:, :3, 3])
-        if self.K:
-            self._place_obstacles(idx, a, b, T_we, self.T_world_base @ T_t)
+        if self.K:  # in chunks of envs: the candidate tests are (n, K, tries, capsules, samples) large
+            per_env = self.K * self.cfg.obstacle_tries * len(self.chain.capsules) * 17
+            chunk = max(1, 16_000_000 // per_env)
+            T_wt = self.T_world_base @ T_t
+            for s in range(0, n, chunk):
+                sl = slice(s, s + chunk)
+                self._place_obstacles(idx[sl], a[sl], b[sl], T_we[sl], T_wt[sl])
 
     def _place_obstacles(
         self, idx: torch.Tensor, a: torch.Tensor, b: torch.Tensor, T_we: torch.Tensor, T_wt: torch.Tensor
@@ -365,19 +370,30 @@ class BatchedWorld:
         )
 
     def _frame(self, idx: torch.Tensor) -> None:
-        """Cast a camera frame for envs ``idx``: voxels and visibility."""
+        """Cast a camera frame for envs ``idx``: voxels and visibility (in chunks of envs that bound
+        the rays per chunk to ``camera.env_chunk_rays``)."""
         if idx.numel() == 0:
             return
-        prims = self._primitives(idx)
-        occ = torch.zeros(idx.numel(), self.n_voxels, device=self.device)
-        vis = torch.zeros(idx.numel(), self.n_voxels, dtype=torch.bool, device=self.device)
-        for cam in self.cameras:
-            t_clean = cam.cast(prims)
-            ok, flat = cam.voxel_indices(t_clean, self.gen)
-            occ = torch.maximum(occ, scatter_occupancy(flat, ok, self.n_voxels))
-            vis |= cam.visible(t_clean)
-        self.voxels = self.voxels.index_put((idx,), occ)
-        self.visible = self.visible.index_put((idx,), vis)
+        chunk = max(1, self.cfg.camera.env_chunk_rays // max(self.rays_per_frame, 1))
+        occs, viss = [], []
+        for a in range(0, int(idx.numel()), chunk):
+            sub = idx[a : a + chunk]
+            prims = self._primitives(sub)
+            occ = torch.zeros(sub.numel(), self.n_voxels, device=self.device)
+            vis = torch.zeros(sub.numel(), self.n_voxels, dtype=torch.bool, device=self.device)
+            for cam in self.cameras:
+                t_clean = cam.cast(prims)
+                ok, flat = cam.voxel_indices(t_clean, self.gen)
+                occ = torch.maximum(occ, scatter_occupancy(flat, ok, self.n_voxels))
+                vis |= cam.visible(t_clean)
+            occs.append(occ)
+            viss.append(vis)
+        occ, vis = (occs[0], viss[0]) if len(occs) == 1 else (torch.cat(occs), torch.cat(viss))
+        if idx.numel() == self.num_envs:
+            self.voxels, self.visible = occ, vis
+        else:
+            self.voxels = self.voxels.index_put((idx,), occ)
+            self.visible = self.visible.index_put((idx,), vis)
 
     def point_cloud(self, env: int = 0) -> torch.Tensor:
         """Noisy world-frame returns (M, 3) [m] of every camera for one env (for pictures and checks)."""
