@@ -52,11 +52,22 @@ class Studio:
 
     def __init__(self, config: StudioConfig) -> None:
         self.config = config
+        workcell = load_workcell(config.workcell)  # a bad file fails before anything is started
         self.server = viser.ViserServer(
             host=config.host, port=config.port, label="Toolaware Studio", verbose=False
         )
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
-        self.editor = WorkcellEditor(load_workcell(config.workcell), path=config.workcell)
+        self.editor = WorkcellEditor(workcell, path=config.workcell)
+        self.live: Any = None
+        self.train: Any = None
+        self._closed = threading.Event()
+        try:
+            self._build(config)
+        except BaseException:
+            self.close()  # never leave a half-built server (or its threads) running
+            raise
+
+    def _build(self, config: StudioConfig) -> None:
         self.scene = WorkcellScene(self.server)
         # shadows cost most of a frame on software WebGL (headless browsers, remote desktops)
         self.server.scene.configure_default_lights(True, cast_shadow=False)
@@ -72,8 +83,6 @@ class Studio:
             self.scene,
             status=self.status,
         )
-        self.live: Any = None
-        self.train: Any = None
         if config.live:
             from app.studio.live_panel import LivePanel
 
@@ -98,7 +107,6 @@ class Studio:
                 runs_dir=config.runs_dir,
                 on_use_model=self.live.use_model if self.live is not None else None,
             )
-        self._closed = threading.Event()
 
     def _declutter(self) -> None:
         self.configure.lattice_cb.value = False  # type: ignore[misc]
