@@ -236,48 +236,16 @@ class DepthCamera:
         tv1 = torch.where(near, self.tv - 1, tv1)
         return torch.stack([tu0, tu1, tv0, tv1], -1)
 
-    def _stadium(self, pts: torch.Tensor) -> torch.Tensor:
-        """(N, P, Tv * Tu) bool: tiles that may see a capsule, from its end cubes' corners (N, P, 16, 3).
-
-        The capsule lies in the hull of its two end cubes, so its image lies in the 2D stadium around
-        the segment joining the centres of the two cubes' image rectangles, with the larger
-        rectangle half-diagonal as radius; a tile may see it if the tile's bounding circle meets that
-        stadium. Tighter than the rectangle for long, slanted links. Near or behind the camera: all.
-        """
-        pc = (pts - self.origin) @ self.R_wc
-        z = pc[..., 2]
-        near = (z < 1e-3).any(dim=-1)
-        zs = z.clamp(min=1e-3)
-        gu = (self.fx * pc[..., 0] / zs + self.cx - self.u0) / self.stride
-        gv = (self.fy * pc[..., 1] / zs + self.cy - self.v0) / self.stride
-        ends = []
-        for sl in (slice(0, 8), slice(8, 16)):
-            u_lo, u_hi = gu[..., sl].amin(-1), gu[..., sl].amax(-1)
-            v_lo, v_hi = gv[..., sl].amin(-1), gv[..., sl].amax(-1)
-            ends.append(((u_lo + u_hi) / 2, (v_lo + v_hi) / 2, torch.hypot(u_hi - u_lo, v_hi - v_lo) / 2))
-        (u0, v0, r0), (u1, v1, r1) = ends
-        t = self.cfg.tile
-        cu = (torch.arange(self.tu, device=self.device) * t + (t - 1) / 2).repeat(self.tv)  # (Tv * Tu,)
-        cv = (torch.arange(self.tv, device=self.device) * t + (t - 1) / 2).repeat_interleave(self.tu)
-        eu, ev = (u1 - u0)[..., None], (v1 - v0)[..., None]
-        wu, wv = cu - u0[..., None], cv - v0[..., None]
-        h = ((wu * eu + wv * ev) / (eu * eu + ev * ev).clamp(min=1e-12)).clamp(0, 1)
-        d = torch.hypot(wu - h * eu, wv - h * ev)
-        return (d <= (torch.maximum(r0, r1)[..., None] + (t - 1) / 2 * 1.4143)) | near[..., None]
-
     def _pairs(
-        self, rects: torch.Tensor, on: torch.Tensor, extra: torch.Tensor | None = None
+        self, rects: torch.Tensor, on: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(env, primitive, compact tile) index triples of every primitive-tile overlap
-        (``extra``: an optional (N, P, Tv * Tu) mask that must also hold)."""
+        """(env, primitive, compact tile) index triples of every primitive-tile overlap."""
         au = torch.arange(self.tu, device=self.device)
         av = torch.arange(self.tv, device=self.device)
         mu = (au >= rects[..., 0:1]) & (au <= rects[..., 1:2])  # (N, P, Tu)
         mv = (av >= rects[..., 2:3]) & (av <= rects[..., 3:4])  # (N, P, Tv)
         m = (mv[..., :, None] & mu[..., None, :]).reshape(*on.shape, -1) & on[..., None]
         m &= (self.tile_map >= 0)[None, None]
-        if extra is not None:
-            m &= extra
         n, p, g = torch.nonzero(m, as_tuple=True)
         return n, p, self.tile_map[g]
 
@@ -316,8 +284,7 @@ class DepthCamera:
         for kind, pts, on in groups:
             if not bool(on.any()):
                 continue
-            extra = self._stadium(pts) if kind == "cap" else None
-            n_idx, p_idx, t_idx = self._pairs(self._tile_rects(pts), on, extra)
+            n_idx, p_idx, t_idx = self._pairs(self._tile_rects(pts), on)
             for a in range(0, int(n_idx.numel()), chunk):
                 n, p, ti = n_idx[a : a + chunk], p_idx[a : a + chunk], t_idx[a : a + chunk]
                 dx, dy, dz = self.planes[0][ti], self.planes[1][ti], self.planes[2][ti]
