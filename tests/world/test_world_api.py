@@ -86,3 +86,17 @@ def test_world_runs_without_pinocchio_trimesh() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "torch.Size([2, 4])" in out.stdout
+
+
+def test_every_shipped_workcell_steps(any_workcell_path) -> None:  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    from toolaware_core.workcell import load_workcell
+
+    wc = load_workcell(any_workcell_path)
+    cams = tuple(dataclasses.replace(c, resolution=(80, 60)) for c in wc.cameras)
+    w = BatchedWorld(dataclasses.replace(wc, cameras=cams), 2, seed=0, config=SMALL)
+    for _ in range(3):
+        out = w.step(w.nominal_action())
+    assert out.obs.voxels.shape == (2, *wc.grid_shape)
+    assert w.rays_per_frame > 0 and bool(torch.isfinite(out.reward).all())
