@@ -18,6 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=100_003, help="world seed (training never uses it)")
     p.add_argument("--device", default="cpu", choices=("auto", "cpu", "cuda"), help="device of the rollouts")
     p.add_argument("--plot", default=None, help="calibration PNG (default: runs/eval/perception_<stem>.png)")
+    p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -33,6 +34,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.envs < 1 or args.steps < 1:
         raise ToolawareError(f"--envs / --steps: got {args.envs} / {args.steps}; allowed: integers >= 1")
+    if args.threads > 0:
+        import torch
+
+        torch.set_num_threads(args.threads)
     wc = load_workcell(args.workcell)
     if args.bundle:
         bundle = ModelBundle.load(args.bundle, wc)

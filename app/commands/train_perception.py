@@ -25,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="training seed")
     p.add_argument("--bundle-out", default=None, help="also copy the bundle to this path (e.g. models/X.pt)")
     p.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation at the end")
+    p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
 
@@ -42,6 +43,10 @@ def run(args: argparse.Namespace) -> int:
     from toolaware_core.perception.train import train_perception
     from toolaware_core.workcell import load_workcell
 
+    if args.threads > 0:
+        import torch
+
+        torch.set_num_threads(args.threads)
     wc = load_workcell(args.workcell)
     cfg = PerceptionTrainConfig.smoke() if args.smoke else PerceptionTrainConfig()
     over = {

@@ -99,3 +99,16 @@ def test_config_from_dict_rejects_unknown():
     assert PerceptionConfig.from_dict(PerceptionConfig().to_dict()) == PerceptionConfig()
     with pytest.raises(PerceptionConfigError, match="bogus"):
         PerceptionConfig.from_dict({"bogus": 1})
+
+
+def test_frozen_perception_matches_eager(tiny_workcell):
+    from toolaware_core.perception.model import FrozenPerception
+
+    m = PerceptionModel.from_workcell(tiny_workcell).eval()
+    f = FrozenPerception(m)
+    inp = _inputs(m, 1)
+    with torch.no_grad():
+        a, b = m(*inp), f(*inp)
+    torch.testing.assert_close(a.occ_logits, b.occ_logits)
+    torch.testing.assert_close(a.v_tool, b.v_tool)
+    torch.testing.assert_close(a.latent, b.latent)

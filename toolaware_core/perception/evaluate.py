@@ -14,7 +14,8 @@ ticks and environments):
     critic_auroc_body / _tool AUROC of V_body / V_tool for "a violation within the next 0.5 s (25 ticks)
                               under the nominal controller" (tool: Protective-mode ticks only, the only
                               mode where the tool constraint exists);
-    inference_ms_cpu_batch1   median latency of one forward pass, batch 1, one CPU thread.
+    inference_ms_cpu_batch1   median latency of one forward pass, batch 1, one CPU thread (eager module;
+                              ``_frozen``: the TorchScript copy, FrozenPerception).
 """
 
 from __future__ import annotations
@@ -61,13 +62,22 @@ class EvalResult:
     """Occupancy reliability on visible cells: (mean predicted, observed frequency, count) per bin."""
 
 
-def inference_ms_cpu_batch1(model: PerceptionModel, repeats: int = 300, warmup: int = 50) -> dict[str, float]:
-    """Latency of one forward pass (batch 1, one CPU thread): median and p90 [ms]."""
-    m = _cpu_copy(model)
-    g = m.grid_shape
+def inference_ms_cpu_batch1(
+    model: PerceptionModel, repeats: int = 300, warmup: int = 50, frozen: bool = False
+) -> dict[str, float]:
+    """Latency of one forward pass (batch 1, one CPU thread): median and p90 [ms].
+
+    ``frozen``: time the TorchScript copy (:class:`FrozenPerception`) instead of the eager module.
+    """
+    from toolaware_core.perception.model import FrozenPerception
+
+    m: Any = _cpu_copy(model)
+    g = model.grid_shape
+    if frozen:
+        m = FrozenPerception(m)
     vox = (torch.rand(1, *g) < 0.1).float()
     mem = torch.rand(1, *g)
-    pro = torch.zeros(1, m.proprio_dim)
+    pro = torch.zeros(1, model.proprio_dim)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -188,6 +198,7 @@ def evaluate_model(
         sp = inference_ms_cpu_batch1(model)
         metrics["inference_ms_cpu_batch1"] = sp["median"]
         metrics["inference_ms_cpu_batch1_p90"] = sp["p90"]
+        metrics["inference_ms_cpu_batch1_frozen"] = inference_ms_cpu_batch1(model, frozen=True)["median"]
     h = occ_hist.cpu().numpy()
     with np.errstate(invalid="ignore", divide="ignore"):
         occ_bins = (occ_psum.cpu().numpy() / h, occ_pos.cpu().numpy() / h, h)
