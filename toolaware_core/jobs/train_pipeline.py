@@ -66,6 +66,12 @@ class PipelineConfig:
     """Seed of training (evaluation uses its own seeds)."""
     policy_envs: int | None = None
     """Override of the policy's ``num_envs`` (None: the preset's)."""
+    perception_bundle: str | None = None
+    """Reuse the perception of this bundle (skip phase 1), e.g. one trained by ``toolaware train perception``."""
+    out: str | None = None
+    """Also write the final bundle here (e.g. ``models/<workcell>.pt``)."""
+    policy_iterations: int | None = None
+    """Bound on P3O iterations (None: the time budget decides)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.budget_minutes) and self.budget_minutes > 0):
@@ -249,19 +255,30 @@ def train_everything(
     emit_progress(0.0, eta_s=budget_s, message="perception")
     per_dir = run_dir / "perception"
     per_bundle = per_dir / BUNDLE_NAME
-    if per_bundle.is_file():
-        per_summary: dict[str, Any] = {"resumed_from": str(per_bundle)}
+    if cfg.perception_bundle:
+        per_bundle = Path(cfg.perception_bundle)
+        per_summary: dict[str, Any] = {"from_bundle": str(per_bundle)}
+    elif per_bundle.is_file():
+        per_summary = {"resumed_from": str(per_bundle)}
     else:
         per_summary = train_perception(wc, per_dir, config=pcfg, device=device, resume=True, command=command)
     bundle = ModelBundle.load(per_bundle, wc, device=device)
 
     # 2. policy ----------------------------------------------------------------------------------
     elapsed_min = (time.perf_counter() - t_start) / 60.0
-    pol_min = max(0.25, cfg.budget_minutes - elapsed_min - cfg.evaluation_minutes)
+    pol_min = max(0.05, cfg.budget_minutes - elapsed_min - cfg.evaluation_minutes)
     p3o = policy_config(cfg.smoke, pol_min, cfg.policy_envs, cfg.seed)
     frac0 = min(0.95, elapsed_min / cfg.budget_minutes)
     frac1 = min(0.98, frac0 + pol_min / cfg.budget_minutes)
-    res = train_policy_phase(wc, bundle, p3o, run_dir / "policy", device, progress_span=(frac0, frac1))
+    res = train_policy_phase(
+        wc,
+        bundle,
+        p3o,
+        run_dir / "policy",
+        device,
+        max_iterations=cfg.policy_iterations,
+        progress_span=(frac0, frac1),
+    )
     train_info = {
         "iterations": res.iterations,
         "env_steps": res.env_steps,
@@ -283,6 +300,8 @@ def train_everything(
     bundle.command = command or bundle.command
     bundle.extra = {**bundle.extra, "policy_train": train_info}
     bundle_path = bundle.save(run_dir / "bundle.pt")
+    if cfg.out:
+        bundle.save(cfg.out)
     report = {
         "workcell": str(wc_path),
         "workcell_hash": workcell_hash(wc),
@@ -296,6 +315,7 @@ def train_everything(
         "policy": {**train_info, "final": res.metrics},
         "evaluation": ev,
         "bundle": str(bundle_path),
+        "bundle_copy": cfg.out,
     }
     (run_dir / "report.json").write_text(json.dumps(_plain(report), indent=2, allow_nan=True))
     (run_dir / "report.md").write_text(report_markdown(wc, report))
@@ -363,6 +383,13 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs-dir", default="runs", help="parent of new run directories")
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--policy-envs", type=int, default=None, help="override the policy's number of envs")
+    p.add_argument(
+        "--perception-bundle", default=None, help="reuse this bundle's trained perception (skip phase 1)"
+    )
+    p.add_argument("--out", default=None, help="also write the final bundle here (e.g. models/<workcell>.pt)")
+    p.add_argument(
+        "--max-iterations", type=int, default=None, help="bound on P3O iterations (default: the budget)"
+    )
 
 
 def run_from_args(args: argparse.Namespace, command: str) -> dict[str, Any]:
@@ -378,6 +405,9 @@ def run_from_args(args: argparse.Namespace, command: str) -> dict[str, Any]:
         # measured on the shared 2-core CPU: the smoke evaluation (4 controllers, 32 episodes) takes ~2.5 min
         evaluation_minutes=2.5 if args.smoke else 1.5,
         perception_share=0.27 if args.smoke else 0.3,
+        perception_bundle=args.perception_bundle,
+        out=args.out,
+        policy_iterations=args.max_iterations,
     )
     return train_everything(
         args.workcell,

@@ -194,6 +194,7 @@ def evaluate(
     """
     total = 2 * cfg.episodes
     results: dict[str, Any] = {"episodes": total}
+    worlds: dict[int, Any] = {}  # one world per chunk, reset with the chunk's seed for every controller
     for ctrl in controllers:
         parts: dict[str, list[torch.Tensor]] = {
             "collided": [],
@@ -207,7 +208,9 @@ def evaluate(
         while done < total:
             n = min(cfg.max_envs, total - done)
             seed = cfg.seed + 1000 * chunk
-            world = make_world(n, seed, None)
+            if chunk not in worlds:
+                worlds[chunk] = make_world(n, seed, None)
+            world = worlds[chunk]
             uses_policy = ctrl in ("ours", "rl_only")
             perception = make_perception(n) if (make_perception is not None and uses_policy) else None
             r = run_episodes(
