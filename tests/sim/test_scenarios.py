@@ -65,3 +65,10 @@ def test_detour_modes_differ_only_in_tool_contact(workcell: Workcell) -> None:
     p = run_trial(workcell, "detour_protective", "ik", seed=0, camera_decimation=16)
     assert p.collision
     assert not e.collision and e.success
+
+
+def test_every_workcell_runs_the_tool_aware_controller_a_few_ticks(any_workcell_path: Path) -> None:
+    wc = load_workcell(any_workcell_path)
+    r = run_trial(wc, "dynamic_0.2", "ours", seed=1, max_steps=4, camera_decimation=16)
+    assert r.steps == 4 and sum(r.branch_counts.values()) == 4
+    assert "inference_ms" in r.timing_p50_ms
