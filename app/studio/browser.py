@@ -171,5 +171,6 @@ class StudioBrowser:
         return int((np.abs(img - np.array(rgb)).sum(axis=-1) < 40).sum())
 
     def screenshot(self, path: Path | str) -> None:
-        """Save a PNG of the page."""
+        """Save a PNG of the page (toasts closed first)."""
+        self.dismiss_notifications(timeout_ms=300.0)
         self.page.screenshot(path=str(path))

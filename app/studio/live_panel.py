@@ -190,16 +190,21 @@ class LivePanel:
             self.show_cloud = server.gui.add_checkbox("Show point cloud", True)
             self.show_occ = server.gui.add_checkbox("Show predicted occupancy", True)
             self.plot = server.gui.add_uplot(
-                # two x values and gaps (NaN): uPlot's x range starts finite; no fake values are drawn
-                data=(np.array([0.0, PLOT_SECONDS]),) + (np.full(2, np.nan),) * 3,
+                # x = seconds before the newest sample, on a fixed axis [-PLOT_SECONDS, 0] (an
+                # auto-ranged x axis drifts off the data as the window slides); two NaN samples
+                # (gaps, nothing drawn) until data arrives
+                data=(np.array([-PLOT_SECONDS, 0.0]),) + (np.full(2, np.nan),) * 3,
                 series=(
-                    {"label": "t [s]"},
+                    {"label": "t - now [s]"},
                     {"label": "V_body", "stroke": "#1f77b4", "width": 2},
                     {"label": "V_tool", "stroke": "#ff7f0e", "width": 2},
                     {"label": "threshold", "stroke": "#888", "dash": (6.0, 4.0), "width": 1},
                 ),
                 title="Safety critic",
-                scales={"x": {"time": False}, "y": {"range": [0.0, 1.0]}},
+                scales={
+                    "x": {"time": False, "auto": False, "range": [-PLOT_SECONDS, 0.0]},
+                    "y": {"auto": False, "range": [0.0, 1.0]},
+                },
                 aspect=1.6,
             )
             self.model_md = server.gui.add_markdown(self._model_text())
@@ -430,7 +435,7 @@ class LivePanel:
             self._draw_obstacles(getattr(snap, "obstacles", ()))
             if samples:
                 a = np.asarray(samples, dtype=np.float64)
-                self.plot.data = (a[:, 0], a[:, 1], a[:, 2], np.full(len(a), thr))
+                self.plot.data = (a[:, 0] - a[-1, 0], a[:, 1], a[:, 2], np.full(len(a), thr))
             if now - self._last_status >= STATUS_PERIOD_S:
                 self._last_status = now
                 self.status.content = self._status_text(snap)

@@ -114,19 +114,20 @@ class TrainPanel:
         self.refresh_models()
 
     def _new_plot(self, names: tuple[str, ...]) -> Any:
-        series: tuple[dict[str, Any], ...] = ({"label": "t [s]"},) + tuple(
+        series: tuple[dict[str, Any], ...] = ({"label": "done [%]"},) + tuple(
             {"label": n, "stroke": c, "width": 2}
             for n, c in zip(names, ("#1f77b4", "#d62728", "#2ca02c"), strict=False)
         )
-        data = tuple(np.zeros(0) for _ in range(max(2, len(series))))
         if len(series) < 2:
             series = (*series, {"label": "(no metrics yet)"})
+        # x = progress on a fixed axis [0, 100] %; two NaN samples (nothing drawn) until data arrives
+        data = (np.array([0.0, 100.0]),) + tuple(np.full(2, np.nan) for _ in range(len(series) - 1))
         series_any: Any = series
         return self.server.gui.add_uplot(
             data=data,
             series=series_any,
             title="Training metrics",
-            scales={"x": {"time": False}},
+            scales={"x": {"time": False, "auto": False, "range": [0.0, 100.0]}},
             aspect=1.6,
         )
 
@@ -282,7 +283,7 @@ class TrainPanel:
                 self._curve = {n: [] for n in names}
                 self.curves.remove()
                 self.curves = self._new_plot(names)
-            self._curve_t.append(time.time() - rec.started_at)
+            self._curve_t.append(100.0 * rec.fraction)
             for n in names:
                 self._curve[n].append(float(rec.metrics.get(n, np.nan)))
             data = (np.asarray(self._curve_t),) + tuple(np.asarray(v) for v in self._curve.values())

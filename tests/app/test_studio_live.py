@@ -61,7 +61,7 @@ def test_start_mode_toggle_and_plot(live: tuple[LivePanel, list[FakeLiveSim]]) -
     t, vb, vt, thr = panel.plot.data
     np.testing.assert_allclose(vb, [0.1, 0.2, 0.3, 0.4])  # every tick, not only rendered ones
     np.testing.assert_allclose(vt, [0.05, 0.1, 0.15, 0.2])
-    np.testing.assert_allclose(t, np.arange(1, 5) * sim.wc.dt)
+    np.testing.assert_allclose(t, (np.arange(1, 5) - 4) * sim.wc.dt)  # seconds before the newest sample
     assert np.all(thr == sim.wc.control.critic_threshold)
     assert "branch RL" in panel.status.content and "7.5 ms" in panel.status.content
     assert not panel.render_once()  # nothing new since the last frame

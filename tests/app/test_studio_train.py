@@ -7,6 +7,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import viser
 
@@ -66,6 +67,7 @@ def test_train_job_progress_curves_and_summary(train: TrainPanel) -> None:
     # selftest reports metrics step and sum: both plotted, one point per progress update
     t, *curves = train.curves.data
     assert len(curves) == 2 and len(t) >= 2 and curves[0][-1] == 6
+    assert t[-1] == 100.0 and np.all(np.diff(t) >= 0)  # x = progress [%]
     assert "Evaluation summary" in train.summary_md.content and "result.json" in train.summary_md.content
     assert train.use_new_btn.disabled  # selftest declares no model bundle
     train.editor.set("limits.ee_speed", 0.2)
