@@ -170,7 +170,7 @@ class Policy(nn.Module):
         action_scale: torch.Tensor,
         actor_hidden: tuple[int, ...] = (256, 256, 128),
         critic_hidden: tuple[int, ...] = (256, 256, 128),
-        init_std: float = 0.5,
+        init_std: float = 0.3,
         num_costs: int = 4,
     ) -> None:
         super().__init__()

@@ -66,7 +66,7 @@ class P3OConfig:
     imitation_coef: float = 1.0
     """Warm start: weight of an MSE loss pulling the policy mean toward the nominal differential-IK residual,
     decayed linearly to 0 over ``imitation_iterations`` (0 disables it; pure P3O after the warm start)."""
-    imitation_iterations: int = 30
+    imitation_iterations: int = 40
     """Iterations over which the imitation weight decays to 0."""
 
     # --- optimisation --------------------------------------------------------------------------
@@ -74,6 +74,8 @@ class P3OConfig:
     """Initial Adam learning rate (adapted by KL when ``desired_kl`` > 0)."""
     desired_kl: float = 0.01
     """Adaptive learning rate target KL (rsl_rl rule: lr / 1.5 above 2 x, lr x 1.5 below half); 0 = fixed."""
+    max_learning_rate: float = 1e-3
+    """Upper bound of the adaptive learning rate (the smoke run showed lr at 1e-2 undoing the warm start)."""
     num_epochs: int = 5
     """Passes over each rollout."""
     num_minibatches: int = 4
@@ -86,7 +88,7 @@ class P3OConfig:
     """Hidden layer widths of the actor MLP (ELU)."""
     critic_hidden: tuple[int, ...] = (256, 256, 128)
     """Hidden layer widths of the shared critic trunk (ELU); reward head + one head per cost."""
-    init_std: float = 0.5
+    init_std: float = 0.3
     """Initial standard deviation of the Gaussian policy, in normalized action units."""
     action_scale: float = 0.95
     """Bound of the joint-position residual as a fraction of one tick at the allowed joint speed:
@@ -139,7 +141,14 @@ class P3OConfig:
             )
         if self.kappa_growth < 1.0:
             raise PolicyConfigError("kappa_growth", self.kappa_growth, ">= 1")
-        for name in ("learning_rate", "init_std", "action_scale", "max_grad_norm", "budget_minutes"):
+        for name in (
+            "learning_rate",
+            "max_learning_rate",
+            "init_std",
+            "action_scale",
+            "max_grad_norm",
+            "budget_minutes",
+        ):
             v = getattr(self, name)
             if not v > 0:
                 raise PolicyConfigError(name, v, "> 0")

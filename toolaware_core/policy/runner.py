@@ -335,7 +335,7 @@ def _update(
                 if kl_val > 2.0 * cfg.desired_kl:
                     lr = max(1e-5, lr / 1.5)
                 elif 0.0 < kl_val < 0.5 * cfg.desired_kl:
-                    lr = min(1e-2, lr * 1.5)
+                    lr = min(cfg.max_learning_rate, lr * 1.5)
                 for g in optimizer.param_groups:
                     g["lr"] = lr
         terms = p3o_policy_loss(
