@@ -16,7 +16,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--envs", type=int, default=128, help="number of environments N")
     p.add_argument("--steps", type=int, default=40, help="timed steps per measurement")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default 1: best on a shared CPU; 0: torch default)",
+    )
     p.add_argument("--seed", type=int, default=0, help="world seed")
     p.add_argument(
         "--check", action="store_true", help="also compare the device against the CPU (same state)"
