@@ -117,17 +117,10 @@ class StudioBrowser:
         self.page.locator("canvas").first.wait_for()
         self.dismiss_notifications()
 
-    def dismiss_notifications(self, timeout_ms: float = 3000.0) -> None:
-        """Close toasts such as "Software WebGL rendering detected" (they cover the view)."""
-        from playwright.sync_api import Error as PlaywrightError
-
-        try:
-            close = self.page.locator(".mantine-Notification-closeButton")
-            close.first.wait_for(timeout=timeout_ms)
-            for i in range(close.count()):
-                close.nth(i).click(timeout=timeout_ms)
-        except PlaywrightError:
-            pass  # none shown
+    def dismiss_notifications(self) -> None:
+        """Hide toasts such as "Software WebGL rendering detected" (they cover the view); CSS only,
+        the page's own state is untouched."""
+        self.page.add_style_tag(content=".mantine-Notifications-root { display: none !important; }")
 
     def click_tab(self, name: str) -> None:
         """Open the tab called ``name``."""
@@ -171,6 +164,5 @@ class StudioBrowser:
         return int((np.abs(img - np.array(rgb)).sum(axis=-1) < 40).sum())
 
     def screenshot(self, path: Path | str) -> None:
-        """Save a PNG of the page (toasts closed first)."""
-        self.dismiss_notifications(timeout_ms=300.0)
+        """Save a PNG of the page."""
         self.page.screenshot(path=str(path))
