@@ -68,17 +68,22 @@ class EsdfGrid:
             d = prism_sdf(self.centres[None, :, None, :], prism[:, None])  # (N, V, K)
             d = torch.where(on[:, None], d, torch.full_like(d, BIG)).min(-1).values
             return torch.minimum(d, self.static[None])
-        # footprint distances (N, K, C) and height distances (N, K, nz)
-        pr = prism[:, :, None, :]
-        dx = self.col_xy[None, None, :, 0] - pr[..., 0]
-        dy = self.col_xy[None, None, :, 1] - pr[..., 1]
+        # only the obstacles that exist: (M,) of them, M = on.sum()
+        n_idx, k_idx = torch.nonzero(on, as_tuple=True)
+        out = self.static[None].expand(N, -1).clone()
+        if n_idx.numel() == 0:
+            return out
+        pr = prism[n_idx, k_idx][:, None, :]  # (M, 1, PRISM_DIM)
+        # footprint distances (M, C) and height distances (M, nz), combined exactly per voxel
+        dx = self.col_xy[None, :, 0] - pr[..., 0]
+        dy = self.col_xy[None, :, 1] - pr[..., 1]
         c, s = pr[..., 2], pr[..., 3]
         lx = (c * dx + s * dy).abs() - pr[..., 4]
         ly = (-s * dx + c * dy).abs() - pr[..., 5]
         d2 = torch.sqrt(lx.clamp(min=0) ** 2 + ly.clamp(min=0) ** 2) + torch.maximum(lx, ly).clamp(max=0)
-        d2 = d2 - pr[..., 6] + (~on[:, :, None]).to(d2.dtype) * BIG  # absent obstacles: far away
-        dz = (self.level_z[None, None, :] - prism[..., 7:8]).abs() - prism[..., 8:9]
-        a, b = d2[..., :, None], dz[..., None, :]  # (N, K, C, 1), (N, K, 1, nz)
-        d = torch.hypot(a.clamp(min=0), b.clamp(min=0)) + torch.maximum(a, b).clamp(max=0)
-        d = d.amin(1).reshape(N, -1)
-        return torch.minimum(d, self.static[None])
+        d2 = d2 - pr[..., 6]
+        dz = (self.level_z[None, :] - pr[..., 7]).abs() - pr[..., 8]
+        a, b = d2[:, :, None], dz[:, None, :]  # (M, C, 1), (M, 1, nz)
+        d = torch.sqrt(a.clamp(min=0) ** 2 + b.clamp(min=0) ** 2) + torch.maximum(a, b).clamp(max=0)
+        row = n_idx[:, None].expand(-1, out.shape[1])
+        return out.scatter_reduce_(0, row, d.reshape(n_idx.numel(), -1), reduce="amin")
