@@ -304,7 +304,7 @@ class DepthCamera:
     def _returns(self, t_clean: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Noisy return distance along each valid ray (N, R) [m] (inf or NaN: no return) and directions (R, 3)."""
         N = t_clean.shape[0]
-        t = t_clean.reshape(N, -1)[:, self.ray_index]
+        t = t_clean.reshape(N, -1).index_select(1, self.ray_index)
         dz = self.dz_valid
         cam = self.cam
         zmin, zmax = cam.range_m
@@ -331,7 +331,7 @@ class DepthCamera:
         ok = torch.ones_like(tn, dtype=torch.bool)
         flat = torch.zeros_like(tn)
         for axis, (n, mul) in enumerate(((nx, ny * nz), (ny, nz), (nz, 1))):
-            g = torch.floor(self.g_origin[axis] + tn * self.g_dir[axis])
+            g = torch.addcmul(self.g_origin[axis], tn, self.g_dir[axis]).floor_()
             ok &= (g >= 0) & (g < n)  # False for NaN / inf
             flat += g * mul
         flat = torch.nan_to_num(flat, nan=0.0, posinf=0.0, neginf=0.0) * ok
@@ -341,5 +341,5 @@ class DepthCamera:
         """(N, V) bool: voxel centres in the line of sight of this camera (in front of the first hit
         along the ray through the centre, or within half a voxel behind it) and within range."""
         N = t_clean.shape[0]
-        th = t_clean.reshape(N, -1)[:, self.voxel_ray]
+        th = t_clean.reshape(N, -1).index_select(1, self.voxel_ray)
         return self.voxel_ok[None] & (self.voxel_t[None] <= th + self.res / 2)
