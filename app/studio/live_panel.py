@@ -217,6 +217,8 @@ class LivePanel:
             self.start_btn.disabled = self.reset_btn.disabled = True
             self.error_md.content = "The live runtime (`toolaware_core.sim`) is not installed in this build."
         self._update_mode_md()
+        if not self.start_btn.disabled:
+            self._buttons()
         self._stop_render = threading.Event()
         self._render_thread = threading.Thread(target=self._render_loop, name="studio-render", daemon=True)
         self._render_thread.start()
@@ -291,6 +293,7 @@ class LivePanel:
             sim = self._ensure_sim()
             sim.start()
             self._running = True
+            self._buttons()
             self.target.visible = True
             if self.on_start is not None:
                 self.on_start()
@@ -304,8 +307,14 @@ class LivePanel:
             if self.sim is not None:
                 self.sim.stop()
             self._running = False
+            self._buttons()
 
         self.worker.put("run", go)
+
+    def _buttons(self) -> None:
+        """Start is offered while stopped, Stop while running."""
+        self.start_btn.disabled = self._running
+        self.stop_btn.disabled = not self._running
 
     def reset(self) -> None:
         """Reset the robot and the scenario (and rebuild the scene if the workcell changed)."""
@@ -322,6 +331,7 @@ class LivePanel:
             if was:
                 sim.start()
                 self._running = True
+            self._buttons()
 
         self.worker.put("run", go)
 
@@ -360,6 +370,7 @@ class LivePanel:
                 sim = self._ensure_sim()
                 sim.start()
                 self._running = True
+            self._buttons()
 
         self.worker.put("run", go)
 

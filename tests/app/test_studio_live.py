@@ -52,6 +52,7 @@ def test_start_mode_toggle_and_plot(live: tuple[LivePanel, list[FakeLiveSim]]) -
     assert panel.worker.idle()
     sim = made[0]
     assert sim.started and sim.mode == "protective"
+    assert panel.start_btn.disabled and not panel.stop_btn.disabled
     panel.mode_group.value = "Engage"  # type: ignore[misc]
     assert panel.worker.idle() and sim.mode == "engage"
     assert "Engage" in panel.mode_md.content
@@ -67,6 +68,7 @@ def test_start_mode_toggle_and_plot(live: tuple[LivePanel, list[FakeLiveSim]]) -
     assert not panel.render_once()  # nothing new since the last frame
     panel.stop_btn.value = True  # type: ignore[misc]
     assert panel.worker.idle() and not sim.started
+    assert not panel.start_btn.disabled and panel.stop_btn.disabled
 
 
 def test_edits_reach_the_running_sim(live: tuple[LivePanel, list[FakeLiveSim]]) -> None:
