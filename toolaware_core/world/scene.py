@@ -258,7 +258,7 @@ def bounce(
     vx, vy = c * velocity[..., 0] + s * velocity[..., 1], -s * velocity[..., 0] + c * velocity[..., 1]
     loc = torch.stack([lx, ly], -1)
     vloc = torch.stack([vx, vy], -1)
-    over, under = loc > half_xy, loc < -half_xy
+    over, under = (loc > half_xy) & (vloc > 0), (loc < -half_xy) & (vloc < 0)  # moving out: bounce
     loc = torch.where(over, 2 * half_xy - loc, torch.where(under, -2 * half_xy - loc, loc))
     vloc = torch.where(over | under, -vloc, vloc)
     out = prism.clone()

@@ -205,6 +205,7 @@ class BatchedWorld:
         )
         self.pool = build_target_pool(wc.targets, ch, self.kin, cfg.target_pool, self.gen, self._pool_valid)
         self.pool_T = self.kin.frame_transforms(self.pool)[:, 0]
+        self.pool_T_world = self.T_world_base @ self.pool_T
         self.tick = 0
         self._alloc(N)
         self.reset(seed)
@@ -284,9 +285,11 @@ class BatchedWorld:
         else:
             m = torch.full((n,), float(self.fixed_mode), device=dev)
         self.mode = self.mode.index_put((idx,), m)
-        P = self.pool.shape[0]
-        i_s = torch.randint(0, P, (n,), generator=gen, device=dev)
-        i_t = (i_s + torch.randint(1, max(P, 2), (n,), generator=gen, device=dev)) % P
+        P, tries = self.pool.shape[0], 8
+        corners = self.tool.corners()[idx]  # (n, 8, 3) flange frame
+        i_s = self._pick_clear(torch.randint(0, P, (n, tries), generator=gen, device=dev), corners)
+        step = torch.randint(1, max(P, 2), (n, tries), generator=gen, device=dev)
+        i_t = self._pick_clear((i_s[:, None] + step) % P, corners)
         q0 = self.pool[i_s]
         T_t = self.pool_T[i_t]
         self.q = self.q.index_put((idx,), q0)
@@ -306,6 +309,18 @@ class BatchedWorld:
             for s in range(0, n, chunk):
                 sl = slice(s, s + chunk)
                 self._place_obstacles(idx[sl], a[sl], b[sl], T_we[sl], T_wt[sl])
+
+    def _pick_clear(self, cand: torch.Tensor, corners: torch.Tensor) -> torch.Tensor:
+        """First pool index of ``cand`` (n, tries) whose tool box (corners (n, 8, 3), flange frame) is
+        more than half a voxel plus 1 cm from the fixtures (else the first candidate)."""
+        if self.fixtures.shape[0] == 0:
+            return cand[:, 0]
+        T = self.pool_T_world[cand]  # (n, tries, 4, 4)
+        pts = corners[:, None] @ T[..., :3, :3].transpose(-1, -2) + T[..., None, :3, 3]  # (n, tries, 8, 3)
+        d = prism_sdf(pts[..., None, :], self.fixtures).amin(-1).amin(-1)  # (n, tries)
+        ok = d > self.res / 2 + 0.01
+        first = torch.argmax(ok.int(), dim=-1)
+        return torch.gather(cand, 1, first[:, None]).squeeze(1)
 
     def _place_obstacles(
         self, idx: torch.Tensor, a: torch.Tensor, b: torch.Tensor, T_we: torch.Tensor, T_wt: torch.Tensor
