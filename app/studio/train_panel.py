@@ -85,6 +85,7 @@ class TrainPanel:
         """The job this panel started last."""
         self._curve: dict[str, list[float]] = {}
         self._curve_t: list[float] = []
+        self._model_paths: dict[str, Path] = {}
         self._lock = threading.Lock()
         gui = server.gui
         with tab:
@@ -147,8 +148,9 @@ class TrainPanel:
 
         @self.use_old_btn.on_click
         def _(_: Any) -> None:
-            if self.models.value != "(none)":
-                self.use_model(self.models.value.split()[0])
+            path = self._model_paths.get(self.models.value)
+            if path is not None:
+                self.use_model_path(path)
 
     # -- actions --------------------------------------------------------------------------------
     def saved_workcell_name(self) -> str | None:
@@ -218,19 +220,36 @@ class TrainPanel:
             self.summary_md.content = f"Job `{job_id}` declared no model bundle."
             return None
         path = self.manager.job_dir(job_id) / rel
-        if self.on_use_model is not None:
-            self.on_use_model(path)
-        self.summary_md.content += f"\n\nNow live: `{path}`"
+        self.use_model_path(path)
         return path
 
     def refresh_models(self) -> None:
-        """List finished jobs that produced a bundle (newest first)."""
+        """List the earlier models, newest first: finished jobs that declared a bundle, and any other
+        ``runs/<id>/bundle.pt`` (e.g. from ``toolaware train`` on the command line)."""
         if self.manager is None:
             return
-        recs = [r for r in self.manager.list("succeeded") if bundle_of(r) is not None]
-        labels = tuple(f"{r.id} ({r.workcell})" for r in reversed(recs)) or ("(none)",)
+        found: dict[str, Path] = {}
+        for r in reversed(self.manager.list("succeeded")):
+            rel = bundle_of(r)
+            if rel is not None:
+                found[f"{r.id} ({r.workcell})"] = self.manager.job_dir(r.id) / rel
+        known = {p.resolve() for p in found.values()}
+        runs = sorted(
+            self.manager.runs_root.glob("*/bundle.pt"), key=lambda p: p.stat().st_mtime, reverse=True
+        )
+        for p in runs:
+            if p.resolve() not in known:
+                found[f"{p.parent.name} (runs/)"] = p
+        self._model_paths = found
+        labels = tuple(found) or ("(none)",)
         self.models.options = labels
         self.use_old_btn.disabled = labels == ("(none)",)
+
+    def use_model_path(self, path: Path) -> None:
+        """Hand a bundle file to the live panel."""
+        if self.on_use_model is not None:
+            self.on_use_model(path)
+        self.summary_md.content += f"\n\nNow live: `{path}`"
 
     # -- job manager thread -----------------------------------------------------------------------
     def _on_job(self, rec: JobRecord) -> None:

@@ -106,3 +106,16 @@ def test_second_manager_on_same_runs_is_reported(train: TrainPanel, viser_server
     assert other.manager is None and other.train_btn.disabled
     assert "Training unavailable" in other.job_md.content and other.train() is None
     other.close()
+
+
+def test_earlier_models_include_runs_bundles(train: TrainPanel) -> None:
+    run = _mgr(train).runs_root / "20260101-000000-abcdef"
+    run.mkdir()
+    (run / "bundle.pt").write_bytes(b"not loaded here")
+    used: list[Path] = []
+    train.on_use_model = used.append
+    train.refresh_models()
+    assert train.models.options == ("20260101-000000-abcdef (runs/)",)
+    assert not train.use_old_btn.disabled
+    train.use_old_btn.value = True  # type: ignore[misc]
+    assert used == [run / "bundle.pt"]
