@@ -51,7 +51,7 @@ class HullConfig:
     """Points this close to a fixture are the fixture [m]."""
     cluster_res: float = 0.03
     """Cell size of the clustering grid [m]."""
-    min_points: int = 15
+    min_points: int = 10
     """Clusters with fewer points are noise."""
     inflate: float = 0.01
     """Hulls are grown by this [m] (sensor noise)."""
