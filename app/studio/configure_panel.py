@@ -103,6 +103,7 @@ class ConfigurePanel:
         gui = self.server.gui
         self.binder.folder = "file"
         with gui.add_folder("File and history"):
+            self.gizmos_cb = gui.add_checkbox("Show edit gizmos", True)
             self.undo_btn = gui.add_button("Undo", icon=viser.Icon.ARROW_BACK_UP)
             self.redo_btn = gui.add_button("Redo", icon=viser.Icon.ARROW_FORWARD_UP)
             err = self.binder.error_box(gui)
@@ -112,6 +113,11 @@ class ConfigurePanel:
             self.load_choice = gui.add_dropdown("Load", self._yaml_files() or ("(none)",))
             self.load_btn = gui.add_button("Load YAML", icon=viser.Icon.FOLDER_OPEN)
             self.file_msg = err
+
+        @self.gizmos_cb.on_update
+        def _(_: Any) -> None:
+            for g in self.gizmos.values():
+                g.visible = bool(self.gizmos_cb.value)
 
         @self.undo_btn.on_click
         def _(_: Any) -> None:
@@ -428,7 +434,11 @@ class ConfigurePanel:
             key = f"ob{i}"
             if key not in self.gizmos:
                 g = self.server.scene.add_transform_controls(
-                    f"/gizmos/{key}", scale=0.12, disable_rotations=True, depth_test=False
+                    f"/gizmos/{key}",
+                    scale=0.12,
+                    disable_rotations=True,
+                    depth_test=False,
+                    visible=bool(self.gizmos_cb.value),
                 )
                 g.on_update(functools.partial(self._on_obstacle_gizmo, i))
                 self.gizmos[key] = g

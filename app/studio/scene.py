@@ -88,7 +88,10 @@ class WorkcellScene:
         self.lattice_visible = True
         """Whether the voxel lattice points are drawn."""
         server.scene.set_up_direction("+z")
-        server.scene.add_grid("/ground", width=3.0, height=3.0, cell_size=0.1, position=(0.5, 0.0, -0.051))
+        self.ground = server.scene.add_grid(
+            "/ground", width=2.4, height=2.4, cell_size=0.1, position=(0.5, 0.0, -0.051)
+        )
+        """The floor grid (hidden while the live loop runs: a large grid is costly on software WebGL)."""
 
     def render(self, wc: Workcell) -> None:
         """Draw ``wc``; only parts whose configuration changed since the last call are resent."""

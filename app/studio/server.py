@@ -109,7 +109,11 @@ class Studio:
             )
 
     def _declutter(self) -> None:
+        """When the live loop starts: hide the lattice, the edit gizmos and the floor grid (they cost
+        most of a frame on software WebGL); the Configure checkboxes bring the first two back."""
         self.configure.lattice_cb.value = False  # type: ignore[misc]
+        self.configure.gizmos_cb.value = False  # type: ignore[misc]
+        self.scene.ground.visible = False
 
     @property
     def url(self) -> str:

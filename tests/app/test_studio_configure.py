@@ -176,3 +176,13 @@ def test_second_camera_is_editable(configure: ConfigurePanel) -> None:
     cams = configure.editor.workcell.cameras
     assert cams[1].pose.xyz == (0.55, 1.05, 0.65) and cams[0].pose == wc.cameras[0].pose
     np.testing.assert_allclose(configure.gizmos["camera"].position, (0.55, 1.05, 0.65))
+
+
+def test_gizmo_and_lattice_toggles(configure: ConfigurePanel) -> None:
+    configure.gizmos_cb.value = False  # type: ignore[misc]
+    assert configure.add_obstacle("box", np.array([0.5, 0.2, 0.0])).ok
+    assert configure.gizmos and not any(g.visible for g in configure.gizmos.values())
+    configure.gizmos_cb.value = True  # type: ignore[misc]
+    assert all(g.visible for g in configure.gizmos.values())
+    configure.lattice_cb.value = False  # type: ignore[misc]
+    assert not configure.scene.lattice_visible
