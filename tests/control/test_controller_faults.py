@@ -102,3 +102,14 @@ def test_bundle_for_another_workcell_is_refused(
     assert workcell_hash(workcell) != workcell_hash(tiny_workcell)
     with pytest.raises(BundleError, match="workcell_hash"):
         ToolAwareController(tiny_workcell, bad, robot=robot)
+
+
+def test_bundle_file_for_another_workcell_is_refused(
+    tiny_workcell: Workcell, workcell: Workcell, robot: RobotModel, tmp_path
+) -> None:  # noqa: ANN001
+    from toolaware_core.perception.bundle import ModelBundle
+
+    path = ModelBundle.untrained(workcell).save(tmp_path / "other.pt")
+    ToolAwareController(workcell, path, robot=robot)  # its own workcell: accepted
+    with pytest.raises(BundleError, match="hash"):
+        ToolAwareController(tiny_workcell, path, robot=robot)
