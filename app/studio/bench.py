@@ -99,6 +99,7 @@ def bench_studio(
             br.click_tab("Configure")
             lat: list[float] = []
             timeouts = 0
+            n_handled0 = len(studio.configure.binder.handle_ms)
             base = studio.editor.workcell.tool.default.size[0]
             for i in tqdm(range(edits), desc="gui edits", leave=False):
                 v = round(base + (0.01 if i % 2 == 0 else 0.0), 4)
@@ -108,6 +109,7 @@ def bench_studio(
                 else:
                     lat.append(ms)
             tick2, wall2 = _tick(live), time.monotonic()
+            server_ms = list(studio.configure.binder.handle_ms)[n_handled0:]
             if shots is not None:
                 br.click_tab("Live")
                 time.sleep(1.5)
@@ -131,6 +133,7 @@ def bench_studio(
             "n": len(lat),
             "timeouts": timeouts,
         },
+        "gui_event_server_ms": {"p50": _pct(server_ms, 50), "p99": _pct(server_ms, 99), "n": len(server_ms)},
         "server_push_hz": round(pushed_hz, 2),
         "render_hz": render_hz,
         "geometry_hz": geometry_hz,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import collections
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -41,6 +43,8 @@ class Binder:
         self.errors: list[viser.GuiMarkdownHandle] = []
         self.folder = ""
         """Name of the folder being built; fields are registered as ``folder/label``."""
+        self.handle_ms: collections.deque[float] = collections.deque(maxlen=1000)
+        """Server time of each field edit [ms]: validation, scene redraw, field sync (the bench reads it)."""
         self.fields: dict[str, Any] = {}
         """Every bound input by ``folder/label`` (e.g. ``workspace/Resolution [m]``)."""
 
@@ -66,8 +70,10 @@ class Binder:
         def _(_: Any) -> None:
             if self._syncing:
                 return
+            t0 = time.perf_counter()
             self.report(self.editor.set_many(b.write(handle.value)), error)
             self.sync(self.editor.workcell)
+            self.handle_ms.append((time.perf_counter() - t0) * 1e3)
 
         return handle
 
