@@ -302,7 +302,7 @@ class DepthCamera:
 
     # ---------------------------------------------------------------- sensing
     def _returns(self, t_clean: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """Noisy return distance along each valid ray (N, R) [m] (inf or NaN: no return) and directions (R, 3)."""
+        """Noisy return distance along each valid ray (N, R) [m] and whether there is a return (N, R) bool."""
         N = t_clean.shape[0]
         t = t_clean.reshape(N, -1).index_select(1, self.ray_index)
         dz = self.dz_valid
@@ -311,29 +311,28 @@ class DepthCamera:
         z = t * dz
         noise = torch.randn(z.shape, generator=gen, device=z.device, dtype=z.dtype)
         u = torch.rand(z.shape, generator=gen, device=z.device, dtype=z.dtype)
-        z = z + (cam.noise_base_m + cam.noise_quadratic * z * z) * noise
+        z = torch.addcmul(z, cam.noise_base_m + cam.noise_quadratic * z * z, noise)
         if cam.speckle > 0:  # a few pixels: index them instead of a masked select over every ray
             sp = torch.nonzero((u >= cam.dropout) & (u < cam.dropout + cam.speckle), as_tuple=True)
             z = z.index_put(sp, zmin + (u[sp] - cam.dropout) * ((zmax - zmin) / cam.speckle))
         ret = (u >= cam.dropout) & (z >= zmin) & (z <= zmax)  # False for NaN / inf
-        return z / dz / ret, self.dirs_valid  # x / False = inf: no return
+        return z / dz, ret
 
     def points(self, t_clean: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         """Noisy returns (N, R, 3) world frame [m] (non-finite rows: no return) of the valid rays."""
-        tn, d = self._returns(t_clean, gen)
-        return self.origin + tn[..., None] * d
+        tn, ret = self._returns(t_clean, gen)
+        return self.origin + (tn / ret)[..., None] * self.dirs_valid  # x / False = inf
 
     def voxel_indices(self, t_clean: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Voxel of each noisy return: ``ok`` (N, R) bool (a return inside the workspace box) and flat
         indices (N, R) long (valid where ok). Works in grid units, one axis at a time (no (N, R, 3))."""
-        tn, _ = self._returns(t_clean, gen)
+        tn, ok = self._returns(t_clean, gen)
         nx, ny, nz = self.grid_shape
-        ok = torch.ones_like(tn, dtype=torch.bool)
         flat = torch.zeros_like(tn)
         for axis, (n, mul) in enumerate(((nx, ny * nz), (ny, nz), (nz, 1))):
             g = torch.addcmul(self.g_origin[axis], tn, self.g_dir[axis]).floor_()
-            ok &= (g >= 0) & (g < n)  # False for NaN / inf
-            flat += g * mul
+            ok &= g.clamp(0, n - 1) == g  # False for NaN
+            flat.add_(g, alpha=mul)
         flat = torch.nan_to_num(flat, nan=0.0, posinf=0.0, neginf=0.0) * ok
         return ok, flat.long()
 
