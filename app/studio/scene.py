@@ -85,6 +85,7 @@ class WorkcellScene:
         """The ViserUrdf of the robot (collision geometry)."""
         self._last: Workcell | None = None
         self._handles: dict[str, Any] = {}
+        self._q_shown: np.ndarray | None = None
         self.lattice_visible = True
         """Whether the voxel lattice points are drawn."""
         server.scene.set_up_direction("+z")
@@ -135,12 +136,21 @@ class WorkcellScene:
             load_collision_meshes=True,
             collision_mesh_color_override=(0.75, 0.78, 0.82, 1.0),
         )
+        self._q_shown = None
         self.set_robot_q(self.robot.q_home)
 
     def set_robot_q(self, q: np.ndarray) -> None:
         """Pose the robot and the tool box at joint configuration ``q`` (nq,) [rad]."""
         if self.robot is None or self.urdf is None:
             return
+        q = np.asarray(q, dtype=np.float64)
+        if (
+            self._q_shown is not None
+            and self._q_shown.shape == q.shape
+            and np.all(np.abs(q - self._q_shown) < 1e-6)
+        ):
+            return  # unchanged (a holding robot): nothing to resend
+        self._q_shown = q.copy()
         names = self.urdf.get_actuated_joint_names()
         by_name = dict(zip(self.robot.joint_names, np.asarray(q, dtype=np.float64), strict=True))
         self.urdf.update_cfg(np.array([by_name.get(n, 0.0) for n in names]))

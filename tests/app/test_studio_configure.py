@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import viser.transforms as vtf
 
 from app.studio.configure_panel import ConfigurePanel, click_on_table, table_top_z
 from app.studio.presets import TOOL_PRESETS
@@ -186,3 +187,14 @@ def test_gizmo_and_lattice_toggles(configure: ConfigurePanel) -> None:
     assert all(g.visible for g in configure.gizmos.values())
     configure.lattice_cb.value = False  # type: ignore[misc]
     assert not configure.scene.lattice_visible
+
+
+def test_robot_pose_moves_the_flange_and_tool(configure: ConfigurePanel) -> None:
+    sc = configure.scene
+    assert sc.robot is not None
+    q = sc.robot.q_home + np.array([0.3, -0.2, 0.1, 0.0, 0.2, 0.0])
+    sc.set_robot_q(q)
+    T = sc.robot.T_world_base @ sc.robot.fk(q)
+    flange = sc._handles["flange"]
+    np.testing.assert_allclose(flange.position, T[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(vtf.SO3(np.asarray(flange.wxyz)).as_matrix(), T[:3, :3], atol=1e-6)
