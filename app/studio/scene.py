@@ -128,14 +128,16 @@ class WorkcellScene:
         self.server.scene.add_frame(
             "/robot", show_axes=False, position=T[:3, 3], wxyz=vtf.SO3.from_matrix(T[:3, :3]).wxyz
         )
-        self.urdf = ViserUrdf(
-            self.server,
-            Path(self.robot.urdf_path),
-            root_node_name="/robot",
-            load_meshes=False,
-            load_collision_meshes=True,
-            collision_mesh_color_override=(0.75, 0.78, 0.82, 1.0),
-        )
+        with warnings.catch_warnings():  # yourdfpy calls a deprecated trimesh API internally
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self.urdf = ViserUrdf(
+                self.server,
+                Path(self.robot.urdf_path),
+                root_node_name="/robot",
+                load_meshes=False,
+                load_collision_meshes=True,
+                collision_mesh_color_override=(0.75, 0.78, 0.82, 1.0),
+            )
         self._q_shown = None
         self.set_robot_q(self.robot.q_home)
 
