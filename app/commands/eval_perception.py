@@ -18,12 +18,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=100_003, help="world seed (training never uses it)")
     p.add_argument("--device", default="cpu", choices=("auto", "cpu", "cuda"), help="device of the rollouts")
     p.add_argument("--plot", default=None, help="calibration PNG (default: runs/eval/perception_<stem>.png)")
+    p.add_argument(
+        "--update-bundle", action="store_true", help="store the metrics (and this command) in the bundle file"
+    )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
 def run(args: argparse.Namespace) -> int:
     import json
+    import math
     from pathlib import Path
 
     from toolaware_core.errors import ToolawareError
@@ -54,8 +58,19 @@ def run(args: argparse.Namespace) -> int:
     stem = Path(args.workcell).stem
     plot = Path(args.plot) if args.plot else Path("runs") / "eval" / f"perception_{stem}.png"
     calibration_plot(res, plot, title=f"{wc.name}: {Path(src).name}")
-    out: dict[str, object] = {k: (round(v, 6) if isinstance(v, float) else v) for k, v in res.metrics.items()}
+    # NaN (e.g. an AUROC without any violation in the episodes) is printed as null: strict JSON
+    out: dict[str, object] = {
+        k: (None if math.isnan(v) else round(v, 6)) if isinstance(v, float) else v
+        for k, v in res.metrics.items()
+    }
     out["episodes"] = int(res.metrics["episodes"])
     out.update({"bundle": src, "trained": bundle.trained, "calibration_png": str(plot), "device": dev})
-    print(json.dumps(out, indent=2, allow_nan=True))
+    if args.update_bundle:
+        import shlex
+        import sys
+
+        bundle.metrics = {k: v for k, v in res.metrics.items() if not math.isnan(v)}
+        bundle.extra["eval_command"] = "toolaware " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        bundle.save(src)
+    print(json.dumps(out, indent=2, allow_nan=False))
     return 0

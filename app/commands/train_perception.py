@@ -78,5 +78,5 @@ def run(args: argparse.Namespace) -> int:
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(summary["bundle"], dst)
         summary["bundle_copy"] = str(dst)
-    print(json.dumps(summary, indent=2, allow_nan=True))
+    print(json.dumps(summary, indent=2, default=str).replace("NaN", "null"))
     return 0

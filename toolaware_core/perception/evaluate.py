@@ -226,7 +226,8 @@ def calibration_plot(result: EvalResult, path: str | Path, title: str = "") -> P
     ax.set_xlabel("critic value V")
     ax.set_ylabel("observed: violation within 0.5 s")
     ax.set_title("safety critics")
-    ax.legend(loc="upper left", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", fontsize=8)
     ax = axes[1]
     if result.occ_bins is not None:
         mp, fr, c = result.occ_bins
@@ -236,7 +237,8 @@ def calibration_plot(result: EvalResult, path: str | Path, title: str = "") -> P
     ax.set_xlabel("predicted occupancy")
     ax.set_ylabel("observed occupied")
     ax.set_title("occupancy")
-    ax.legend(loc="upper left", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
