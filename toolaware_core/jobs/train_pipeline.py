@@ -390,6 +390,9 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--max-iterations", type=int, default=None, help="bound on P3O iterations (default: the budget)"
     )
+    p.add_argument(
+        "--eval-minutes", type=float, default=None, help="time reserved for evaluation [min] (1.5; smoke 2.5)"
+    )
 
 
 def run_from_args(args: argparse.Namespace, command: str) -> dict[str, Any]:
@@ -403,7 +406,9 @@ def run_from_args(args: argparse.Namespace, command: str) -> dict[str, Any]:
         seed=args.seed,
         policy_envs=args.policy_envs,
         # measured on the shared 2-core CPU: the smoke evaluation (4 controllers, 32 episodes) takes ~2.5 min
-        evaluation_minutes=2.5 if args.smoke else 1.5,
+        evaluation_minutes=args.eval_minutes
+        if args.eval_minutes is not None
+        else (2.5 if args.smoke else 1.5),
         perception_share=0.27 if args.smoke else 0.3,
         perception_bundle=args.perception_bundle,
         out=args.out,
