@@ -136,3 +136,26 @@ def test_visibility_matches_rays_through_voxel_centres(tiny_world: BatchedWorld)
         ref = (t >= dist - w.res / 2) & cam.voxel_ok.numpy()
         assert (ref == vis[env]).mean() > 0.95  # the nearest grid ray stands in for the centre ray
         assert vis[env].sum() > 0
+
+
+def test_depth_noise_dropout_and_speckle_follow_the_camera_model(workcell) -> None:  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    cam_cfg = dataclasses.replace(workcell.cameras[0], dropout=0.1, speckle=0.05)
+    wc = dataclasses.replace(workcell, cameras=(cam_cfg,))
+    w = BatchedWorld(wc, 1, seed=0, config=SMALL)
+    cam = w.cameras[0]
+    R = cam.n_rays
+    t = torch.full((200, cam.n_tiles * cam.dirs.shape[1]), 1.5)  # every ray hits at 1.5 m
+    tn, ret = cam._returns(t.reshape(200, cam.n_tiles, -1), torch.Generator().manual_seed(0))
+    z = tn * cam.dz_valid
+    z_true = 1.5 * cam.dz_valid
+    frac_ret = ret.float().mean().item()
+    assert abs(frac_ret - 0.9) < 0.01  # dropout 10 %; speckle returns stay returns
+    err = (z - z_true)[ret]
+    sigma = cam_cfg.noise_base_m + cam_cfg.noise_quadratic * z_true**2
+    inlier = (err.abs() < 6 * sigma.max()).float().mean().item()
+    assert abs(inlier - 0.85 / 0.9) < 0.01  # 5 % of all rays are speckle, uniform in range
+    normed = ((z - z_true) / sigma)[ret & ((z - z_true).abs() < 6 * sigma)]
+    assert abs(normed.std().item() - 1.0) < 0.02 and abs(normed.mean().item()) < 0.02
+    assert R > 0
