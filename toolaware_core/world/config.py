@@ -47,7 +47,7 @@ class CameraSimConfig:
     tile: int = 4
     """Rays are grouped in tile x tile blocks of the ray grid; a primitive is tested only against the
     tiles its screen-space bounds overlap."""
-    max_pair_rays: int = 4_000_000
+    max_pair_rays: int = 16_000_000
     """Ray-primitive tests per chunk (bounds peak memory on large batches)."""
     env_chunk_rays: int = 32_000_000
     """Rays per chunk of environments of one camera frame (bounds peak memory on large batches)."""

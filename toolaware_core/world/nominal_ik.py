@@ -135,7 +135,7 @@ def diff_ik_step_batched(
     )
     v = torch.cat([v_lin, v_ang], dim=-1)
     A = J @ J.transpose(1, 2) + (cfg.damping**2) * torch.eye(6, dtype=q.dtype, device=q.device)
-    dq = (J.transpose(1, 2) @ torch.linalg.solve(A, v[..., None])).squeeze(-1)
+    dq = (J.transpose(1, 2) @ torch.linalg.solve_ex(A, v[..., None])[0]).squeeze(-1)
     scale = (dq.abs() / (cfg.joint_speed_fraction * dq_max)).max(dim=-1, keepdim=True).values
     dq = dq / scale.clamp(min=1.0)
     q_des = q + dq * dt

@@ -67,7 +67,7 @@ def solve_ik_batched(
         v = torch.cat([(R @ err[:, :3, None]).squeeze(-1), (R @ err[:, 3:, None]).squeeze(-1)], -1)
         lam = 1e-6 + 1e-3 * (err * err).sum(-1)
         A = J @ J.transpose(1, 2) + lam[:, None, None] * eye
-        dq = (J.transpose(1, 2) @ torch.linalg.solve(A, v[..., None])).squeeze(-1)
+        dq = (J.transpose(1, 2) @ torch.linalg.solve_ex(A, v[..., None])[0]).squeeze(-1)
         step = dq.abs().max(-1, keepdim=True).values
         dq = dq * (max_step / step.clamp(min=max_step))
         q = torch.minimum(torch.maximum(q + dq, q_lower), q_upper)

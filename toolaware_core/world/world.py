@@ -262,6 +262,8 @@ class BatchedWorld:
         """Reset every env (reseeding the generator when ``seed`` is given); returns the first obs."""
         if seed is not None:
             self.gen.manual_seed(seed)
+        self._buf: dict[str, torch.Tensor] | None = None
+        self._buf_used = self._buf_size = 0
         self.tick = 0
         idx = torch.arange(self.num_envs, device=self.device)
         self._reset_envs(idx)
@@ -271,44 +273,73 @@ class BatchedWorld:
         return self._obs()
 
     def _reset_envs(self, idx: torch.Tensor) -> None:
-        """Draw a new episode for envs ``idx`` (tool, mode, start, target, obstacles)."""
+        """Start a new episode in envs ``idx`` (tool, mode, start, target, obstacles).
+
+        A full reset samples N episodes at once; partial resets (done envs) take pre-sampled episodes
+        from a buffer refilled ``max(32, N / 8)`` at a time, so a tick with a few done envs costs a
+        few index operations instead of a full sampling pass (kernel launches dominate on a GPU).
+        """
         n = int(idx.numel())
         if n == 0:
             return
-        dev, gen, wc = self.device, self.gen, self.workcell
-        tool = sample_tools(wc, n, gen, dev)
-        for name in tool.__dataclass_fields__:
-            old = getattr(self.tool, name)
-            setattr(self.tool, name, old.index_put((idx,), getattr(tool, name)))
-        if self.fixed_mode is None:
-            m = torch.where(torch.rand(n, generator=gen, device=dev) < 0.5, MODE_ENGAGE, MODE_PROTECTIVE)
+        if n == self.num_envs:
+            ep = self._sample_episodes(n)
         else:
-            m = torch.full((n,), float(self.fixed_mode), device=dev)
-        self.mode = self.mode.index_put((idx,), m)
-        P, tries = self.pool.shape[0], 8
-        corners = self.tool.corners()[idx]  # (n, 8, 3) flange frame
-        i_s = self._pick_clear(torch.randint(0, P, (n, tries), generator=gen, device=dev), corners)
-        step = torch.randint(1, max(P, 2), (n, tries), generator=gen, device=dev)
-        i_t = self._pick_clear((i_s[:, None] + step) % P, corners)
-        q0 = self.pool[i_s]
-        T_t = self.pool_T[i_t]
+            if self._buf is None or self._buf_used + n > self._buf_size:
+                self._buf_size = max(32, self.num_envs // 8, n)
+                self._buf = self._sample_episodes(self._buf_size)
+                self._buf_used = 0
+            ep = {k: v[self._buf_used : self._buf_used + n] for k, v in self._buf.items()}
+            self._buf_used += n
+        for name in self.tool.__dataclass_fields__:
+            setattr(self.tool, name, getattr(self.tool, name).index_put((idx,), ep["tool_" + name]))
+        q0 = ep["q0"]
+        self.mode = self.mode.index_put((idx,), ep["mode"])
         self.q = self.q.index_put((idx,), q0)
         self.dq = self.dq.index_put((idx,), torch.zeros_like(q0))
         self.q_hist = self.q_hist.index_put((idx,), q0[:, None].expand(n, JOINT_HISTORY, self.nq))
         self.q_des_prev = self.q_des_prev.index_put((idx,), q0)
         self.q_des_prev2 = self.q_des_prev2.index_put((idx,), q0)
-        self.T_base_target = self.T_base_target.index_put((idx,), T_t)
-        self.steps = self.steps.index_put((idx,), torch.zeros(n, dtype=torch.long, device=dev))
+        self.T_base_target = self.T_base_target.index_put((idx,), ep["T_t"])
+        self.steps = self.steps.index_put((idx,), torch.zeros(n, dtype=torch.long, device=self.device))
+        self._reset_T_be = ep["T_be"]
+        self.p_ee_prev = self.p_ee_prev.index_put((idx,), ep["p_ee"])
+        if self.K:
+            for name in ("obst", "obst_cyl", "obst_vel", "obst_on"):
+                setattr(self, name, getattr(self, name).index_put((idx,), ep[name]))
+
+    def _sample_episodes(self, n: int) -> dict[str, torch.Tensor]:
+        """Initial states of ``n`` new episodes (tensors with a leading dim n)."""
+        dev, gen, wc = self.device, self.gen, self.workcell
+        tool = sample_tools(wc, n, gen, dev)
+        ep = {"tool_" + k: getattr(tool, k) for k in tool.__dataclass_fields__}
+        if self.fixed_mode is None:
+            ep["mode"] = torch.where(
+                torch.rand(n, generator=gen, device=dev) < 0.5, MODE_ENGAGE, MODE_PROTECTIVE
+            )
+        else:
+            ep["mode"] = torch.full((n,), float(self.fixed_mode), device=dev)
+        P, tries = self.pool.shape[0], 8
+        corners = tool.corners()  # (n, 8, 3) flange frame
+        i_s = self._pick_clear(torch.randint(0, P, (n, tries), generator=gen, device=dev), corners)
+        step = torch.randint(1, max(P, 2), (n, tries), generator=gen, device=dev)
+        i_t = self._pick_clear((i_s[:, None] + step) % P, corners)
+        ep["q0"] = q0 = self.pool[i_s]
+        ep["T_t"] = T_t = self.pool_T[i_t]
         a, b, T_we = self._capsules(q0)
-        self._reset_T_be = self._last_T_be
-        self.p_ee_prev = self.p_ee_prev.index_put((idx,), T_we[:, :3, 3])
+        ep["T_be"] = self._last_T_be
+        ep["p_ee"] = T_we[:, :3, 3]
         if self.K:  # in chunks of envs: the candidate tests are (n, K, tries, capsules, samples) large
             per_env = self.K * self.cfg.obstacle_tries * len(self.chain.capsules) * 17
             chunk = max(1, 16_000_000 // per_env)
             T_wt = self.T_world_base @ T_t
-            for s in range(0, n, chunk):
-                sl = slice(s, s + chunk)
-                self._place_obstacles(idx[sl], a[sl], b[sl], T_we[sl], T_wt[sl])
+            parts = [
+                self._place_obstacles(corners[sl], a[sl], b[sl], T_we[sl], T_wt[sl])
+                for sl in (slice(s, s + chunk) for s in range(0, n, chunk))
+            ]
+            for i, name in enumerate(("obst", "obst_cyl", "obst_vel", "obst_on")):
+                ep[name] = torch.cat([p[i] for p in parts])
+        return ep
 
     def _pick_clear(self, cand: torch.Tensor, corners: torch.Tensor) -> torch.Tensor:
         """First pool index of ``cand`` (n, tries) whose tool box (corners (n, 8, 3), flange frame) is
@@ -323,11 +354,20 @@ class BatchedWorld:
         return torch.gather(cand, 1, first[:, None]).squeeze(1)
 
     def _place_obstacles(
-        self, idx: torch.Tensor, a: torch.Tensor, b: torch.Tensor, T_we: torch.Tensor, T_wt: torch.Tensor
-    ) -> None:
-        """Choose, per obstacle slot, the first candidate that keeps the start and the target clear."""
+        self,
+        corners_f: torch.Tensor,
+        a: torch.Tensor,
+        b: torch.Tensor,
+        T_we: torch.Tensor,
+        T_wt: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Choose, per obstacle slot, the first candidate that keeps the start and the target clear.
+
+        Args: tool corners (n, 8, 3) flange frame, start capsules a, b (n, C, 3), T_world_ee and
+        T_world_target (n, 4, 4). Returns prisms, cylinder flags, velocities and presence (n, K, ...).
+        """
         cfg, wc = self.cfg, self.workcell
-        n, Tn = int(idx.numel()), cfg.obstacle_tries
+        n, Tn = int(a.shape[0]), cfg.obstacle_tries
         mid = (T_we[:, :2, 3] + T_wt[:, :2, 3]) / 2
         cand = sample_obstacle_candidates(wc, n, Tn, mid, cfg.toward_time_s, self.gen, self.device)
         pr = cand.prism  # (n, K, T, 9)
@@ -343,7 +383,7 @@ class BatchedWorld:
         # start robot clearance: capsules and tool box corners
         d_r = segment_prism_distance(a[:, None, None], b[:, None, None], pr[:, :, :, None], rounds=3)
         d_r = (d_r - self.cap_r).amin(-1)
-        corners = _tf(T_we, self.tool.corners()[idx])  # (n, 8, 3)
+        corners = _tf(T_we, corners_f)  # (n, 8, 3)
         d_c = prism_sdf(corners[:, None, None], pr[:, :, :, None]).amin(-1)
         ok &= (d_r > cfg.obstacle_robot_clearance_m) & (d_c > cfg.obstacle_robot_clearance_m)
         first = torch.argmax(ok.int(), dim=-1)  # first valid try (0 if none)
@@ -353,10 +393,7 @@ class BatchedWorld:
             g = first.view(*first.shape, 1, *([1] * (x.dim() - 3)))
             return torch.gather(x, 2, g.expand(*x.shape[:2], 1, *x.shape[3:])).squeeze(2)
 
-        self.obst = self.obst.index_put((idx,), pick(pr))
-        self.obst_cyl = self.obst_cyl.index_put((idx,), pick(cand.is_cyl))
-        self.obst_vel = self.obst_vel.index_put((idx,), pick(cand.velocity))
-        self.obst_on = self.obst_on.index_put((idx,), cand.present & any_ok)
+        return pick(pr), pick(cand.is_cyl), pick(cand.velocity), cand.present & any_ok
 
     # ------------------------------------------------------------ sensing
     def _primitives(self, idx: torch.Tensor) -> DynamicPrimitives:
