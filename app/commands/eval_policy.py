@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from toolaware_core.errors import ToolawareError
-    from toolaware_core.jobs.train_pipeline import evaluate_bundle, resolve_device
+    from toolaware_core.jobs.train_pipeline import evaluate_bundle, plain_json, resolve_device
     from toolaware_core.perception.bundle import ModelBundle
     from toolaware_core.policy.evaluate import CONTROLLERS
     from toolaware_core.workcell import load_workcell
@@ -42,5 +42,5 @@ def run(args: argparse.Namespace) -> int:
     )
     ctrls = CONTROLLERS + (("random",) if args.random else ())
     res = evaluate_bundle(wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs)
-    print(json.dumps(res, indent=2))
+    print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

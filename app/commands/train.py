@@ -23,7 +23,9 @@ def run(args: argparse.Namespace) -> int:
 
     report = run_from_args(args, "toolaware " + shlex.join(sys.argv[1:]))
     if args.json:
-        print(json.dumps(report, indent=2, default=str))
+        from toolaware_core.jobs.train_pipeline import plain_json
+
+        print(json.dumps(plain_json(report), indent=2, allow_nan=False))
     else:
         print(f"bundle: {report['bundle']}")
         ev = report["evaluation"]

@@ -311,13 +311,13 @@ def train_everything(
         "smoke": cfg.smoke,
         "budget_minutes": cfg.budget_minutes,
         "wall_s": time.perf_counter() - t_start,
-        "perception": _plain(per_summary),
+        "perception": plain_json(per_summary),
         "policy": {**train_info, "final": res.metrics},
         "evaluation": ev,
         "bundle": str(bundle_path),
         "bundle_copy": cfg.out,
     }
-    (run_dir / "report.json").write_text(json.dumps(_plain(report), indent=2, allow_nan=True))
+    (run_dir / "report.json").write_text(json.dumps(plain_json(report), indent=2, allow_nan=False))
     (run_dir / "report.md").write_text(report_markdown(wc, report))
     for name, kind in (("bundle.pt", "bundle"), ("report.json", "report"), ("report.md", "report")):
         emit_artifact(run_dir / name if job_dir() is None else name, kind)
@@ -335,16 +335,18 @@ def _headline(ev: dict[str, Any]) -> dict[str, float]:
     return out
 
 
-def _plain(x: Any) -> Any:
-    """JSON-friendly copy (tensors and paths to numbers and strings)."""
+def plain_json(x: Any) -> Any:
+    """JSON-friendly copy (tensors and paths to numbers and strings, NaN to None)."""
     if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
+        return {str(k): plain_json(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
+        return [plain_json(v) for v in x]
     if isinstance(x, torch.Tensor):
         return x.tolist()
     if isinstance(x, Path):
         return str(x)
+    if isinstance(x, float) and not math.isfinite(x):
+        return None  # strict JSON: NaN (e.g. no successful episode to time) becomes null
     if isinstance(x, (int, float, str, bool)) or x is None:
         return x
     return str(x)

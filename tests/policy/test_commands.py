@@ -1,0 +1,36 @@
+"""The policy commands: registered, help, and clear errors for bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from app.cli import build_parser, main
+from toolaware_core.perception.bundle import ModelBundle
+from toolaware_core.workcell import Workcell
+from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+
+def test_commands_are_registered() -> None:
+    p = build_parser()
+    for words in (
+        ["train", "--smoke"],
+        ["train", "policy", "--smoke"],
+        ["eval", "policy", "--episodes", "3", "--json"],
+    ):
+        args = p.parse_args(words)
+        assert callable(args._run)
+
+
+def test_eval_policy_errors(workcell: Workcell, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["eval", "policy", "--episodes", "0", "--device", "cpu"]) == 2
+    assert "--episodes" in capsys.readouterr().err
+    b = ModelBundle.untrained(workcell).save(tmp_path / "no_policy.pt")
+    rc = main(
+        ["eval", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--bundle", str(b), "--device", "cpu"]
+    )
+    assert rc == 2
+    assert "no trained policy" in capsys.readouterr().err
+    assert main(["train", "policy", "--bundle", str(tmp_path / "missing.pt"), "--device", "cpu"]) == 2
+    assert "does not exist" in capsys.readouterr().err
