@@ -105,7 +105,7 @@ def train_lsdf(
         loss.backward()
         opt.step()
         sched.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         if progress is not None and (step % 100 == 0 or step == cfg.steps - 1):
             progress(step, {"loss": float(loss), **parts})
     net.cpu().eval()
