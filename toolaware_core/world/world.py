@@ -13,7 +13,7 @@ One tick (``dt = 1 / control.rate_hz``) of :meth:`BatchedWorld.step`:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -143,7 +143,7 @@ class BatchedWorld:
             raise ToolawareError(f"num_envs: got {num_envs}; allowed: an integer >= 1")
         cfg = config or WorldConfig()
         if camera_every is not None:
-            cfg = WorldConfig(**{**cfg.__dict__, "camera_every": camera_every})
+            cfg = replace(cfg, camera_every=camera_every)
         self.cfg = cfg
         self.workcell = wc = workcell
         self.num_envs = N = num_envs
