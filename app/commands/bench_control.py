@@ -41,7 +41,12 @@ def run(args: argparse.Namespace) -> int:
         bundle = ModelBundle.load(path, wc)
     ticks = 20 if args.smoke else args.ticks
     res = bench_control(
-        wc, ticks, bundle, cuda=False if args.no_cuda else None, extras=not (args.smoke or args.no_extras)
+        wc,
+        ticks,
+        bundle,
+        cuda=False if args.no_cuda else None,
+        extras=not (args.smoke or args.no_extras),
+        smoke=args.smoke,
     )
     res["bundle_path"] = str(path) if bundle is not None else None
     print(json.dumps(res, indent=2))

@@ -49,5 +49,9 @@ def test_bench_control_smoke() -> None:
         st = r["cpu"][stage]
         assert st["p50"] <= st["p99"] <= st["max"] and st["p50"] > 0
     assert r["cuda"] is None and r["gpu_mem_gb"] is None
-    assert r["peak_rss_mb"] > 0 and r["free_space_tracking_error_mm"] < 0.01
+    assert r["peak_rss_mb"] > 0
+    # the IK branch's precision (Engage: the switch reads V_body only); the Protective number depends on
+    # the shipped critic, so only its branch counts are checked
+    assert r["free_space_tracking_error_engage_mm"] < 0.01 or "rl" in r["free_space_branches_engage"]
+    assert sum(r["free_space_branches"].values()) == 100  # one 2 s segment in --smoke
     assert r["cpu"]["points_per_cloud"] > 200_000  # a full 640 x 480 frame

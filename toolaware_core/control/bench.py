@@ -9,13 +9,18 @@ analytically in numpy with the workcell noise model, so the CPU and the CUDA run
 a depth camera delivers; voxelized by :class:`DepthVoxelizer`); ``cpu_points_input`` repeats the CPU
 run with the same frames as (N, 3) point arrays.
 
+Latency is measured with every tick on the IK branch (``force_ik``: threshold 1), the costlier path.
+
 Free-space tracking error: the ``free`` scenario in MuJoCo (position servos, no obstacles), the flange
-distance to each of its three targets at the end of that target's 2 s segment; where MuJoCo is not
-installed the arm is taken to track the command exactly (``free_space_method``).
+distance to each of its three targets at the end of that target's 2 s segment, as configured
+(Protective mode) and in Engage mode, with the branch counts (a critic that sees danger in free space
+sends the ticks to the RL branch and the error grows); where MuJoCo is not installed the arm is taken
+to track the command exactly (``free_space_method``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import resource
 import time
 from typing import Any
@@ -74,16 +79,19 @@ def bench_latency(
     frames: list[tuple[np.ndarray, np.ndarray]] | None = None,
     warmup: int = 20,
     cloud_input: str = "depth",
+    force_ik: bool = True,
 ) -> dict[str, Any]:
     """Per-stage timing percentiles [ms] of ``ticks`` controller steps on ``device``; the frames go in
     as depth images (``cloud_input="depth"``, the organized cloud a depth camera delivers) or as
-    (M, 3) point arrays (``"points"``)."""
+    (M, 3) point arrays (``"points"``). ``force_ik`` sets the switch threshold to 1 so that every tick
+    runs the IK refinement (the costlier branch: the RL branch skips it), whatever the critic says."""
     from toolaware_core.control.controller import _load_runtime_robot
 
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
     robot = _load_runtime_robot(wc)
-    ctrl = ToolAwareController(wc, bundle, robot=robot, config=ControllerConfig(device=device))
+    cfg = ControllerConfig(device=device, critic_threshold=1.0 if force_ik else None)
+    ctrl = ToolAwareController(wc, bundle, robot=robot, config=cfg)
     frames = frames if frames is not None else bench_frames(wc)
     kin = ctrl.kin
     chain = kin.chain
@@ -125,6 +133,7 @@ def bench_latency(
     out["branches"] = branches
     out["points_per_cloud"] = int(np.mean([len(f[1]) for f in frames]))
     out["cloud_input"] = cloud_input
+    out["force_ik"] = force_ik
     vox = (
         next(iter(ctrl._depth_vox.values())) if cloud_input == "depth" and ctrl._depth_vox else ctrl.voxelizer
     )
@@ -139,14 +148,17 @@ def bench_latency(
 
 
 def free_space_tracking_error_mm(
-    wc: Workcell, bundle: object | None = None, seed: int = 0, segments: int = 3
-) -> tuple[float, str]:
+    wc: Workcell, bundle: object | None = None, seed: int = 0, segments: int = 3, mode: str | None = None
+) -> tuple[float, str, dict[str, int]]:
     """Largest flange-to-target distance [mm] at the end of each of the first ``segments`` target
     segments (2 s each) of the ``free`` scenario."""
     from toolaware_core.control.controller import _load_runtime_robot
     from toolaware_core.sim.scenarios import make_scenario
 
     sc = make_scenario("free", wc, seed)
+    if mode is not None:
+        sched = sc.schedule
+        sc.schedule = lambda t, T: dataclasses.replace(sched(t, T), mode=mode)  # type: ignore[arg-type]
     robot = _load_runtime_robot(wc)
     ctrl = ToolAwareController(wc, bundle, robot=robot)
     seg_ticks = int(round(2.0 / wc.dt))
@@ -161,7 +173,7 @@ def free_space_tracking_error_mm(
             if k % seg_ticks == 0:
                 p_ee = loop.world.T_base_ee()[:3, 3]
                 errs.append(float(np.linalg.norm(p_ee - snap.T_base_target[:3, 3])))
-        return max(errs) * 1e3, "mujoco"
+        return max(errs) * 1e3, "mujoco", dict(loop.branch_counts)
     except ImportError:
         pass
     from toolaware_core.sim.synthetic import synthetic_frame
@@ -170,13 +182,18 @@ def free_space_tracking_error_mm(
     q = sc.q0.copy()
     ctrl.reset(q)
     kin = ctrl.kin
+    branches: dict[str, int] = {}
     for k in range(1, n + 1):
         t = (k - 1) * wc.dt
         cmd_sc = sc.command(t, kin.fk(q))
-        q = ctrl.step(None, q, np.zeros_like(q), cmd_sc.T_base_target, stamp=t, now=t, depth=depth).q_des
+        cmd = ctrl.step(
+            None, q, np.zeros_like(q), cmd_sc.T_base_target, mode=cmd_sc.mode, stamp=t, now=t, depth=depth
+        )
+        q = cmd.q_des
+        branches[cmd.diag.branch] = branches.get(cmd.diag.branch, 0) + 1
         if k % seg_ticks == 0:
             errs.append(float(np.linalg.norm(kin.fk(q)[:3, 3] - cmd_sc.T_base_target[:3, 3])))
-    return max(errs) * 1e3, "kinematic"
+    return max(errs) * 1e3, "kinematic", branches
 
 
 def camera_backends_ms(wc: Workcell, reps: int = 3) -> dict[str, float] | None:
@@ -270,9 +287,14 @@ def bench_control(
     res["cuda"] = bench_latency(wc, "cuda", ticks, bundle, frames) if use_cuda else None
     res["gpu_mem_gb"] = res["cuda"]["gpu_mem_gb"] if res["cuda"] else None
     res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    err, method = free_space_tracking_error_mm(wc, bundle, segments=1 if smoke else 3)
+    # as configured (the free scenario runs in Protective mode: the switch decides with max(V_body, V_tool))
+    err, method, br = free_space_tracking_error_mm(wc, bundle, segments=1 if smoke else 3)
     res["free_space_tracking_error_mm"] = err
     res["free_space_method"] = method
+    res["free_space_branches"] = br
+    err_e, _, br_e = free_space_tracking_error_mm(wc, bundle, segments=1 if smoke else 3, mode="engage")
+    res["free_space_tracking_error_engage_mm"] = err_e
+    res["free_space_branches_engage"] = br_e
     if extras:
         res["voxelizer_backends_ms"] = voxelizer_backends_ms(wc, frames[0])
         res["camera_640x480"] = camera_backends_ms(wc)

@@ -1,7 +1,8 @@
 """Controllers by name, for ``toolaware sim --controller`` and the benchmark.
 
-Built in: ``ours`` (:class:`~toolaware_core.control.controller.ToolAwareController`) and ``ik`` (the
-iterative IK alone, no avoidance). Other parts add theirs at import time::
+Built in: ``ours`` (:class:`~toolaware_core.control.controller.ToolAwareController`; without a
+``bundle`` option it loads the shipped ``models/<workcell stem>.pt`` when there is one, else an
+untrained bundle) and ``ik`` (the iterative IK alone, no avoidance). Other parts add theirs at import time::
 
     from toolaware_core.control.registry import register_controller
     register_controller("apf", lambda workcell, robot, **opts: ApfController(workcell, robot, **opts))
@@ -147,6 +148,10 @@ def _ours(workcell: Workcell, robot: object, **options: Any) -> Controller:
     cfg_keys = set(ControllerConfig.__dataclass_fields__)
     cfg = ControllerConfig(**{k: v for k, v in options.items() if k in cfg_keys})
     rest = {k: v for k, v in options.items() if k not in cfg_keys}
+    if rest.get("bundle") is None and rest.get("perception") is None:
+        from toolaware_core.sim.live import default_bundle_path  # models/<workcell>.pt when shipped
+
+        rest["bundle"] = default_bundle_path(workcell)
     return ToolAwareController(workcell, robot=robot, config=cfg, **rest)
 
 
