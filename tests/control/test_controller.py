@@ -185,3 +185,23 @@ def test_registry_lists_builtins_and_rejects_unknown(tiny_workcell: Workcell, ro
     for _ in range(60):
         q = ik.compute(ControlInput(q=q, dq=np.zeros(6), T_base_target=T)).q_des
     assert np.linalg.norm(robot.fk(q)[:3, 3] - T[:3, 3]) < 1e-8
+
+
+def test_frozen_perception_gives_the_same_commands(tiny_workcell: Workcell, robot: RobotModel) -> None:
+    from toolaware_core.perception.model import FrozenPerception
+
+    pts = _cloud(tiny_workcell)
+    _, T = _target(robot)
+    out = []
+    for freeze in (False, True):
+        c = ToolAwareController(tiny_workcell, robot=robot, config=ControllerConfig(freeze=freeze))
+        assert isinstance(c.perception, FrozenPerception) == freeze
+        c.reset(robot.q_home)
+        q = robot.q_home.copy()
+        for k in range(3):
+            cmd = c.step(pts, q, np.zeros(6), T, stamp=0.02 * k, now=0.02 * k)
+            q = cmd.q_des
+        out.append((q, cmd.diag.v_body, cmd.diag.occupancy))
+    np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-9)
+    assert out[0][1] == pytest.approx(out[1][1], abs=1e-6)
+    np.testing.assert_allclose(out[0][2], out[1][2], atol=1e-6)  # type: ignore[arg-type]

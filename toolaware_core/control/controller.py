@@ -57,6 +57,9 @@ class ControllerConfig:
     """Switch threshold; None takes ``workcell.control.critic_threshold`` (paper: 0.8)."""
     drop_nonfinite_points: bool = False
     """True drops NaN/inf points (some cameras mark invalid pixels so); False treats them as a fault."""
+    freeze: bool = True
+    """On the CPU, run a bundle's PerceptionModel as a traced, frozen TorchScript copy
+    (``FrozenPerception``: same outputs, less dispatch overhead at batch 1)."""
     torch_threads: int | None = 1
     """torch.set_num_threads at construction (process-wide); None leaves it. One thread: the
     networks are small, and on a busy 2-core machine two intra-op threads made one inference take
@@ -89,6 +92,17 @@ def _bundle_policy(bundle: object, device: torch.device) -> Any:
 
         return load_policy(bundle, device)
     return sec
+
+
+def _frozen(perception: Any) -> Any:
+    """A FrozenPerception of a PerceptionModel (other modules, e.g. test fakes, are returned as given)."""
+    try:
+        from toolaware_core.perception.model import FrozenPerception, PerceptionModel
+    except ImportError:  # pragma: no cover - an older perception package
+        return perception
+    if not isinstance(perception, PerceptionModel):
+        return perception
+    return FrozenPerception(perception)
 
 
 def _untrained(workcell: Workcell) -> object:
@@ -144,6 +158,8 @@ class ToolAwareController:
         elif bundle is not None:
             _load_bundle(bundle, workcell)
         self.perception = perception.to(self.device).eval() if hasattr(perception, "to") else perception
+        if self.cfg.freeze and self.device.type == "cpu":
+            self.perception = _frozen(self.perception)
         self.policy = policy.to(self.device).eval() if hasattr(policy, "to") else policy
         if robot is None:
             robot = _load_runtime_robot(workcell)
