@@ -20,9 +20,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--geometry-hz", type=float, default=15.0, help="point cloud / occupancy update rate [Hz]")
     p.add_argument("--no-live", action="store_true", help="without the Live panel")
     p.add_argument("--no-train", action="store_true", help="without the Train panel")
+    p.add_argument(
+        "--api-port",
+        type=int,
+        default=8081,
+        help="port of the headless REST/WebSocket API served in the same process (0: a free one)",
+    )
+    p.add_argument("--no-api", action="store_true", help="without the headless API")
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
     from pathlib import Path
 
     from app.studio.server import Studio, StudioConfig
@@ -37,9 +45,15 @@ def run(args: argparse.Namespace) -> int:
             geometry_hz=args.geometry_hz,
             live=not args.no_live,
             train=not args.no_train,
+            api_port=None if args.no_api else args.api_port,
+            api_token=os.environ.get("TOOLAWARE_TOKEN"),
         )
     )
     print(f"Toolaware Studio: {studio.url}", flush=True)
+    if studio.api is not None:
+        print(
+            f"Toolaware API:    {studio.api.url}/api/v1 (OpenAPI docs at {studio.api.url}/docs)", flush=True
+        )
     try:
         studio.wait(args.max_seconds)
     except KeyboardInterrupt:

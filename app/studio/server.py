@@ -45,6 +45,11 @@ class StudioConfig:
     """Where training jobs keep their records (default: the job manager's ``runs/``)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Options passed through to the live panel (e.g. ``scenario``)."""
+    api_port: int | None = None
+    """Also serve the headless REST/WebSocket API (``app.service``) in this process on this port
+    (0: a free port; None: no API). It shares the studio's job manager."""
+    api_token: str | None = None
+    """Bearer token of the API (required when ``host`` is not loopback)."""
 
 
 class Studio:
@@ -60,6 +65,7 @@ class Studio:
         self.editor = WorkcellEditor(workcell, path=config.workcell)
         self.live: Any = None
         self.train: Any = None
+        self.api: Any = None
         self._closed = threading.Event()
         try:
             self._build(config)
@@ -107,6 +113,13 @@ class Studio:
                 runs_dir=config.runs_dir,
                 on_use_model=self.live.use_model if self.live is not None else None,
             )
+        if config.api_port is not None:
+            from app.service.server import start_service_in_thread
+
+            manager = self.train.manager if self.train is not None else None
+            self.api = start_service_in_thread(
+                config.host, config.api_port, jobs=manager, token=config.api_token
+            )
 
     def _declutter(self) -> None:
         """When the live loop starts: hide the lattice, the edit gizmos and the floor grid (they cost
@@ -136,6 +149,8 @@ class Studio:
         self._closed.set()
         if self.live is not None:
             self.live.close()
+        if self.api is not None:
+            self.api.stop()
         if self.train is not None:
             self.train.close()
         self.server.stop()
