@@ -1,5 +1,5 @@
 # CPU image that runs the main job (the studio on the default workcell with the shipped model).
-# Build: docker build -t toolaware .   Run: docker run -p 8080:8080 toolaware
+# Build: docker build -t toolaware .
 FROM python:3.11.7-slim-bookworm
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
@@ -15,8 +15,11 @@ COPY toolaware_core ./toolaware_core
 COPY app ./app
 COPY web_assets ./web_assets
 COPY workcells ./workcells
+COPY models ./models
+COPY examples ./examples
 RUN pip install -e .
 
 EXPOSE 8080 8081
-# Bind to all interfaces inside the container; the studio then requires TOOLAWARE_TOKEN for the API.
-CMD ["toolaware", "demo"]
+# Inside the container the studio binds all interfaces; the API then requires a bearer token:
+#   docker run -p 8080:8080 -p 8081:8081 -e TOOLAWARE_TOKEN=<8+ chars> toolaware
+CMD ["toolaware", "studio", "--host", "0.0.0.0"]

@@ -1,10 +1,11 @@
-# The two commands of README's quick start: `make demo` (main job) and `make test`.
+# The two commands of README's quick start: `make demo` (main job: the studio) and `make test`.
+# `make headless` runs a headless demo instead (the live MuJoCo loop with the shipped model, no browser).
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint install clean
+.PHONY: demo headless test install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,6 +17,9 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
+	$(BIN)/toolaware studio
+
+headless: $(STAMP)
 	$(BIN)/toolaware demo
 
 test: $(STAMP)

@@ -1,8 +1,9 @@
-"""``toolaware demo``: a headless demo of whatever of the product exists.
+"""``toolaware demo``: the headless demo of the main job.
 
-Today it loads the workcell, drives the robot with the nominal differential IK at the control
-rate to targets drawn from the workcell's ranges, refines each with the iterative IK, and prints
-the tracking errors.
+Loads the workcell and its shipped model bundle, then runs the live MuJoCo loop (lock-step, simulated
+depth camera) on a few of the paper's scenarios with the tool-aware controller and prints, per
+scenario, the outcome, the branch counts of the critic switch and the per-stage latency.
+The studio (``toolaware studio``) shows the same loop in a browser.
 """
 
 from __future__ import annotations
@@ -10,54 +11,56 @@ from __future__ import annotations
 import argparse
 
 COMMAND = ("demo",)
-HELP = "headless demo on the default workcell (IK tracking of random targets)"
+HELP = "headless demo: the live MuJoCo loop with the shipped model on the paper's scenarios"
+
+DEFAULT_SCENARIOS = ("free", "detour_engage", "dynamic_0.2")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
 
     p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
-    p.add_argument("--targets", type=int, default=5, help="number of targets to visit")
-    p.add_argument("--seed", type=int, default=0, help="random seed for the targets")
+    p.add_argument(
+        "--scenario",
+        action="append",
+        default=None,
+        help=f"scenario to run (repeatable; default: {', '.join(DEFAULT_SCENARIOS)})",
+    )
+    p.add_argument("--max-steps", type=int, default=None, help="stop each scenario after this many ticks")
+    p.add_argument("--seed", type=int, default=0, help="scenario seed")
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
+    from pathlib import Path
 
-    from toolaware_core.control.ik import DiffIKConfig, diff_ik_step, solve_ik
-    from toolaware_core.geometry.transforms import make_transform, rotation_angle
-    from toolaware_core.robot import load_robot
+    from tqdm import tqdm
+
+    from toolaware_core.sim.loop import run_trial
+    from toolaware_core.sim.scenarios import make_scenario
     from toolaware_core.workcell import load_workcell
-    from toolaware_core.workcell.summary import summarize
+    from toolaware_core.workcell.summary import REPO_ROOT, summarize
 
     wc = load_workcell(args.workcell)
-    robot = load_robot(wc)
+    scenarios = args.scenario or list(DEFAULT_SCENARIOS)
+    for s in scenarios:
+        make_scenario(s, wc, args.seed)  # a clear error for a bad name before anything runs
+    bundle = REPO_ROOT / "models" / f"{Path(args.workcell).stem}.pt"
+    opts = {"bundle": str(bundle)} if bundle.is_file() else {}
     print(summarize(wc))
-    rng = np.random.default_rng(args.seed)
-    q = robot.q_home.copy()
-    cfg = DiffIKConfig(ee_speed=wc.limits.ee_speed, joint_speed_fraction=wc.limits.joint_speed_fraction)
-    t = wc.targets
-    print(f"\n{'target (base frame, m)':<28} {'ticks':>5} {'diff-IK err mm':>15} {'refined err mm':>15}")
-    for _ in range(args.targets):
-        p = rng.uniform(t.position_min, t.position_max)
-        rpy = rng.uniform(t.rpy_min, t.rpy_max)
-        T = make_transform(p, rpy)
-        ticks = 0
-        for ticks in range(1, int(4 * wc.control.rate_hz) + 1):  # noqa: B007 (used after the loop)
-            q = diff_ik_step(robot, q, T, wc.dt, cfg)
-            if np.linalg.norm(robot.fk(q)[:3, 3] - p) < 1e-3:
-                break
-        err_diff = np.linalg.norm(robot.fk(q)[:3, 3] - p) * 1e3
-        res = solve_ik(robot, T, q)
-        T_got = robot.fk(res.q)
-        err_ref = np.linalg.norm(T_got[:3, 3] - p) * 1e3
-        if res.success:
-            q = res.q
-        label = "(" + ", ".join(f"{v:.2f}" for v in p) + ")"
-        note = (
-            ""
-            if res.success
-            else f"  not reached (rot err {np.degrees(rotation_angle(T_got[:3, :3], T[:3, :3])):.1f} deg)"
+    print(f"model      {bundle if opts else 'untrained (no shipped bundle for this workcell)'}\n")
+    rows = []
+    for s in tqdm(scenarios, desc="scenarios", unit="scenario"):
+        rows.append(
+            run_trial(wc, s, "ours", seed=args.seed, max_steps=args.max_steps, controller_options=opts)
         )
-        print(f"{label:<28} {ticks:>5} {err_diff:>15.4f} {err_ref:>15.6f}{note}")
+    head = f"{'scenario':<18} {'outcome':<10} {'ticks':>5} {'final err mm':>12} {'min clear m':>11}"
+    print(f"\n{head}  branches (ik/rl/hold)   p50 total ms")
+    for r in rows:
+        b = r.branch_counts
+        br = f"{b.get('ik', 0)}/{b.get('rl', 0)}/{b.get('hold', 0)}"
+        total = r.timing_p50_ms.get("total_ms", float("nan"))
+        print(
+            f"{r.scenario:<18} {r.outcome:<10} {r.steps:>5} {r.final_pos_err * 1e3:>12.3f}"
+            f" {r.min_clearance:>11.3f}  {br:<22} {total:>6.2f}"
+        )
     return 0
