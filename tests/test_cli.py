@@ -92,10 +92,11 @@ def test_bench_kinematics_prints_json() -> None:
 
 def test_demo_runs() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "app", "demo", "--targets", "2"],
+        [sys.executable, "-m", "app", "demo", "--scenario", "free", "--max-steps", "20"],
         capture_output=True,
         text=True,
         check=True,
         cwd=ROOT,
     ).stdout
-    assert "refined err mm" in out
+    lines = out.splitlines()
+    assert any(line.startswith("free ") for line in lines) and "branches" in out
