@@ -10,9 +10,9 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from toolaware_core.errors import ToolawareError
+from toolaware_core.world.costs import COST_NAMES  # the world's cost columns, one definition
 
-COST_NAMES: tuple[str, ...] = ("collision", "tool_violation", "ee_speed", "joint_speed")
-"""Cost columns, in the contract's order (docs/interfaces.md)."""
+__all__ = ["COST_NAMES", "P3OConfig", "PolicyConfigError"]
 
 
 class PolicyConfigError(ToolawareError, ValueError):
