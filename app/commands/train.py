@@ -12,7 +12,7 @@ HELP = "train everything for a workcell: perception -> policy -> evaluation -> r
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from toolaware_core.jobs.train_pipeline import add_pipeline_arguments
+    from toolaware_core.jobs.train_options import add_pipeline_arguments
 
     add_pipeline_arguments(p)
     p.add_argument("--json", action="store_true", help="print the whole report as JSON at the end")
