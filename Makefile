@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e '.[dev]'
+	# the Indy client without its exact pins (pyproject.toml, docs/hardware.md): the driver tests run
+	$(BIN)/pip install -q --no-deps neuromeka==3.5.0.11 netifaces2==0.0.22
 	touch $(STAMP)
 
 install: $(STAMP)
