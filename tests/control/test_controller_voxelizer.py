@@ -74,3 +74,24 @@ def test_depth_voxelizer_equals_unprojected_points(tiny_workcell: Workcell, back
     g = g.numpy() if hasattr(g, "numpy") else g
     np.testing.assert_array_equal(g, ref)
     assert dv.last_nonfinite == 1 and ref.sum() > 10
+
+
+def test_depth_voxelizer_counts_non_finite_pixels_off_the_box(tiny_workcell: Workcell) -> None:
+    """The warp kernel visits only the pixels whose ray crosses the box; the count covers them all."""
+    cam = tiny_workcell.cameras[0]
+    w, h = cam.resolution
+    spec = VoxelGridSpec.from_workcell(tiny_workcell)
+    dv = DepthVoxelizer(spec, cam, "warp")
+    misses = np.nonzero(~(dv.z_out >= dv.z_in))[0]
+    assert 0 < dv.n_rays < w * h and len(misses) > 3
+    depth = np.full((h, w), 1.0, np.float32)
+    flat = depth.reshape(-1)
+    flat[misses[:2]] = np.nan
+    flat[misses[2]] = np.inf
+    flat[misses[3]] = -np.inf
+    g = dv(depth)
+    assert dv.last_nonfinite == 4
+    ref = voxelize_numpy(depth_to_points(np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0), cam), spec)
+    np.testing.assert_array_equal(g, ref)
+    dv(np.ones((h, w), np.float32))
+    assert dv.last_nonfinite == 0

@@ -267,45 +267,54 @@ def depth_to_points(depth: np.ndarray, camera: CameraConfig) -> np.ndarray:
 
 
 _DEPTH_KERNEL = None
+_RAY_REC: Any = None
 
 
 def _depth_kernel() -> Any:
-    """Build (once) the warp kernel of :class:`DepthVoxelizer`."""
-    global _DEPTH_KERNEL
+    """Build (once) the warp kernel of :class:`DepthVoxelizer` and its per-pixel record type."""
+    global _DEPTH_KERNEL, _RAY_REC
     if _DEPTH_KERNEL is not None:
         return _DEPTH_KERNEL
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING  # no greeting or module-load lines on stdout
     wp.init()
+    # per-pixel record: z_in, z_out [m], ray (3) [voxels per m of depth], padding
+    _RAY_REC = wp.types.vector(length=6, dtype=wp.float32)
 
     @wp.kernel
     def depth_mark(
         depth: wp.array(dtype=float),  # type: ignore[valid-type]
-        z_in: wp.array(dtype=float),  # type: ignore[valid-type]
-        z_out: wp.array(dtype=float),  # type: ignore[valid-type]
-        ray: wp.array(dtype=wp.vec3),  # type: ignore[valid-type]
+        pix: wp.array(dtype=wp.int32),  # type: ignore[valid-type]
+        rec: wp.array(dtype=_RAY_REC),  # type: ignore[valid-type]
         origin: wp.vec3,
         nx: int,
         ny: int,
         nz: int,
         grid: wp.array(dtype=wp.uint8),  # type: ignore[valid-type]
-        bad: wp.array(dtype=wp.int32),  # type: ignore[valid-type]
     ) -> None:
+        # One thread per pixel whose ray crosses the box (the others can mark nothing). One packed
+        # record per pixel (fewer address computations: this loop is bound by per-element overhead).
         i = wp.tid()
-        z = depth[i]
-        if z > 0.0 and z >= z_in[i] and z <= z_out[i]:
-            f = origin + z * ray[i]
-            fx = f[0]
-            fy = f[1]
-            fz = f[2]
+        z = depth[pix[i]]
+        r = rec[i]
+        if z > 0.0 and z >= r[0] and z <= r[1]:
+            fx = origin[0] + z * r[2]
+            fy = origin[1] + z * r[3]
+            fz = origin[2] + z * r[4]
             if fx >= 0.0 and fx < float(nx) and fy >= 0.0 and fy < float(ny) and fz >= 0.0 and fz < float(nz):
                 grid[(int(fx) * ny + int(fy)) * nz + int(fz)] = wp.uint8(1)
-        elif not (z > -1.0e30 and z < 1.0e30):  # NaN or infinity (rare: only then the atomic)
-            wp.atomic_add(bad, 0, 1)
 
-    _DEPTH_KERNEL = depth_mark
-    return depth_mark
+    _DEPTH_KERNEL = (depth_mark, _RAY_REC)
+    return _DEPTH_KERNEL
+
+
+def count_nonfinite(a: np.ndarray) -> int:
+    """Number of NaN / infinite values of a float array; one vectorized sum when there are none."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        if np.isfinite(np.add.reduce(a, axis=None)):
+            return 0
+    return int(a.size - np.count_nonzero(np.isfinite(a)))
 
 
 class DepthVoxelizer:
@@ -346,19 +355,33 @@ class DepthVoxelizer:
         self.z_in = np.maximum(z_in - eps, 0.0)
         self.z_out = np.where(z_out + eps > self.z_in, z_out + eps, -1.0)
         self.shape = (h, w)
+        self.n_rays = int(np.count_nonzero(self.z_out >= self.z_in))
+        """Pixels whose ray crosses the workspace box (the warp kernel visits only these)."""
         self.last_nonfinite = 0
         """Non-finite depths seen by the last call (they are dropped)."""
         if backend == "warp":
             import warp as wp
 
             self._wp = wp
-            self._kernel = _depth_kernel()
-            self._zin: Any = wp.array(self.z_in.astype(np.float32), dtype=float, device="cpu")
-            self._zout: Any = wp.array(self.z_out.astype(np.float32), dtype=float, device="cpu")
-            self._ray: Any = wp.array(self.rays.astype(np.float32), dtype=wp.vec3, device="cpu")
+            kernel, ray_rec = _depth_kernel()
+            sel = np.nonzero(self.z_out >= self.z_in)[0]  # pixels whose ray crosses the box
+            rec = np.zeros((len(sel), 6), np.float32)
+            rec[:, 0], rec[:, 1], rec[:, 2:5] = self.z_in[sel], self.z_out[sel], self.rays[sel]
+            # the grid is shared with warp: zeroed and read in numpy
+            self._grid_np = np.zeros(int(np.prod(spec.shape)), np.uint8)
+            self._grid: Any = wp.array(self._grid_np, dtype=wp.uint8, device="cpu", copy=False)
+            self._pix: Any = wp.array(sel.astype(np.int32), dtype=wp.int32, device="cpu")
+            self._rec: Any = wp.array(rec, dtype=ray_rec, device="cpu")
             self._o = wp.vec3(*self.origin.astype(np.float32))
-            self._grid: Any = wp.zeros(int(np.prod(spec.shape)), dtype=wp.uint8, device="cpu")
-            self._bad: Any = wp.zeros(1, dtype=wp.int32, device="cpu")
+            self._launch: Any = None
+            if self.n_rays:
+                nx, ny, nz = spec.shape
+                d0 = wp.zeros(h * w, dtype=float, device="cpu")
+                inputs = [d0, self._pix, self._rec, self._o, nx, ny, nz, self._grid]
+                # recorded once: a replay skips most of wp.launch's per-call argument packing
+                self._launch = wp.launch(
+                    kernel, dim=self.n_rays, inputs=inputs, device="cpu", record_cmd=True
+                )
         else:
             import torch
 
@@ -382,28 +405,12 @@ class DepthVoxelizer:
             raise ToolawareError(
                 f"depth shape: got {d.shape}; allowed: {self.shape} for camera {self.camera.name!r}"
             )
-        self._grid.zero_()
-        self._bad.zero_()
-        nx, ny, nz = self.spec.shape
-        wp.launch(
-            self._kernel,
-            dim=d.size,
-            inputs=[
-                wp.array(d.reshape(-1), dtype=float, device="cpu", copy=False),
-                self._zin,
-                self._zout,
-                self._ray,
-                self._o,
-                nx,
-                ny,
-                nz,
-                self._grid,
-                self._bad,
-            ],
-            device="cpu",
-        )
-        self.last_nonfinite = int(self._bad.numpy()[0])
-        return self._grid.numpy().astype(np.float32).reshape(self.spec.shape)
+        self._grid_np.fill(0)
+        self.last_nonfinite = count_nonfinite(d)
+        if self._launch is not None:
+            self._launch.set_param_at_index(0, wp.array(d.reshape(-1), dtype=float, device="cpu", copy=False))
+            self._launch.launch()
+        return self._grid_np.astype(np.float32).reshape(self.spec.shape)
 
     def _torch(self, depth: Any) -> Any:
         import torch
