@@ -80,6 +80,7 @@ def _loop(wc: Workcell, **cfg: object) -> tuple[RealLoop, Arm, Camera, StepContr
     arm, cam, ctrl = Arm(clock), Camera(clock), StepController()
     loop = RealLoop(wc, arm, cam, ctrl, RealLoopConfig(realtime=False, **cfg), clock=clock)  # type: ignore[arg-type]
     loop.start()
+    ctrl.inputs.clear()  # the warm-up ticks of start()
     return loop, arm, cam, ctrl, clock
 
 
@@ -176,6 +177,14 @@ def test_speed_scale_scales_the_limiter(tiny_workcell: Workcell) -> None:
         scale_speed(StepController(), 0.5)  # type: ignore[arg-type]
     with pytest.raises(ToolawareError, match=r"speed_scale: got 0; allowed: \(0, 1\]"):
         RealLoopConfig(speed_scale=0)
+
+
+def test_warmup_runs_the_controller_before_the_first_tick(tiny_workcell: Workcell) -> None:
+    clock = Clock()
+    arm, cam, ctrl = Arm(clock), Camera(clock), StepController()
+    loop = RealLoop(tiny_workcell, arm, cam, ctrl, RealLoopConfig(warmup_ticks=2), clock=clock)  # type: ignore[arg-type]
+    loop.start()
+    assert len(ctrl.inputs) == 2 and ctrl.resets == 3 and arm.sent == []  # nothing sent while warming up
 
 
 def test_report(tiny_workcell: Workcell) -> None:

@@ -59,6 +59,9 @@ class RealLoopConfig:
     """Stop after this many ticks (None: until :meth:`RealLoop.stop`)."""
     realtime: bool = True
     """Pace ticks to the rate; False runs them back to back (tests)."""
+    warmup_ticks: int = 3
+    """Controller ticks run (and thrown away) in :meth:`RealLoop.start` on the first cloud, so the
+    first real tick does not pay for lazy initialisation (TorchScript, kernels)."""
 
     def __post_init__(self) -> None:
         if not 0 < self.speed_scale <= 1:
@@ -199,9 +202,19 @@ class RealLoop:
     def start(self) -> JointState:
         """Read the arm, reset the controller there; the default target is the flange pose now."""
         state = self.robot.read_state()
-        self.controller.reset(state.q)
         if self.T_base_target is None:
             self.T_base_target = self._chain.link_pose(state.q, self._chain.ee_frame)
+        cloud = self.depth.latest()
+        if cloud is not None:
+            for _ in range(self.cfg.warmup_ticks):
+                self.controller.reset(state.q)
+                T = self.T_base_target
+                self.controller.compute(
+                    ControlInput(
+                        state.q, state.dq, T, points=cloud.points, stamp=cloud.stamp, now=cloud.stamp
+                    )
+                )
+        self.controller.reset(state.q)
         self._last_beat = self.clock()  # the session that started the loop is alive now
         return state
 
