@@ -58,6 +58,13 @@ class PerceptionConfig:
     """Distances are clipped to [0, this] and scaled to [0, 1] [m]."""
     occ_prior: float = 0.05
     """Initial occupancy probability (bias of the last layer), so the untrained memory is near empty."""
+    critic_proximity: bool = True
+    """Give the critic explicit proximity features besides the latent: for each radius of
+    ``proximity_radii_m``, the largest predicted occupancy among the cells within that distance of the
+    robot body, and the same for the tool box (needs ``self_distance``). Bundles written before this
+    field existed load with it off."""
+    proximity_radii_m: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3)
+    """Radii of the proximity features [m] (increasing)."""
 
     def __post_init__(self) -> None:
         for name in ("latent_dim", "mlp_hidden", "dec_channels", "cell_hidden", "critic_hidden"):
@@ -70,6 +77,9 @@ class PerceptionConfig:
             raise PerceptionConfigError("self_distance_clip_m", self.self_distance_clip_m, "> 0 m")
         if not 0.0 < self.occ_prior < 1.0:
             raise PerceptionConfigError("occ_prior", self.occ_prior, "a probability in (0, 1)")
+        r = self.proximity_radii_m
+        if not r or any(not (math.isfinite(x) and x > 0) for x in r) or list(r) != sorted(r):
+            raise PerceptionConfigError("proximity_radii_m", r, "increasing radii > 0 m (at least one)")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (stored in bundles)."""
@@ -77,7 +87,12 @@ class PerceptionConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PerceptionConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error that names them."""
+        """Inverse of :meth:`to_dict`; unknown keys are an error that names them.
+
+        A dict without ``critic_proximity`` (a bundle from before the field) gets it off, so its
+        weights fit the model that is built."""
+        if "critic_proximity" not in d:
+            d = {**d, "critic_proximity": False}
         return _from_dict(cls, d)  # type: ignore[no-any-return]
 
 

@@ -14,7 +14,9 @@ features (skip connection), upsamples to
 the full grid and a per-cell 1x1x1 head, which also sees the cell's own input channels, gives the
 occupancy logits of obstacles and table (robot and tool removed, occluded space kept). A critic MLP maps z
 to the logits of V_body and V_tool, the discounted probabilities of a future violation under the
-nominal controller; V = sigmoid(logit) in [0, 1].
+nominal controller; V = sigmoid(logit) in [0, 1]. With ``config.critic_proximity`` the critic also gets,
+per radius, the largest predicted occupancy among the cells near the body and near the tool box (the
+tool critic must relate the tool box to the obstacles; from the latent alone it hardly did).
 
 The optional self-distance channel (:class:`SelfDistance`) is each cell's distance to the robot's
 capsules and the tool box, computed from the joint positions and tool box inside the proprioception;
@@ -80,6 +82,7 @@ class PerceptionModel(nn.Module):
 
     proprio_mean: torch.Tensor
     proprio_std: torch.Tensor
+    proximity_radii: torch.Tensor
 
     def __init__(
         self,
@@ -120,9 +123,18 @@ class PerceptionModel(nn.Module):
         cell_in = cfg.dec_channels + c1 + self.in_channels
         self.cell1 = nn.Conv3d(cell_in, cfg.cell_hidden, 1)
         self.cell2 = nn.Conv3d(cfg.cell_hidden, 1, 1)
+        # Proximity features of the critic (config.critic_proximity): per radius, the largest predicted
+        # occupancy among cells near the body and near the tool box.
+        self.proximity = cfg.critic_proximity and self.self_distance is not None
+        self.register_buffer(
+            "proximity_radii",
+            torch.tensor(cfg.proximity_radii_m, dtype=torch.float32)[None, :, None],
+            persistent=False,
+        )
+        n_prox = 2 * len(cfg.proximity_radii_m) if self.proximity else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
         self.critic = nn.Sequential(
-            nn.Linear(cfg.latent_dim, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 2)
+            nn.Linear(cfg.latent_dim + n_prox, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 2)
         )
         self.register_buffer("proprio_mean", torch.zeros(self.proprio_dim))
         self.register_buffer("proprio_std", torch.ones(self.proprio_dim))
@@ -159,8 +171,12 @@ class PerceptionModel(nn.Module):
         """One tick: voxels, prev_occ (N, nx, ny, nz), proprio (N, P) -> :class:`PerceptionOutput`."""
         n = voxels.shape[0]
         chans = [voxels, prev_occ]
+        parts: tuple[torch.Tensor, torch.Tensor] | None = None
         if self.self_distance is not None:
-            chans.append(self.self_channel(proprio))
+            parts = self.self_distance.parts(proprio)
+            clip = self.config.self_distance_clip_m
+            d_self = torch.minimum(parts[0], parts[1]).reshape(n, *self.grid_shape)
+            chans.append(d_self.clamp(0.0, clip) / clip)
         x = torch.stack(chans, dim=1)  # (N, C, nx, ny, nz)
         h1 = F.relu(self.conv1(x))
         h2 = F.relu(self.conv2(h1))
@@ -181,9 +197,31 @@ class PerceptionModel(nn.Module):
         g = F.relu(hf + hx + _bias(self.cell1)[:, None, None, None])
         w2 = self.cell2.weight.reshape(1, -1)
         occ = torch.matmul(w2, g.reshape(n, g.shape[1], -1)).reshape(n, *self.grid_shape) + _bias(self.cell2)
-        v = self.critic(z)
+        if self.proximity:
+            assert parts is not None
+            v = self.critic(torch.cat([z, self.proximity_features(occ, parts[0], parts[1])], dim=-1))
+        else:
+            v = self.critic(z)
         vb, vt = v[:, 0], v[:, 1]
         return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt)
+
+
+    def proximity_features(
+        self, occ_logits: torch.Tensor, d_body: torch.Tensor, d_tool: torch.Tensor
+    ) -> torch.Tensor:
+        """(N, 2R) critic features: for each radius r_k, max over cells with d < r_k of the predicted
+        occupancy (body first, then tool). The occupancy is detached: the critic loss does not shape
+        the occupancy decoder through these features.
+
+        Args:
+            occ_logits: (N, nx, ny, nz) predicted occupancy logits of this tick.
+            d_body, d_tool: (N, M) cell distances to the body capsules and to the tool box [m].
+        """
+        n = occ_logits.shape[0]
+        p = torch.sigmoid(occ_logits.detach()).reshape(n, 1, -1)  # (N, 1, M)
+        fb = (p * (d_body[:, None] < self.proximity_radii)).amax(-1)  # (N, R)
+        ft = (p * (d_tool[:, None] < self.proximity_radii)).amax(-1)
+        return torch.cat([fb, ft], dim=-1)
 
 
 def _bias(conv: nn.Conv3d) -> torch.Tensor:

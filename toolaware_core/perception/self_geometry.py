@@ -127,13 +127,17 @@ class SelfDistance(nn.Module):
         return torch.stack(Ts, dim=1)
 
     def forward(self, proprio: torch.Tensor) -> torch.Tensor:
-        """Signed distance (N, nx, ny, nz) [m] of each voxel centre to body or tool (negative inside).
+        """Signed distance (N, nx, ny, nz) [m] of each voxel centre to body or tool (negative inside)."""
+        d_body, d_tool = self.parts(proprio)
+        return torch.minimum(d_body, d_tool).reshape(proprio.shape[0], *self.grid_shape)
+
+    def parts(self, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Signed distances (N, M) [m] of the M voxel centres to the body capsules and to the tool box.
 
         Point-segment distance without (N, C, M, 3) temporaries: with a = segment start, w = unit axis,
         |p - a|^2 = |p|^2 - 2 p.a + |a|^2 and s = p.w - a.w, the closest point is at t = clip(s, 0, L)
         and d^2 = |p - a|^2 - t (2 s - t).
         """
-        n = proprio.shape[0]
         T_all = self.joint_frames(proprio[:, : self.nq])
         aw = T_all[:, self.cap_idx] @ self.cap_pts  # (N, C, 4, 2)
         a, w = aw[..., :3, 0], aw[..., :3, 1]  # (N, C, 3) segment start and unit axis, base frame
@@ -152,4 +156,4 @@ class SelfDistance(nn.Module):
         qd = local.abs() - proprio[:, None, self.size_slice] / 2
         out = qd.clamp_min(0)
         d_tool = (out * out).sum(-1).sqrt() + qd.amax(dim=-1).clamp_max(0)
-        return torch.minimum(d_body, d_tool).reshape(n, *self.grid_shape)
+        return d_body, d_tool

@@ -377,9 +377,14 @@ class BatchedWorld:
         inside = ((c * dx + s * dy).abs() <= self.ws_half_xy[0]) & (
             (-s * dx + c * dy).abs() <= self.ws_half_xy[1]
         )
-        # target clearance (ESDF at the target flange position > min_clearance_m)
+        # target clearance (ESDF at the target flange position > min_clearance_m), and the tool box at
+        # the target clear of the tool-violation band (corners and centre farther than half a voxel
+        # plus 1 cm), so that every target can be reached in Protective mode too
         d_t = prism_sdf(T_wt[:, None, None, :3, 3], pr)
         ok = inside & (d_t > wc.targets.min_clearance_m)
+        box_f = torch.cat([corners_f, corners_f.mean(1, keepdim=True)], 1)  # (n, 9, 3) flange frame
+        d_tt = prism_sdf(_tf(T_wt, box_f)[:, None, None], pr[:, :, :, None]).amin(-1)
+        ok &= d_tt > self.res / 2 + 0.01
         # start robot clearance: capsules and tool box corners
         d_r = segment_prism_distance(a[:, None, None], b[:, None, None], pr[:, :, :, None], rounds=3)
         d_r = (d_r - self.cap_r).amin(-1)

@@ -1,0 +1,69 @@
+"""The critic's proximity features against a brute-force loop, and old bundles loading without them."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from toolaware_core.perception.config import PerceptionConfig
+from toolaware_core.perception.model import PerceptionModel
+from toolaware_core.workcell.io import load_workcell
+from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+
+def _model() -> PerceptionModel:
+    wc = load_workcell(DEFAULT_WORKCELL_PATH)
+    torch.manual_seed(0)
+    return PerceptionModel.from_workcell(wc, PerceptionConfig(proximity_radii_m=(0.05, 0.15))).eval()
+
+
+def test_proximity_features_match_brute_force() -> None:
+    m = _model()
+    n, g = 3, m.grid_shape
+    gen = torch.Generator().manual_seed(1)
+    logits = torch.randn(n, *g, generator=gen) * 3
+    proprio = torch.randn(n, m.proprio_dim, generator=gen) * 0.5
+    assert m.self_distance is not None
+    d_body, d_tool = m.self_distance.parts(proprio)
+    got = m.proximity_features(logits, d_body, d_tool).numpy()
+    p = 1 / (1 + np.exp(-logits.reshape(n, -1).numpy().astype(np.float64)))
+    db, dt = d_body.numpy(), d_tool.numpy()
+    want = np.zeros((n, 4))
+    for i in range(n):
+        for k, r in enumerate((0.05, 0.15)):
+            for j in range(p.shape[1]):
+                if db[i, j] < r:
+                    want[i, k] = max(want[i, k], p[i, j])
+                if dt[i, j] < r:
+                    want[i, 2 + k] = max(want[i, 2 + k], p[i, j])
+    np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_self_channel_is_the_min_of_the_parts() -> None:
+    m = _model()
+    assert m.self_distance is not None
+    proprio = torch.randn(2, m.proprio_dim) * 0.5
+    d_body, d_tool = m.self_distance.parts(proprio)
+    full = m.self_distance(proprio).reshape(2, -1)
+    torch.testing.assert_close(full, torch.minimum(d_body, d_tool))
+
+
+def test_one_occupied_cell_is_seen_at_the_radii_that_reach_it() -> None:
+    m = _model()
+    assert m.self_distance is not None
+    proprio = torch.randn(1, m.proprio_dim) * 0.5
+    d_body, d_tool = m.self_distance.parts(proprio)
+    for j in (int(torch.argmin(d_tool[0])), int(torch.argmin(d_body[0])), 0):
+        logits = torch.full((1, *m.grid_shape), -20.0)
+        logits.view(1, -1)[0, j] = 20.0
+        f = m.proximity_features(logits, d_body, d_tool)[0]
+        for k, r in enumerate((0.05, 0.15)):
+            assert bool(f[k] > 0.99) == bool(d_body[0, j] < r)
+            assert bool(f[2 + k] > 0.99) == bool(d_tool[0, j] < r)
+
+
+def test_config_without_the_field_loads_with_it_off() -> None:
+    d = PerceptionConfig().to_dict()
+    del d["critic_proximity"]
+    assert PerceptionConfig.from_dict(d).critic_proximity is False
+    assert PerceptionConfig.from_dict(PerceptionConfig().to_dict()).critic_proximity is True
