@@ -194,3 +194,17 @@ def test_report(tiny_workcell: Workcell) -> None:
     assert rep["rate_hz"] == pytest.approx(50.0) and rep["timings_ms"]["period_ms"]["p50"] == pytest.approx(
         20.0
     )
+
+
+def test_late_ticks_skip_periods_instead_of_bursting(tiny_workcell: Workcell) -> None:
+    clock = Clock()
+    arm, cam, ctrl = Arm(clock), Camera(clock), StepController()
+
+    def sleep(dt: float) -> None:
+        clock.t += dt
+
+    loop = RealLoop(tiny_workcell, arm, cam, ctrl, RealLoopConfig(max_ticks=3), clock=clock, sleep=sleep)  # type: ignore[arg-type]
+    rep = loop.run(on_tick=lambda r: setattr(clock, "t", clock.t + 0.1))  # every tick takes 5 periods
+    assert rep["ticks"] == 3 and rep["skipped_periods"] == 8
+    starts = [r.t for r in loop.ticks]
+    assert min(np.diff(starts)) >= 0.1 - 1e-9  # no back-to-back catch-up ticks

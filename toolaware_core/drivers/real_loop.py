@@ -1,5 +1,8 @@
 """The real control loop: a RobotDriver, a DepthSource and a controller, paced at the control rate.
 
+Ticks are paced to the rate; a tick that starts more than one period late drops the missed periods
+(``skipped_periods``) instead of catching up in a burst, since each target is one period's step.
+
 One tick: read the joints -> take the newest cloud -> the dead-man rule (no cloud, a cloud older than
 ``cloud_timeout_s``, or no operator heartbeat within ``heartbeat_timeout_s``: hold) -> the controller
 (``Controller.compute``) -> send ``q_des`` (or hold when the controller holds). A dry run computes the
@@ -18,6 +21,7 @@ the commands themselves are slower; it does not change the workcell (nor its has
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from collections import Counter
@@ -317,17 +321,22 @@ class RealLoop:
         self.start()
         t_start = self.clock()
         self._t_start = t_start
-        n = 0
+        self.skipped = 0
+        n, slot = 0, 0
         while not self._stop and (self.cfg.max_ticks is None or n < self.cfg.max_ticks):
             if self.cfg.realtime:
-                wait = t_start + n * self.period - self.clock()
-                if wait > 0:
-                    self.sleep(wait)
+                late = self.clock() - (t_start + slot * self.period)
+                if late < 0:
+                    self.sleep(-late)
+                elif late > self.period:  # never catch up in a burst (each target is one period's step)
+                    missed = math.floor(late / self.period)
+                    slot += missed
+                    self.skipped += missed
             try:
                 rep = self.tick()
             except DriverError:
                 break
-            n += 1
+            n, slot = n + 1, slot + 1
             if on_tick is not None:
                 on_tick(rep)
         self._t_end = self.clock()
@@ -353,6 +362,7 @@ class RealLoop:
             if len(ticks) > 1 and starts[-1] > starts[0]
             else None,
             "overruns": int(sum(r.timings.get("tick_ms", 0.0) > self.period * 1e3 for r in ticks)),
+            "skipped_periods": getattr(self, "skipped", 0),
             "sent": int(sum(r.sent for r in ticks)),
             "holds": dict(Counter(r.hold_reason for r in ticks if r.hold_reason)),
             "branches": dict(Counter(r.branch for r in ticks)),
