@@ -87,3 +87,20 @@ def test_bad_inputs(workcell: Workcell) -> None:
         calibrate_camera(workcell, qs, pc, MARKER, camera="nope")
     with pytest.raises(CalibrationError, match=r"\(K, 6\)"):
         marker_points_world(workcell, np.zeros((3, 5)), MARKER)
+
+
+def test_calibrate_camera_command(workcell: Workcell, tmp_path, capsys) -> None:
+    import json
+
+    from app.cli import main
+
+    qs, pc = _observations(workcell, 0.001)
+    np.savez(tmp_path / "obs.npz", q=qs, p_camera=pc)
+    out = tmp_path / "cell.yaml"
+    argv = ["workcell", "calibrate-camera", "--observations", str(tmp_path / "obs.npz"),
+            "--marker", *map(str, MARKER), "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["rms_m"] < 0.003 and rep["written"] == str(out)
+    np.testing.assert_allclose(load_workcell(out).cameras[0].pose.xyz, rep["xyz"])
+    assert main([*argv[:3], str(tmp_path / "none.npz")]) != 0
