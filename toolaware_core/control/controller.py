@@ -37,7 +37,7 @@ from toolaware_core.control.inputs import (
 from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinematics
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
-from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, build_proprio
+from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
 from toolaware_core.perception.voxelizer import Backend, DepthVoxelizer, Voxelizer, voxelize_torch
 from toolaware_core.workcell.io import workcell_hash
 from toolaware_core.workcell.schema import ToolBox, Workcell
@@ -105,6 +105,39 @@ def _frozen(perception: Any) -> Any:
     return FrozenPerception(perception)
 
 
+class _PolicyMean(torch.nn.Module):
+    """The deterministic action of a ``Policy`` as one traceable function: ``act(latent, proprio,
+    deterministic=True)`` is ``to_residual(mean)`` of the actor's distribution, whose mean is the
+    actor MLP's output (no Normal object, no Python in the traced graph)."""
+
+    def __init__(self, policy: Any) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, latent: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        p = self.policy
+        return p.to_residual(p.ac.actor(p.obs(latent, proprio)))  # type: ignore[no-any-return]
+
+
+def _frozen_policy(policy: Any, latent_dim: int, proprio_dim: int) -> Any:
+    """A traced, frozen deterministic action ``fn(latent, proprio) -> a`` of a ``Policy``; None for
+    other policies (test fakes), which keep ``act``."""
+    try:
+        from toolaware_core.policy.actor_critic import Policy
+    except ImportError:  # pragma: no cover
+        return None
+    if not isinstance(policy, Policy):
+        return None
+    import copy
+    import warnings
+
+    m = _PolicyMean(copy.deepcopy(policy).cpu().eval()).eval()
+    ex = (torch.zeros(1, latent_dim), torch.zeros(1, proprio_dim))
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        return torch.jit.freeze(torch.jit.trace(m, ex, check_trace=False))
+
+
 def _untrained(workcell: Workcell) -> object:
     try:
         from toolaware_core.perception.bundle import ModelBundle
@@ -161,6 +194,7 @@ class ToolAwareController:
         if self.cfg.freeze and self.device.type == "cpu":
             self.perception = _frozen(self.perception)
         self.policy = policy.to(self.device).eval() if hasattr(policy, "to") else policy
+        self._policy_fn: Any = None  # frozen deterministic action (CPU), else policy.act
         if robot is None:
             robot = _load_runtime_robot(workcell)
         self.kin: RuntimeKinematics = runtime_kinematics(robot)
@@ -189,10 +223,13 @@ class ToolAwareController:
         self._depth_vox: dict[str, DepthVoxelizer] = {}
         self.tool_box: ToolBox = workcell.tool.default
         self.mode: ModeName = workcell.control.mode
+        if self.cfg.freeze and self.device.type == "cpu" and self.policy is not None:
+            self._policy_fn = _frozen_policy(self.policy, _latent_dim(self.perception), proprio_dim(self.nq))
         self._q_hist: np.ndarray = np.tile(chain.q_home, (JOINT_HISTORY, 1))
         self._prev_occ = torch.zeros((1, *self.grid_shape), device=self.device)
         self._last_cmd: np.ndarray | None = None
         self._occ_np = np.zeros(self.grid_shape, np.float32)
+        self._proprio_buf = np.zeros(proprio_dim(self.nq), np.float32)
 
     # ------------------------------------------------------------------ state
     def reset(self, q: np.ndarray | None = None) -> None:
@@ -295,15 +332,20 @@ class ToolAwareController:
             out = self.perception(vox, self._prev_occ, proprio)
             occ = torch.sigmoid(out.occ_logits)
             self._prev_occ = occ
-            if self.policy is not None:
+            if self._policy_fn is not None:
+                a_t = self._policy_fn(out.latent, proprio)
+            elif self.policy is not None:
                 a_t = self.policy.act(out.latent, proprio, deterministic=True)
             else:
-                a_t = torch.zeros((1, self.nq))
-            vals = torch.stack([out.v_body.reshape(-1)[0], out.v_tool.reshape(-1)[0]]).cpu().numpy()
-            a = a_t.reshape(-1).double().cpu().numpy()
-        v_body, v_tool = float(vals[0]), float(vals[1])
+                a_t = None
+            if self._cuda:
+                vals = torch.stack([out.v_body.reshape(-1)[0], out.v_tool.reshape(-1)[0]]).cpu().numpy()
+                v_body, v_tool = float(vals[0]), float(vals[1])
+            else:
+                v_body, v_tool = float(out.v_body.reshape(-1)[0]), float(out.v_tool.reshape(-1)[0])
+            a = np.zeros(self.nq) if a_t is None else a_t.reshape(-1).cpu().numpy().astype(np.float64)
+            self._occ_np = occ[0].float().cpu().numpy()
         timings["inference_ms"] = (time.perf_counter() - t) * 1e3
-        self._occ_np = occ[0].float().cpu().numpy()
         # --- the switch
         v = max(v_body, v_tool) if self.mode == "protective" else v_body
         q_policy = q + a
@@ -389,17 +431,20 @@ class ToolAwareController:
         return self._depth_vox[name]
 
     def _proprio(self, T_base_ee: np.ndarray, T_base_target: np.ndarray) -> torch.Tensor:
-        f = torch.float32
-        mode = MODE_PROTECTIVE if self.mode == "protective" else MODE_ENGAGE
-        p = build_proprio(
-            torch.as_tensor(self._q_hist[None], dtype=f),
-            torch.as_tensor(T_base_ee[None], dtype=f),
-            torch.as_tensor(T_base_target[None], dtype=f),
-            torch.as_tensor([self.tool_box.size], dtype=f),
-            torch.as_tensor([self.tool_box.offset], dtype=f),
-            torch.tensor([mode], dtype=f),
-        )
-        return p.to(self.device)
+        """(1, P) float32 proprio on the device: ``build_proprio``'s layout, filled in numpy (each value
+        rounded to float32 once, as ``build_proprio`` on float32 inputs; a test checks equality)."""
+        nh = JOINT_HISTORY * self.nq
+        p = self._proprio_buf
+        p[:nh] = self._q_hist.reshape(-1)
+        p[nh : nh + 3] = T_base_ee[:3, 3]
+        p[nh + 3 : nh + 9] = T_base_ee[:3, :2].T.reshape(-1)  # rotation_6d: columns 0 then 1
+        p[nh + 9 : nh + 12] = T_base_target[:3, 3]
+        p[nh + 12 : nh + 18] = T_base_target[:3, :2].T.reshape(-1)
+        p[nh + 18 : nh + 21] = self.tool_box.size
+        p[nh + 21 : nh + 24] = self.tool_box.offset
+        p[nh + 24] = MODE_PROTECTIVE if self.mode == "protective" else MODE_ENGAGE
+        t = torch.from_numpy(p.copy())[None]  # a copy: the tensor may be kept (memory, diagnostics)
+        return t.to(self.device) if self._cuda else t
 
     def _hold(
         self,
@@ -428,6 +473,11 @@ class ToolAwareController:
             mode=self.mode,
         )
         return ControlCommand(q_des=q_des, hold=True, diag=diag)
+
+
+def _latent_dim(perception: Any) -> int:
+    """Latent size of a perception model (FrozenPerception, PerceptionModel or a fake with one)."""
+    return int(getattr(perception, "latent_dim", 128))
 
 
 def _load_runtime_robot(workcell: Workcell) -> object:

@@ -205,7 +205,6 @@ class PerceptionModel(nn.Module):
         vb, vt = v[:, 0], v[:, 1]
         return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt)
 
-
     def proximity_features(
         self, occ_logits: torch.Tensor, d_body: torch.Tensor, d_tool: torch.Tensor
     ) -> torch.Tensor:
@@ -260,20 +259,29 @@ class _TupleForward(nn.Module):
 class FrozenPerception:
     """A traced and frozen (TorchScript) copy of a model for low-latency CPU inference.
 
-    Same call and result as :class:`PerceptionModel` (``PerceptionOutput``), about a third faster at
-    batch 1 (less Python and dispatcher overhead); inference only, weights fixed at creation.
+    Same call and result as :class:`PerceptionModel` (``PerceptionOutput``; equal to float32
+    rounding); inference only, weights fixed at creation. At batch 1 it freezes the model's batch-1
+    graph (:class:`~toolaware_core.perception.batch1.Batch1Graph`: im2col convolutions, folded
+    normalization, (C, M) self distance; about 2x faster than the traced forward), else, or with
+    ``fast=False``, the traced forward (``graph`` says which).
     """
 
-    def __init__(self, model: PerceptionModel, batch: int = 1) -> None:
+    def __init__(self, model: PerceptionModel, batch: int = 1, fast: bool = True) -> None:
         import copy
         import warnings
+
+        from toolaware_core.perception.batch1 import Batch1Graph, supports
 
         m = copy.deepcopy(model).cpu().eval()
         g = m.grid_shape
         ex = (torch.zeros(batch, *g), torch.zeros(batch, *g), torch.zeros(batch, m.proprio_dim))
+        use_b1 = fast and batch == 1 and supports(m)
+        module: nn.Module = Batch1Graph(m) if use_b1 else _TupleForward(m)
+        self.graph = "batch1" if use_b1 else "traced_forward"
+        """Which graph was frozen: ``batch1`` or ``traced_forward``."""
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")
-            self._fn = torch.jit.freeze(torch.jit.trace(_TupleForward(m).eval(), ex, check_trace=False))
+            self._fn = torch.jit.freeze(torch.jit.trace(module.eval(), ex, check_trace=False))
         self.grid_shape = m.grid_shape
         self.proprio_dim = m.proprio_dim
         self.latent_dim = m.latent_dim

@@ -1,0 +1,88 @@
+"""The controller's fast runtime path (numpy proprio, frozen policy, batch-1 perception graph)
+against the plain implementation it replaces."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from toolaware_core.control.controller import ControllerConfig, ToolAwareController, _frozen_policy
+from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE, build_proprio
+from toolaware_core.robot import RobotModel
+from toolaware_core.workcell import ToolBox, Workcell
+
+SHIPPED = Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt"
+
+
+def test_numpy_proprio_equals_build_proprio(tiny_workcell: Workcell, robot: RobotModel) -> None:
+    c = ToolAwareController(tiny_workcell, robot=robot)
+    rng = np.random.default_rng(0)
+    for k in range(5):
+        q = robot.q_home + rng.uniform(-1, 1, 6)
+        c._q_hist = q + rng.normal(0, 0.01, c._q_hist.shape)
+        c.tool_box = ToolBox(size=tuple(rng.uniform(0.02, 0.2, 3)), offset=tuple(rng.uniform(-0.1, 0.1, 3)))
+        c.mode = "protective" if k % 2 else "engage"
+        T, T_t = robot.fk(q), robot.fk(q + 0.1)
+        got = c._proprio(T, T_t)
+        f = torch.float32
+        want = build_proprio(
+            torch.as_tensor(c._q_hist[None], dtype=f),
+            torch.as_tensor(T[None], dtype=f),
+            torch.as_tensor(T_t[None], dtype=f),
+            torch.as_tensor([c.tool_box.size], dtype=f),
+            torch.as_tensor([c.tool_box.offset], dtype=f),
+            torch.tensor([MODE_PROTECTIVE if k % 2 else MODE_ENGAGE], dtype=f),
+        )
+        assert got.dtype == torch.float32
+        torch.testing.assert_close(got, want, atol=0, rtol=0)
+
+
+def test_frozen_policy_equals_act(tiny_workcell: Workcell) -> None:
+    from toolaware_core.policy.actor_critic import Policy
+
+    torch.manual_seed(0)
+    pol = Policy(32, 43, torch.full((6,), 0.05)).eval()
+    with torch.no_grad():
+        for p in pol.parameters():
+            p.add_(torch.randn_like(p) * 0.3)  # away from the near-zero initial last layer
+    fn = _frozen_policy(pol, 32, 43)
+    assert fn is not None and _frozen_policy(object(), 32, 43) is None
+    g = torch.Generator().manual_seed(1)
+    for _ in range(5):
+        z, pr = torch.randn(1, 32, generator=g), torch.randn(1, 43, generator=g)
+        pr[:, 18:36] = torch.eye(3).T[:2].reshape(-1).repeat(3)[:18]
+        with torch.no_grad():
+            torch.testing.assert_close(fn(z, pr), pol.act(z, pr, deterministic=True), atol=1e-7, rtol=1e-6)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_shipped_bundle_fast_path_gives_the_same_commands(workcell: Workcell) -> None:
+    """freeze=True (batch-1 perception graph, frozen policy) against the eager modules, on the
+    shipped bundle, over a few ticks with memory: commands, critics and occupancy agree."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.perception.bundle import ModelBundle
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    depth = bench_frames(workcell, 1)[0][0]
+    runs = []
+    for freeze in (False, True):
+        cfg = ControllerConfig(freeze=freeze, critic_threshold=0.0)  # the RL branch: q + a
+        c = ToolAwareController(workcell, b, config=cfg)
+        assert (c._policy_fn is not None) == freeze
+        q = c.kin.chain.q_home.copy()
+        c.reset(q)
+        T = c.kin.fk(q)
+        T[1, 3] += 0.05
+        out = []
+        for k in range(4):
+            cmd = c.step(None, q, np.zeros(6), T, stamp=0.02 * k, now=0.02 * k, depth=depth)
+            q = cmd.q_des
+            out.append((cmd.q_des.copy(), cmd.diag.v_body, cmd.diag.v_tool, cmd.diag.occupancy.copy()))
+        runs.append(out)
+    for a, f in zip(*runs):
+        np.testing.assert_allclose(f[0], a[0], atol=1e-6)
+        assert f[1] == pytest.approx(a[1], abs=1e-5) and f[2] == pytest.approx(a[2], abs=1e-5)
+        np.testing.assert_allclose(f[3], a[3], atol=1e-5)

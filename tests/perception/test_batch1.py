@@ -1,0 +1,115 @@
+"""The batch-1 inference graph (FrozenPerception's fast path) against the eager PerceptionModel."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from toolaware_core.perception.batch1 import Batch1Graph, supports
+from toolaware_core.perception.config import PerceptionConfig
+from toolaware_core.perception.features import JOINT_HISTORY, build_proprio
+from toolaware_core.perception.model import FrozenPerception, PerceptionModel
+from toolaware_core.robot import load_chain
+
+SHIPPED = Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt"
+
+
+def _proprio(chain, rng: np.random.Generator) -> torch.Tensor:  # noqa: ANN001
+    """A proprio vector of a random configuration, target and tool box (build_proprio layout)."""
+    q = chain.q_home + rng.uniform(-1.5, 1.5, chain.nq)
+    f = torch.float32
+    q_hist = torch.as_tensor(q + rng.normal(0, 0.01, (JOINT_HISTORY, chain.nq)), dtype=f)[None]
+    T = torch.as_tensor(chain.link_pose(q, chain.ee_frame), dtype=f)[None]
+    T_t = torch.as_tensor(chain.link_pose(q + rng.normal(0, 0.2, chain.nq), chain.ee_frame), dtype=f)[None]
+    size = torch.as_tensor(rng.uniform(0.02, 0.25, (1, 3)), dtype=f)
+    offset = torch.as_tensor(rng.uniform(-0.05, 0.15, (1, 3)), dtype=f)
+    return build_proprio(q_hist, T, T_t, size, offset, torch.tensor([float(rng.integers(2))]))
+
+
+def _randomize(m: PerceptionModel, seed: int) -> PerceptionModel:
+    """Weights and proprio normalizer away from their initial values (biases too)."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * 0.1)
+        m.set_proprio_normalizer(
+            torch.randn(m.proprio_dim, generator=g), torch.rand(m.proprio_dim, generator=g) + 0.2
+        )
+    return m.eval()
+
+
+def _check(m: PerceptionModel, seed: int, atol: float = 1e-5) -> None:
+    rng = np.random.default_rng(seed)
+    chain = load_chain_cached(m)
+    b1 = Batch1Graph(m).eval()
+    frozen = FrozenPerception(m)
+    assert frozen.graph == "batch1"
+    for _ in range(6):
+        vox = torch.as_tensor(rng.random((1, *m.grid_shape)) < 0.15, dtype=torch.float32)
+        prev = torch.as_tensor(rng.random((1, *m.grid_shape)), dtype=torch.float32)
+        pr = _proprio(chain, rng)
+        with torch.no_grad():
+            ref = m(vox, prev, pr)
+            z, occ, vb, vt = b1(vox, prev, pr)
+            fo = frozen(vox, prev, pr)
+        for got in ((z, occ, vb, vt), (fo.latent, fo.occ_logits, fo.v_body_logit, fo.v_tool_logit)):
+            torch.testing.assert_close(got[0], ref.latent, atol=atol, rtol=1e-5)
+            torch.testing.assert_close(got[1], ref.occ_logits, atol=atol, rtol=1e-5)
+            torch.testing.assert_close(got[2], ref.v_body_logit, atol=atol, rtol=1e-5)
+            torch.testing.assert_close(got[3], ref.v_tool_logit, atol=atol, rtol=1e-5)
+        torch.testing.assert_close(fo.v_body, ref.v_body, atol=atol, rtol=1e-5)
+        if m.self_distance is not None:
+            with torch.no_grad():
+                db, dt = m.self_distance.parts(pr)
+                gb, gt = b1.self_distance(pr[0])
+            # |p|^2 - 2 p.a + |a|^2 in float32 (both) rounds to ~1e-6 m (|p| ~ 1 m), more near the capsules; the matmul order differs
+            torch.testing.assert_close(gb, db[0], atol=2e-5, rtol=0)
+            torch.testing.assert_close(gt, dt[0], atol=2e-5, rtol=0)
+
+
+_CHAINS: dict[int, object] = {}
+
+
+def load_chain_cached(m: PerceptionModel):  # noqa: ANN201
+    """The robot chain behind the model's self-distance (or the default robot)."""
+    from toolaware_core.workcell.io import load_workcell
+    from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+    if 0 not in _CHAINS:
+        _CHAINS[0] = load_chain(load_workcell(DEFAULT_WORKCELL_PATH))
+    return _CHAINS[0]
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        PerceptionConfig(),
+        PerceptionConfig(critic_proximity=False),
+        PerceptionConfig(self_distance=False, critic_proximity=False),
+        PerceptionConfig(enc_channels=(4, 8, 8), dec_channels=4, proximity_radii_m=(0.1,)),
+    ],
+    ids=["default", "no_proximity", "no_self_distance", "narrow"],
+)
+@pytest.mark.parametrize("cell", ["tiny_workcell", "workcell"])
+def test_batch1_graph_equals_eager_model(config: PerceptionConfig, cell: str, request) -> None:  # noqa: ANN001
+    wc = request.getfixturevalue(cell)
+    m = _randomize(PerceptionModel.from_workcell(wc, config), 3)
+    assert supports(m)
+    _check(m, seed=7)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_batch1_graph_equals_shipped_model(workcell) -> None:  # noqa: ANN001
+    from toolaware_core.perception.bundle import ModelBundle
+
+    m = ModelBundle.load(SHIPPED, workcell).perception.eval()
+    _check(m, seed=11)
+
+
+def test_other_batch_sizes_use_the_traced_forward(tiny_workcell) -> None:  # noqa: ANN001
+    m = PerceptionModel.from_workcell(tiny_workcell).eval()
+    assert FrozenPerception(m, batch=2).graph == "traced_forward"
+    assert FrozenPerception(m, fast=False).graph == "traced_forward"

@@ -1,0 +1,270 @@
+"""A batch-1 inference graph of :class:`~toolaware_core.perception.model.PerceptionModel` for the CPU.
+
+Same function as the model's ``forward`` (same weights; outputs agree to float32 rounding, a test
+checks it), written for one sample with far fewer and cheaper ops, because at batch 1 on one CPU
+thread the model's cost is per-op overhead, not arithmetic:
+
+- every tensor is 2-D with the voxel index M innermost and contiguous (no (M, C) layouts with a
+  short, strided inner dimension);
+- the three 3D convolutions are one gather (precomputed im2col indices into the flattened input,
+  with a trailing zero for the padding) and one ``addmm`` each;
+- the proprio normalization is folded into the first MLP layer: W [h; (p - mu) / sigma] + b =
+  [W_h, W_p / sigma] [h; p] + (b - W_p mu / sigma);
+- the nearest upsamplings are one ``index_select`` each;
+- the self-distance channel uses the same point-segment formula as
+  :class:`~toolaware_core.perception.self_geometry.SelfDistance` on (C, M) tensors;
+- the critic's proximity features (``config.critic_proximity``) as ``PerceptionModel.proximity_features``.
+
+:class:`~toolaware_core.perception.model.FrozenPerception` traces and freezes this graph when the
+model is one it supports (:func:`supports`), else the model's own forward.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+if TYPE_CHECKING:
+    from toolaware_core.perception.model import PerceptionModel
+
+
+def supports(model: PerceptionModel) -> bool:
+    """Whether :class:`Batch1Graph` computes this model's function (else use its own forward)."""
+    cfg = model.config
+    names = ("conv1", "conv2", "conv3", "mlp", "dec", "cell1", "cell2", "critic")
+    if not all(hasattr(model, k) for k in names):
+        return False
+    if getattr(model, "proximity", False) and not hasattr(model, "proximity_radii"):
+        return False
+    if len(model.mlp) != 3 or not isinstance(model.mlp[1], nn.ELU) or len(model.critic) != 3:
+        return False
+    sd = model.self_distance
+    return sd is None or (cfg.self_distance and all(p == j - 1 for j, p in enumerate(sd.parents)))
+
+
+def _im2col_index(in_shape: tuple[int, ...], out_sp: tuple[int, ...], stride: int) -> torch.Tensor:
+    """(C * 27, prod(out_sp)) indices into a flattened (C, a, b, c) input with one zero appended
+    (index C * a * b * c) for a kernel-3, padding-1 convolution of the given stride."""
+    c, a, b, d = in_shape
+    zero = c * a * b * d
+    oa, ob, od = out_sp
+    ia = np.arange(oa)[:, None, None] * stride
+    ib = np.arange(ob)[None, :, None] * stride
+    ic = np.arange(od)[None, None, :] * stride
+    rows = []
+    for ch in range(c):
+        for ka in range(3):
+            for kb in range(3):
+                for kc in range(3):
+                    pa, pb, pc = ia + ka - 1, ib + kb - 1, ic + kc - 1
+                    ok = (pa >= 0) & (pa < a) & (pb >= 0) & (pb < b) & (pc >= 0) & (pc < d)
+                    flat = ((ch * a + pa) * b + pb) * d + pc
+                    rows.append(np.where(ok, flat, zero).reshape(-1))
+    return torch.as_tensor(np.stack(rows), dtype=torch.long)
+
+
+def _upsample_index(coarse: tuple[int, ...], fine: tuple[int, ...]) -> torch.Tensor:
+    """(prod(fine),) index of each fine cell's coarse cell under nearest x2 upsampling (cropped)."""
+    i, j, k = np.meshgrid(*[np.arange(n) // 2 for n in fine], indexing="ij")
+    return torch.as_tensor(((i * coarse[1] + j) * coarse[2] + k).reshape(-1), dtype=torch.long)
+
+
+def _conv_weight(conv: nn.Conv3d) -> tuple[torch.Tensor, torch.Tensor]:
+    w = conv.weight.detach()
+    b = conv.bias
+    assert b is not None
+    return w.reshape(w.shape[0], -1).clone(), b.detach().reshape(-1, 1).clone()
+
+
+def _linear(lin: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    assert isinstance(lin, nn.Linear)
+    return lin.weight.detach().clone(), lin.bias.detach().clone()
+
+
+class Batch1Graph(nn.Module):
+    """The model's forward at batch 1: (voxels, prev_occ, proprio) -> (latent, occ_logits, v_body
+    logit, v_tool logit) with shapes (1, L), (1, nx, ny, nz), (1,), (1,). Weights are copied (fixed)."""
+
+    idx1: torch.Tensor
+    idx2: torch.Tensor
+    idx3: torch.Tensor
+    zero1: torch.Tensor
+    w1: torch.Tensor
+    b1: torch.Tensor
+    w2: torch.Tensor
+    b2: torch.Tensor
+    w3: torch.Tensor
+    b3: torch.Tensor
+    w_mlp0: torch.Tensor
+    b_mlp0: torch.Tensor
+    w_mlp1: torch.Tensor
+    b_mlp1: torch.Tensor
+    w_dec: torch.Tensor
+    b_dec: torch.Tensor
+    up_half: torch.Tensor
+    up_full: torch.Tensor
+    w_cell_coarse: torch.Tensor
+    w_cell_x: torch.Tensor
+    b_cell1: torch.Tensor
+    w_cell2: torch.Tensor
+    b_cell2: torch.Tensor
+    w_crit0: torch.Tensor
+    b_crit0: torch.Tensor
+    w_crit1: torch.Tensor
+    b_crit1: torch.Tensor
+    radii: torch.Tensor
+    T_parent_joint: torch.Tensor
+    K: torch.Tensor
+    K2: torch.Tensor
+    eye4: torch.Tensor
+    cap_frames: torch.Tensor
+    cap_pts: torch.Tensor
+    cap_len: torch.Tensor
+    cap_r: torch.Tensor
+    T_joint_flange: torch.Tensor
+    cells_t: torch.Tensor
+    cells_sq: torch.Tensor
+
+    def __init__(self, model: PerceptionModel) -> None:
+        super().__init__()
+        if not supports(model):
+            raise ValueError("Batch1Graph: this PerceptionModel variant is not supported; use its forward")
+        m = model
+        self.grid_shape = tuple(int(g) for g in m.grid_shape)
+        self.half_shape = tuple(int(g) for g in m.half_shape)
+        self.quarter_shape = tuple(int(g) for g in m.quarter_shape)
+        self.n_cells = int(math.prod(self.grid_shape))
+        self.in_channels = int(m.in_channels)
+        self.dec_channels = int(m.config.dec_channels)
+        self.clip = float(m.config.self_distance_clip_m)
+        c1, c2, _ = m.config.enc_channels
+        g, h, q = self.grid_shape, self.half_shape, self.quarter_shape
+        reg = self.register_buffer
+        reg("idx1", _im2col_index((self.in_channels, *g), h, 2))
+        reg("idx2", _im2col_index((c1, *h), q, 2))
+        reg("idx3", _im2col_index((c2, *q), q, 1))
+        reg("zero1", torch.zeros(1))
+        for k, conv in (("1", m.conv1), ("2", m.conv2), ("3", m.conv3)):
+            w, b = _conv_weight(conv)
+            reg("w" + k, w)
+            reg("b" + k, b)
+        # first MLP layer with the proprio normalization folded in
+        w0, b0 = _linear(m.mlp[0])
+        nflat = w0.shape[1] - m.proprio_dim
+        mean = m.proprio_mean.detach().double()
+        std = m.proprio_std.detach().double()
+        wp = w0[:, nflat:].double()
+        w0f = w0.double().clone()
+        w0f[:, nflat:] = wp / std
+        reg("w_mlp0", w0f.float())
+        reg("b_mlp0", (b0.double() - wp @ (mean / std)).float())
+        w, b = _linear(m.mlp[2])
+        reg("w_mlp1", w)
+        reg("b_mlp1", b)
+        w, b = _linear(m.dec)
+        reg("w_dec", w)
+        reg("b_dec", b)
+        reg("up_half", _upsample_index(q, h))
+        reg("up_full", _upsample_index(h, g))
+        wc1 = m.cell1.weight.detach().reshape(m.cell1.out_channels, -1)
+        nd = self.dec_channels + c1
+        reg("w_cell_coarse", wc1[:, :nd].clone())
+        reg("w_cell_x", wc1[:, nd:].clone())
+        reg("b_cell1", m.cell1.bias.detach().reshape(-1, 1).clone())  # type: ignore[union-attr]
+        reg("w_cell2", m.cell2.weight.detach().reshape(1, -1).clone())
+        reg("b_cell2", m.cell2.bias.detach().reshape(1, 1).clone())  # type: ignore[union-attr]
+        w, b = _linear(m.critic[0])
+        reg("w_crit0", w)
+        reg("b_crit0", b)
+        w, b = _linear(m.critic[2])
+        reg("w_crit1", w)
+        reg("b_crit1", b)
+        self.proximity = bool(getattr(m, "proximity", False))
+        if self.proximity:
+            reg("radii", m.proximity_radii.detach().reshape(-1, 1).clone())  # (R, 1) [m]
+        sd = m.self_distance
+        self.has_self = sd is not None
+        self.nq = int(sd.nq) if sd is not None else 0
+        if sd is not None:
+            reg("T_parent_joint", sd.T_parent_joint.clone())
+            reg("K", sd.K.clone())
+            reg("K2", sd.K2.clone())
+            reg("eye4", sd.eye4.clone())
+            reg("cap_frames", sd.cap_idx.clone())  # index into [base, joint 0, ..., joint nq-1]
+            reg("cap_pts", sd.cap_pts.clone())
+            reg("cap_len", sd.cap_len.reshape(-1, 1).clone())
+            reg("cap_r", sd.cap_r.reshape(-1, 1).clone())
+            reg("T_joint_flange", sd.T_joint_flange.clone())
+            reg("cells_t", sd.cells.t().contiguous())  # (3, M)
+            reg("cells_sq", sd.cells_sq.reshape(1, -1).clone())
+            self.flange_frame = int(sd.flange_joint) + 1
+            self.size_start = int(sd.size_slice.start)
+            self.offset_start = int(sd.offset_slice.start)
+            self.n_caps = int(sd.cap_len.shape[0])
+
+    def self_distance(self, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(M,), (M,) signed distances [m] of the voxel centres to the capsules and to the tool box;
+        proprio (P,). Same arithmetic as ``SelfDistance.parts`` (serial chain), on (C, M) tensors."""
+        q = proprio[: self.nq]
+        s, c = torch.sin(q)[:, None, None], torch.cos(q)[:, None, None]
+        A = self.T_parent_joint @ (self.eye4 + s * self.K + (1 - c) * self.K2)  # (nq, 4, 4)
+        Ts = [self.eye4]
+        for j in range(self.nq):
+            Ts.append(Ts[j] @ A[j])
+        T_all = torch.stack(Ts)  # (nq + 1, 4, 4)
+        aw = T_all.index_select(0, self.cap_frames) @ self.cap_pts  # (C, 4, 2)
+        a, w = aw[:, :3, 0], aw[:, :3, 1]  # (C, 3)
+        pa_pw = torch.cat([a, w], dim=0) @ self.cells_t  # (2C, M)
+        nc = self.n_caps
+        pa, pw = pa_pw[:nc], pa_pw[nc:]
+        ap2 = self.cells_sq - 2 * pa + (a * a).sum(-1)[:, None]
+        sp = pw - (a * w).sum(-1)[:, None]
+        t = torch.minimum(sp.clamp_min(0.0), self.cap_len)
+        d_caps = (ap2 - t * (2 * sp - t)).clamp_min(0.0).sqrt() - self.cap_r
+        d_body = d_caps.amin(dim=0)  # (M,)
+        Tf = T_all[self.flange_frame] @ self.T_joint_flange
+        Rt = Tf[:3, :3].t()
+        off = proprio[self.offset_start : self.offset_start + 3]
+        half = proprio[self.size_start : self.size_start + 3] / 2
+        local = Rt @ self.cells_t - (Rt @ Tf[:3, 3] + off)[:, None]  # (3, M)
+        qd = local.abs() - half[:, None]
+        out = qd.clamp_min(0)
+        d_tool = (out * out).sum(0).sqrt() + qd.amax(dim=0).clamp_max(0)
+        return d_body, d_tool
+
+    def forward(
+        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits."""
+        pr = proprio.reshape(-1)
+        chans = [voxels.reshape(-1), prev_occ.reshape(-1)]
+        d_body, d_tool = self.zero1, self.zero1
+        if self.has_self:
+            d_body, d_tool = self.self_distance(pr)
+            chans.append(torch.minimum(d_body, d_tool).clamp(0.0, self.clip) / self.clip)
+        chans.append(self.zero1)
+        xf = torch.cat(chans)  # (C * M + 1,): channels, then the zero the padding gathers
+        h1 = F.relu(torch.addmm(self.b1, self.w1, xf[self.idx1]))  # (C1, M / 8)
+        h2 = F.relu(torch.addmm(self.b2, self.w2, torch.cat([h1.reshape(-1), self.zero1])[self.idx2]))
+        h3 = F.relu(torch.addmm(self.b3, self.w3, torch.cat([h2.reshape(-1), self.zero1])[self.idx3]))
+        z1 = F.elu(torch.addmv(self.b_mlp0, self.w_mlp0, torch.cat([h3.reshape(-1), pr])))
+        z = torch.addmv(self.b_mlp1, self.w_mlp1, z1)
+        d = F.elu(torch.addmv(self.b_dec, self.w_dec, z)).reshape(self.dec_channels, -1)
+        coarse = torch.cat([d.index_select(1, self.up_half), h1], dim=0)  # (Cd + C1, M / 8)
+        hc = (self.w_cell_coarse @ coarse).index_select(1, self.up_full)  # (H, M)
+        x = xf[: self.in_channels * self.n_cells].reshape(self.in_channels, -1)
+        g = F.relu(hc + torch.addmm(self.b_cell1, self.w_cell_x, x))
+        occ = torch.addmm(self.b_cell2, self.w_cell2, g)  # (1, M)
+        c_in = z
+        if self.proximity:  # per radius: the largest occupancy probability near the body, the tool
+            p = torch.sigmoid(occ)
+            fb = (p * (d_body[None] < self.radii)).amax(-1)
+            ft = (p * (d_tool[None] < self.radii)).amax(-1)
+            c_in = torch.cat([z, fb, ft])
+        v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
+        return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]
