@@ -60,6 +60,7 @@ class SelfDistance(nn.Module):
     cap_r: torch.Tensor
     T_joint_flange: torch.Tensor
     cells: torch.Tensor
+    cells_t: torch.Tensor
 
     def __init__(self, chain: KinematicChain, cells_base: np.ndarray) -> None:
         super().__init__()
@@ -103,6 +104,8 @@ class SelfDistance(nn.Module):
         cells = torch.as_tensor(cells_base.reshape(-1, 3), dtype=f32)
         self.register_buffer("cells", cells)
         self.register_buffer("cells_sq", (cells * cells).sum(-1, keepdim=True))
+        # (3, M) copy for the (N, 3, M) layout; not persistent: bundles keep their state-dict keys
+        self.register_buffer("cells_t", cells.t().contiguous(), persistent=False)
         self.size_slice, self.offset_slice = proprio_tool_slices(self.nq)
 
     @classmethod
@@ -136,24 +139,26 @@ class SelfDistance(nn.Module):
 
         Point-segment distance without (N, C, M, 3) temporaries: with a = segment start, w = unit axis,
         |p - a|^2 = |p|^2 - 2 p.a + |a|^2 and s = p.w - a.w, the closest point is at t = clip(s, 0, L)
-        and d^2 = |p - a|^2 - t (2 s - t).
+        and d^2 = |p - a|^2 - t (2 s - t). Tensors are laid out (N, C, M) / (N, 3, M), the M cells
+        contiguous and innermost (a short strided inner axis made each elementwise op ~10x slower).
         """
         T_all = self.joint_frames(proprio[:, : self.nq])
         aw = T_all[:, self.cap_idx] @ self.cap_pts  # (N, C, 4, 2)
         a, w = aw[..., :3, 0], aw[..., :3, 1]  # (N, C, 3) segment start and unit axis, base frame
-        pa_pw = self.cells @ torch.cat([a, w], dim=1).transpose(1, 2)  # (N, M, 2C)
+        pa_pw = torch.cat([a, w], dim=1) @ self.cells_t  # (N, 2C, M)
         nc = a.shape[1]
-        pa, pw = pa_pw[..., :nc], pa_pw[..., nc:]
-        ap2 = self.cells_sq - 2 * pa + (a * a).sum(-1)[:, None]
-        s = pw - (a * w).sum(-1)[:, None]
-        t = torch.minimum(s.clamp_min(0.0), self.cap_len)
-        d_caps = (ap2 - t * (2 * s - t)).clamp_min(0.0).sqrt() - self.cap_r
-        d_body = d_caps.amin(dim=-1)  # (N, M)
+        pa, pw = pa_pw[:, :nc], pa_pw[:, nc:]
+        ap2 = self.cells_sq.t() - 2 * pa + (a * a).sum(-1)[..., None]
+        s = pw - (a * w).sum(-1)[..., None]
+        t = torch.minimum(s.clamp_min(0.0), self.cap_len[:, None])
+        d_caps = (ap2 - t * (2 * s - t)).clamp_min(0.0).sqrt() - self.cap_r[:, None]
+        d_body = d_caps.amin(dim=1)  # (N, M)
         # Tool box in the flange frame: local = R^T (p - t) - offset.
         Tf = T_all[:, self.flange_joint + 1] @ self.T_joint_flange
-        Rf, tf = Tf[:, :3, :3], Tf[:, None, :3, 3]
-        local = self.cells @ Rf - (tf @ Rf + proprio[:, None, self.offset_slice])  # (N, M, 3)
-        qd = local.abs() - proprio[:, None, self.size_slice] / 2
+        Rt = Tf[:, :3, :3].transpose(1, 2)
+        t_local = (Rt @ Tf[:, :3, 3:])[..., 0] + proprio[:, self.offset_slice]  # (N, 3)
+        local = Rt @ self.cells_t - t_local[..., None]  # (N, 3, M)
+        qd = local.abs() - proprio[:, self.size_slice, None] / 2
         out = qd.clamp_min(0)
-        d_tool = (out * out).sum(-1).sqrt() + qd.amax(dim=-1).clamp_max(0)
+        d_tool = (out * out).sum(1).sqrt() + qd.amax(dim=1).clamp_max(0)
         return d_body, d_tool
