@@ -71,7 +71,7 @@ def test_shipped_bundle_fast_path_gives_the_same_commands(workcell: Workcell) ->
     for freeze in (False, True):
         cfg = ControllerConfig(freeze=freeze, critic_threshold=0.0)  # the RL branch: q + a
         c = ToolAwareController(workcell, b, config=cfg)
-        assert (c._policy_fn is not None) == freeze
+        assert (c._policy_fn is not None) == freeze and (c._fused is not None) == freeze
         q = c.kin.chain.q_home.copy()
         c.reset(q)
         T = c.kin.fk(q)

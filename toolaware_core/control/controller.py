@@ -138,6 +138,46 @@ def _frozen_policy(policy: Any, latent_dim: int, proprio_dim: int) -> Any:
         return torch.jit.freeze(torch.jit.trace(m, ex, check_trace=False))
 
 
+class _FusedStep(torch.nn.Module):
+    """Perception (batch-1 graph) and the deterministic policy in one frozen graph: one call per
+    tick, returning occupancy probabilities (1, nx, ny, nz), [V_body, V_tool] (2,) and a (1, nq)."""
+
+    def __init__(self, graph: torch.nn.Module, policy_mean: torch.nn.Module) -> None:
+        super().__init__()
+        self.graph = graph
+        self.policy_mean = policy_mean
+
+    def forward(
+        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        z, occ, vb, vt = self.graph(voxels, prev_occ, proprio)
+        a = self.policy_mean(z, proprio)
+        return torch.sigmoid(occ), torch.sigmoid(torch.cat([vb, vt])), a
+
+
+def _fused_step(perception: Any, policy: Any) -> Any:
+    """The frozen :class:`_FusedStep` of a PerceptionModel that the batch-1 graph supports and a
+    ``Policy``; None otherwise (then perception and policy are called separately)."""
+    try:
+        from toolaware_core.perception.batch1 import Batch1Graph, supports
+        from toolaware_core.perception.model import PerceptionModel
+        from toolaware_core.policy.actor_critic import Policy
+    except ImportError:  # pragma: no cover
+        return None
+    if not (isinstance(perception, PerceptionModel) and supports(perception) and isinstance(policy, Policy)):
+        return None
+    import copy
+    import warnings
+
+    pm = _PolicyMean(copy.deepcopy(policy).cpu().eval()).eval()
+    m = _FusedStep(Batch1Graph(copy.deepcopy(perception).cpu().eval()), pm).eval()
+    g = perception.grid_shape
+    ex = (torch.zeros(1, *g), torch.zeros(1, *g), torch.zeros(1, perception.proprio_dim))
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        return torch.jit.freeze(torch.jit.trace(m, ex, check_trace=False))
+
+
 def _untrained(workcell: Workcell) -> object:
     try:
         from toolaware_core.perception.bundle import ModelBundle
@@ -191,9 +231,11 @@ class ToolAwareController:
         elif bundle is not None:
             _load_bundle(bundle, workcell)
         self.perception = perception.to(self.device).eval() if hasattr(perception, "to") else perception
-        if self.cfg.freeze and self.device.type == "cpu":
-            self.perception = _frozen(self.perception)
         self.policy = policy.to(self.device).eval() if hasattr(policy, "to") else policy
+        self._fused: Any = None  # perception + policy in one frozen graph (CPU), else separate calls
+        if self.cfg.freeze and self.device.type == "cpu":
+            self._fused = _fused_step(self.perception, self.policy)
+            self.perception = _frozen(self.perception)
         self._policy_fn: Any = None  # frozen deterministic action (CPU), else policy.act
         if robot is None:
             robot = _load_runtime_robot(workcell)
@@ -329,21 +371,13 @@ class ToolAwareController:
         T_base_ee = self.kin.fk(q)
         proprio = self._proprio(T_base_ee, inp.T_base_target)
         with torch.inference_mode():
-            out = self.perception(vox, self._prev_occ, proprio)
-            occ = torch.sigmoid(out.occ_logits)
+            if self._fused is not None:  # one frozen graph: perception, sigmoids, policy
+                occ, v2, a_t = self._fused(vox, self._prev_occ, proprio)
+                v_body, v_tool = v2.tolist()
+                a = a_t.reshape(-1).numpy().astype(np.float64)
+            else:
+                occ, v_body, v_tool, a = self._infer(vox, proprio)
             self._prev_occ = occ
-            if self._policy_fn is not None:
-                a_t = self._policy_fn(out.latent, proprio)
-            elif self.policy is not None:
-                a_t = self.policy.act(out.latent, proprio, deterministic=True)
-            else:
-                a_t = None
-            if self._cuda:
-                vals = torch.stack([out.v_body.reshape(-1)[0], out.v_tool.reshape(-1)[0]]).cpu().numpy()
-                v_body, v_tool = float(vals[0]), float(vals[1])
-            else:
-                v_body, v_tool = float(out.v_body.reshape(-1)[0]), float(out.v_tool.reshape(-1)[0])
-            a = np.zeros(self.nq) if a_t is None else a_t.reshape(-1).cpu().numpy().astype(np.float64)
             self._occ_np = occ[0].float().cpu().numpy()
         timings["inference_ms"] = (time.perf_counter() - t) * 1e3
         # --- the switch
@@ -392,6 +426,22 @@ class ToolAwareController:
         return ControlCommand(q_des=q_des.copy(), hold=False, diag=diag)
 
     # ------------------------------------------------------------------ internals
+    def _infer(
+        self, vox: torch.Tensor, proprio: torch.Tensor
+    ) -> tuple[torch.Tensor, float, float, np.ndarray]:
+        """Perception and policy as separate calls: occupancy (1, nx, ny, nz), V_body, V_tool, a (nq,)."""
+        out = self.perception(vox, self._prev_occ, proprio)
+        occ = torch.sigmoid(out.occ_logits)
+        if self._policy_fn is not None:
+            a_t = self._policy_fn(out.latent, proprio)
+        elif self.policy is not None:
+            a_t = self.policy.act(out.latent, proprio, deterministic=True)
+        else:
+            a_t = None
+        vals = torch.stack([out.v_body.reshape(-1)[0], out.v_tool.reshape(-1)[0]]).cpu().numpy()
+        a = np.zeros(self.nq) if a_t is None else a_t.reshape(-1).cpu().numpy().astype(np.float64)
+        return occ, float(vals[0]), float(vals[1]), a
+
     def _check(self, inp: ControlInput) -> tuple[FaultCode, str] | None:
         for name in ("q", "dq", "T_base_target"):
             arr = getattr(inp, name)
