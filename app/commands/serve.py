@@ -28,6 +28,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--session-backend", choices=("auto", "mujoco", "kinematic"), default="auto", help="live loop backend"
     )
+    p.add_argument(
+        "--allow-real-robot",
+        action="store_true",
+        help="accept real-robot sessions (driver 'real', dry run by default); needs --token even on loopback",
+    )
     p.add_argument("--max-seconds", type=float, default=None, help="stop after this long (for tests)")
 
 
@@ -49,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         max_sessions=args.max_sessions,
         max_queued_jobs=args.max_queued,
         protect_reads=args.protect_reads,
+        allow_real_robot=args.allow_real_robot,
     )
     backend: SessionBackend | None = {
         "auto": None,
@@ -61,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         t.daemon = True
         t.start()
     print(
-        f"toolaware service on http://{args.host}:{args.port}  (docs: /docs, auth: {cfg.token is not None})",
+        f"toolaware service on http://{args.host}:{args.port}  (docs: /docs, auth: {cfg.token is not None},"
+        f" real robot: {cfg.allow_real_robot})",
         flush=True,
     )
     server.run()

@@ -114,7 +114,11 @@ def create_app(
         )
         manager.start()
         app.state.ctx = ServiceContext(
-            config=cfg, jobs=manager, sessions=SessionManager(session_backend, max_sessions=cfg.max_sessions)
+            config=cfg,
+            jobs=manager,
+            sessions=SessionManager(
+                session_backend, max_sessions=cfg.max_sessions, allow_real=cfg.allow_real_robot
+            ),
         )
         try:
             yield
@@ -149,6 +153,7 @@ def create_app(
             "jobs_queued": len(ctx.jobs.list("queued")),
             "sessions": len(ctx.sessions.list()),
             "auth": ctx.config.token is not None,
+            "real_robot": ctx.config.allow_real_robot,
         }
 
     return app

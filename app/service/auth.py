@@ -44,6 +44,19 @@ def require_token_for_reads(conn: HTTPConnection) -> None:
             )
 
 
+def authenticated(conn: HTTPConnection) -> bool:
+    """True when no token is configured or the request carries it (bearer header; streams: or ``?token=``).
+
+    Used for the dead-man heartbeat of real sessions: a read without the token never keeps a robot alive.
+    """
+    token = conn.app.state.ctx.config.token
+    if token is None:
+        return True
+    if _ok(_bearer(conn.headers.get("authorization")), token):
+        return True
+    return conn.scope["type"] == "websocket" and _ok(conn.query_params.get("token"), token)
+
+
 def websocket_allowed(ws: WebSocket) -> bool:
     """True when no token is configured, or it came as a bearer header or ``?token=``."""
     token = ws.app.state.ctx.config.token

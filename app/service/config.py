@@ -54,6 +54,9 @@ class ServiceConfig:
     """Require the token for reads too (job logs, artifacts, workcells), not only for changes and streams."""
     job_poll_s: float = 0.1
     """Job monitor period [s]."""
+    allow_real_robot: bool = False
+    """Accept real-robot sessions (``driver: real``: an arm that moves); requires ``token``, even on
+    loopback, so only token holders can start, command or keep alive a real session."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.port, int) or not 0 <= self.port <= 65535:
@@ -76,6 +79,11 @@ class ServiceConfig:
         if not 1 <= self.max_queued_jobs <= 100_000:
             raise ServiceConfigError(
                 f"max_queued_jobs: got {self.max_queued_jobs!r}; allowed: an integer in [1, 100000]"
+            )
+        if self.allow_real_robot and not self.token:
+            raise ServiceConfigError(
+                "allow_real_robot: got True without a token; allowed: set --token / $TOOLAWARE_TOKEN as"
+                " well (real-robot sessions always need the token, even on loopback)"
             )
         if self.protect_reads and not self.token:
             raise ServiceConfigError("protect_reads: got True without a token; allowed: set a token as well")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Position3 = Annotated[list[Annotated[float, Field(ge=-5.0, le=5.0)]], Field(min_length=3, max_length=3)]
 Angles3 = Annotated[list[Annotated[float, Field(ge=-7.0, le=7.0)]], Field(min_length=3, max_length=3)]
@@ -35,6 +35,10 @@ class Health(BaseModel):
     jobs_queued: int
     sessions: int
     auth: bool = Field(description="whether mutating endpoints and streams need a bearer token")
+    real_robot: bool = Field(
+        default=False,
+        description="whether real-robot sessions are allowed (toolaware serve --allow-real-robot)",
+    )
 
 
 # ------------------------------------------------------------------ workcells
@@ -129,8 +133,17 @@ class Artifact(BaseModel):
 
 
 # ------------------------------------------------------------------ sessions
+REAL_FIELDS = (
+    "robot", "robot_ip", "robot_index", "rpc_timeout_ms", "camera", "camera_name", "controller",
+    "dry_run", "speed_scale", "heartbeat_timeout_s", "cloud_timeout_s",
+)  # fmt: skip
+"""Fields of ``SessionCreate`` that only a real-robot session (``driver: real``) takes."""
+SIM_FIELDS = ("scenario", "seed")
+"""Fields of ``SessionCreate`` that only a simulated session (``driver: sim``) takes."""
+
+
 class SessionCreate(Strict):
-    """Start a live simulated session."""
+    """Start a live session: a simulated cell (``driver: sim``) or a real arm and camera (``driver: real``)."""
 
     workcell: Name
     model: Annotated[str, Field(max_length=512)] | None = Field(
@@ -139,7 +152,72 @@ class SessionCreate(Strict):
     )
     scenario: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] = "free"
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
-    driver: Literal["sim"] = Field(default="sim", description="'sim' (a real driver later, same endpoint)")
+    driver: Literal["sim", "real"] = Field(
+        default="sim",
+        description="'sim': a simulated cell; 'real': a real arm (needs a server started with --allow-real-robot)",
+    )
+    # ---- driver 'real' only
+    robot: Literal["indy"] = Field(default="indy", description="real: robot driver (Indy7 over IndyDCP3)")
+    robot_ip: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9.-]{0,252}(:[0-9]{1,5})?$")] | None = (
+        Field(
+            default=None,
+            description="real (required): controller address, HOST (standard ports) or HOST:PORT",
+        )
+    )
+    robot_index: Literal[0, 1] = Field(default=0, description="real: IndyDCP3 robot index (0: ports 2000x)")
+    rpc_timeout_ms: Annotated[float, Field(ge=1.0, le=5000.0, allow_inf_nan=False)] = Field(
+        default=100.0, description="real: deadline of every robot call [ms]"
+    )
+    camera: Annotated[str, Field(pattern=r"^(realsense(:[A-Za-z0-9_-]{1,64})?|recorded:[^\x00]{1,512})$")] = (
+        Field(
+            default="realsense",
+            description="real: 'realsense', 'realsense:SERIAL', or 'recorded:PATH' (an npz under the runs root)",
+        )
+    )
+    camera_name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = Field(
+        default=None, description="real: workcell camera (null: the first)"
+    )
+    controller: Literal["ours", "ik"] = Field(
+        default="ours",
+        description="real: 'ours' (learned, with 'model') or 'ik' (no avoidance, commissioning)",
+    )
+    dry_run: bool = Field(
+        default=True, description="real: compute and stream commands, send nothing to the robot"
+    )
+    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = Field(
+        default=0.5, description="real: multiplies the controller's joint and flange speed limits"
+    )
+    heartbeat_timeout_s: Annotated[float, Field(ge=0.05, le=10.0, allow_inf_nan=False)] = Field(
+        default=1.0,
+        description="real: dead-man, the robot holds when the client sent nothing to the session for this long [s]",
+    )
+    cloud_timeout_s: Annotated[float, Field(gt=0.0, le=5.0, allow_inf_nan=False)] | None = Field(
+        default=None, description="real: dead-man, hold on a cloud older than this [s] (null: the workcell's)"
+    )
+
+    @model_validator(mode="after")
+    def _fields_of_the_driver(self) -> SessionCreate:
+        given = self.model_fields_set
+        if self.driver == "sim":
+            extra = [f for f in REAL_FIELDS if f in given]
+            if extra:
+                raise ValueError(f"{', '.join(extra)}: only for driver 'real'; got driver 'sim'")
+            return self
+        extra = [f for f in SIM_FIELDS if f in given]
+        if extra:
+            raise ValueError(f"{', '.join(extra)}: only for driver 'sim'; got driver 'real'")
+        if self.robot_ip is None:
+            raise ValueError("robot_ip: required for driver 'real'; allowed: 'HOST' or 'HOST:PORT'")
+        from toolaware_core.drivers.errors import DriverError
+        from toolaware_core.drivers.indy import parse_address
+
+        try:
+            parse_address(self.robot_ip)
+        except DriverError as e:
+            raise ValueError(str(e)) from None
+        if self.controller != "ours" and self.model is not None:
+            raise ValueError(f"model: only for controller 'ours'; got controller {self.controller!r}")
+        return self
 
 
 class SessionInfo(BaseModel):
@@ -157,11 +235,24 @@ class SessionInfo(BaseModel):
     grid_shape: list[int]
     created_at: float
     stream: str = Field(description="WebSocket path of the stream")
+    driver: Literal["sim", "real"] = "sim"
+    real: dict[str, Any] | None = Field(
+        default=None,
+        description="real sessions: robot, robot_ip, camera, controller, dry_run, speed_scale, heartbeat_timeout_s, ...",
+    )
 
 
 class SessionState(SessionInfo):
     """A session's latest frame and loop statistics."""
 
+    status: Literal["starting", "running", "holding", "fault"] = Field(
+        description="'fault': the loop stopped (see loop_error; a real arm was told to hold); 'holding': the last"
+        " frame holds (dead-man rule or controller fault)"
+    )
+    heartbeat_age_s: float | None = Field(
+        default=None,
+        description="real sessions: seconds since the last heartbeat (any authenticated request)",
+    )
     frame: dict[str, Any] | None
     command_seq: int
     applied_seq: int
@@ -194,6 +285,13 @@ class ToolCommand(Strict):
     offset: Offset3 = Field(description="box centre [m], each within +-1")
 
 
+class HeartbeatAck(BaseModel):
+    """The dead-man timer of a real session was reset."""
+
+    status: str = Field(description="the session's status (as in GET /sessions/{id})")
+    heartbeat_timeout_s: float | None = Field(description="send the next one sooner than this [s]; null: sim")
+
+
 class CommandAck(BaseModel):
     """A command was handed to the loop; frames with ``applied_seq >= seq`` show its effect."""
 
@@ -210,11 +308,14 @@ class ErrorBody(BaseModel):
 _ERROR_TEXT = {
     400: "the body is not valid JSON (or not the declared content type)",
     401: "missing or wrong bearer token",
+    403: "not allowed on this server (real-robot sessions: start it with --allow-real-robot)",
     404: "not found",
     409: "conflict with the current state (in use, already finished)",
     413: "request body too large",
     422: "invalid input; detail names the field, the value and what is allowed",
     429: "too many sessions or queued jobs",
+    502: "the robot controller cannot be reached, or is in an error state",
+    503: "the robot driver is not installed on the server",
 }
 
 

@@ -3,7 +3,9 @@
 A session wraps a :class:`LiveLoop` (the part of ``toolaware_core.sim.LiveSim`` the service uses;
 see docs/runtime.md). Loops come from a :class:`SessionBackend`; the service picks ``mujoco``
 (the runtime's ``LiveSim`` with the learned controller) when it can be imported, else
-``kinematic`` (:mod:`app.service.kinematic_loop`, no learned model).
+``kinematic`` (:mod:`app.service.kinematic_loop`, no learned model). Sessions with
+``SessionRequest.real`` set run a real arm (:mod:`app.service.real_session`), only when the
+manager was made with ``allow_real=True``, and at most one session per robot.
 
 Commands get increasing sequence numbers. After every tick the session compares the loop's
 snapshot with the pending commands; ``applied_seq`` in a frame is the newest command whose effect
@@ -26,8 +28,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from app.service.real_session import RealBackend, RealSessionOptions, robot_key
 from toolaware_core.geometry.transforms import invert_transform, make_transform, matrix_to_rpy
 from toolaware_core.workcell import ToolBox, Workcell
+
+
+class RealRobotRefused(PermissionError):
+    """Real-robot sessions are off on this server (the message names the flag that turns them on)."""
+
+
+class RobotInUse(RuntimeError):
+    """Another session already drives this robot."""
 
 
 class LiveLoop(Protocol):
@@ -54,6 +65,8 @@ class SessionRequest:
     """Scenario of the simulated cell (obstacles, schedule); ``free`` has none."""
     seed: int = 0
     """Seed of the scenario."""
+    real: RealSessionOptions | None = None
+    """A real arm and camera to drive (``driver: real``); None: a simulated cell."""
 
 
 class SessionBackend(Protocol):
@@ -245,6 +258,9 @@ class Session:
             "scenario": getattr(snap, "scenario", None),
             "phase": getattr(snap, "phase", None),
             "outcome": str(getattr(snap, "outcome", "running")),
+            "hold_reason": getattr(snap, "hold_reason", None),
+            "message": getattr(snap, "message", None),
+            "sent": getattr(snap, "sent", None),
         }
 
     def _on_tick(self, snap: Any) -> None:
@@ -295,12 +311,28 @@ class Session:
         with self._lock:
             self._subs = [s for s in self._subs if s.queue is not q]
 
+    def heartbeat(self) -> None:
+        """The operator's client is alive (the dead-man timer of real sessions; no-op otherwise)."""
+        fn = getattr(self.loop, "heartbeat", None)
+        if fn is not None:
+            fn()
+
     def state(self) -> dict[str, Any]:
-        """Latest frame plus loop statistics (measured tick rate, command counters)."""
+        """Latest frame plus loop statistics (measured tick rate, command counters, status)."""
         err = getattr(self.loop, "error", None)
+        age = getattr(self.loop, "heartbeat_age_s", None)
         with self._lock:
             iv = np.asarray(self._intervals, dtype=float)
+            last = self._last
+            if err is not None:
+                status = "fault"
+            elif last is None:
+                status = "starting"
+            else:
+                status = "holding" if last["hold"] else "running"
             return {
+                "status": status,
+                "heartbeat_age_s": None if age is None else round(float(age()), 4),
                 "frame": self._last,
                 "command_seq": self._seq,
                 "applied_seq": self._applied,
@@ -332,34 +364,72 @@ def _put_latest(q: asyncio.Queue[str], item: str) -> None:
 class SessionManager:
     """Creates, finds and stops sessions (at most ``max_sessions`` at once)."""
 
-    def __init__(self, backend: SessionBackend | None = None, max_sessions: int = 8) -> None:
+    def __init__(
+        self,
+        backend: SessionBackend | None = None,
+        max_sessions: int = 8,
+        *,
+        allow_real: bool = False,
+        real_backend: SessionBackend | None = None,
+    ) -> None:
         self.backend = backend or default_backend()
+        self.real_backend: SessionBackend = real_backend or RealBackend()
+        self.allow_real = allow_real
         self.max_sessions = max_sessions
         self._lock = threading.Lock()
         self._sessions: dict[str, Session] = {}
+        self._robots: dict[str, str] = {}  # robot key -> session id ("" while opening)
 
     def start(self, workcell: Workcell, request: SessionRequest) -> Session:
-        """Open and start a loop for the workcell (raises ``RuntimeError`` when full)."""
+        """Open and start a loop for the workcell.
+
+        Raises:
+            RuntimeError: ``max_sessions`` are running.
+            RealRobotRefused: a real session on a manager without ``allow_real``.
+            RobotInUse: another session drives the same robot.
+        """
+        key = None if request.real is None else robot_key(request.real)
         with self._lock:
+            if key is not None and not self.allow_real:
+                raise RealRobotRefused(
+                    "real-robot sessions are off on this server; start it with"
+                    " 'toolaware serve --allow-real-robot --token ...' (ServiceConfig.allow_real_robot)"
+                )
             if len(self._sessions) >= self.max_sessions:
                 raise RuntimeError(f"at most {self.max_sessions} sessions at once; stop one first")
+            if key is not None:
+                if key in self._robots:
+                    raise RobotInUse(
+                        f"robot {key} is driven by session {self._robots[key] or '(starting)'};"
+                        " delete that session first"
+                    )
+                self._robots[key] = ""
             sid = secrets.token_hex(6)
-        from toolaware_core.robot import load_robot
+        backend = self.backend if key is None else self.real_backend
+        try:
+            from toolaware_core.robot import load_robot
 
-        names = load_robot(workcell).joint_names
-        loop = self.backend.open(workcell, request)
-        label = getattr(self.backend, "model_label", None)
+            names = load_robot(workcell).joint_names
+            loop = backend.open(workcell, request)
+        except BaseException:
+            if key is not None:
+                with self._lock:
+                    self._robots.pop(key, None)
+            raise
+        label = getattr(backend, "model_label", None)
         s = Session(
             id=sid,
             request=request,
             workcell=workcell,
-            backend=self.backend.name,
+            backend=backend.name,
             loop=loop,
             joint_names=names,
             model=label(workcell, request) if label is not None else None,
         )
         with self._lock:
             self._sessions[sid] = s
+            if key is not None:
+                self._robots[key] = sid
         s.attach()
         return s
 
@@ -379,7 +449,12 @@ class SessionManager:
             s = self._sessions.pop(sid, None)
         if s is None:
             return False
-        s.close()
+        try:
+            s.close()
+        finally:
+            if s.request.real is not None:
+                with self._lock:
+                    self._robots.pop(robot_key(s.request.real), None)
         return True
 
     def stop_all(self) -> None:

@@ -24,7 +24,7 @@ import dataclasses
 import math
 import os
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from toolaware_core.control.inputs import ControlInput, Controller
+from toolaware_core.control.inputs import ControlInput, Controller, Diagnostics
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.drivers.base import DepthSource, JointState, RobotDriver
 from toolaware_core.drivers.errors import DriverError
@@ -66,6 +66,9 @@ class RealLoopConfig:
     warmup_ticks: int = 3
     """Controller ticks run (and thrown away) in :meth:`RealLoop.start` on the first cloud, so the
     first real tick does not pay for lazy initialisation (TorchScript, kernels)."""
+    history: int | None = None
+    """Tick reports kept in :attr:`RealLoop.ticks` (None: all); a long-running loop (a service
+    session) keeps the last N, and :meth:`RealLoop.report` then summarises those."""
 
     def __post_init__(self) -> None:
         if not 0 < self.speed_scale <= 1:
@@ -76,6 +79,8 @@ class RealLoopConfig:
                 raise ToolawareError(f"{name}: got {v!r}; allowed: a finite value > 0, or None")
         if self.max_ticks is not None and self.max_ticks < 1:
             raise ToolawareError(f"max_ticks: got {self.max_ticks!r}; allowed: >= 1 or None")
+        if self.history is not None and self.history < 1:
+            raise ToolawareError(f"history: got {self.history!r}; allowed: >= 1 or None")
 
 
 @dataclass(frozen=True)
@@ -100,6 +105,8 @@ class TickReport:
     """Controller branch (``ik`` | ``rl`` | ``hold``), or ``none`` when it did not run."""
     timings: dict[str, float] = field(default_factory=dict)
     """Wall time [ms]: read_ms, cloud_ms, control_ms, send_ms, tick_ms and the controller's stages."""
+    diag: Diagnostics | None = None
+    """The controller's diagnostics (critic values, occupancy, fault), None when it did not run."""
 
 
 class HeartbeatFile:
@@ -170,7 +177,7 @@ class RealLoop:
         """(4, 4) target flange pose, base frame; None until :meth:`start` (then: the start pose)."""
         self.mode: str | None = None
         self.tool_box: ToolBox | None = None
-        self.ticks: list[TickReport] = []
+        self.ticks: deque[TickReport] = deque(maxlen=self.cfg.history)
         self.fault: DriverError | None = None
         """The driver error that ended the loop, if any."""
         self._last_beat = -np.inf
@@ -266,7 +273,7 @@ class RealLoop:
                 "deadman_heartbeat",
                 f"no operator heartbeat for {age:.2f} s (> {self.cfg.heartbeat_timeout_s} s)",
             )
-        q_des, branch, sent, t3 = None, "none", False, t2
+        q_des, branch, sent, t3, diag = None, "none", False, t2, None
         try:
             if reason is None:
                 if self._holding in ("deadman_cloud", "deadman_heartbeat"):
@@ -281,7 +288,7 @@ class RealLoop:
                 t3 = self.clock()
                 tm["control_ms"] = (t3 - t2) * 1e3
                 tm.update({f"ctrl_{n}": v for n, v in cmd.diag.timings.items()})
-                q_des, branch = cmd.q_des, cmd.diag.branch
+                q_des, branch, diag = cmd.q_des, cmd.diag.branch, cmd.diag
                 if cmd.hold:
                     reason, message = "controller", f"{cmd.diag.fault}: {cmd.diag.fault_message}"
                     sent = self._hold(reason)
@@ -298,7 +305,7 @@ class RealLoop:
         t4 = self.clock()
         tm["send_ms"] = (t4 - t3) * 1e3
         tm["tick_ms"] = (t4 - t0) * 1e3
-        rep = TickReport(k, t0, state.q, q_des, sent, reason is not None, reason, message, branch, tm)
+        rep = TickReport(k, t0, state.q, q_des, sent, reason is not None, reason, message, branch, tm, diag)
         self.ticks.append(rep)
         return rep
 
