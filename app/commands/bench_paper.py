@@ -1,10 +1,15 @@
-"""``toolaware bench paper``: Table I, Table II, tracking grid and compute, side by side with the paper."""
+"""``toolaware bench paper``: Table I, Table II, tracking grid and compute, side by side with the paper.
+
+Also runnable as ``python -m app.commands.bench_paper ...`` (same options), which imports nothing of
+the other commands (the GPU machine has no uvicorn / FastAPI for ``toolaware serve``'s parser).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from pathlib import Path
 
 COMMAND = ("bench", "paper")
 HELP = "the paper's experiments (Table I/II, tracking grid, compute): JSON, markdown report and plots"
@@ -34,15 +39,38 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-compute", action="store_true", help="skip the latency / memory measurements")
     p.add_argument("--compute-ticks", type=int, default=30, help="ticks per method for latency / memory")
     p.add_argument("--seed", type=int, default=0, help="first scenario seed")
-    p.add_argument("--quiet", action="store_true", help="no per-trial progress on stderr")
+    p.add_argument(
+        "--workers", type=int, default=None,
+        help="worker processes for the Table I and grid trials (default: CPU cores - 1; 1 = serial)",
+    )  # fmt: skip
+    p.add_argument(
+        "--device", choices=("auto", "cpu", "cuda"), default="auto",
+        help="MPPI's device (auto: cuda when available); the other methods run on the CPU",
+    )  # fmt: skip
+    p.add_argument(
+        "--gpu-workers", type=int, default=4, help="with cuda: MPPI trials in flight at most while CPU trials remain"
+    )
+    p.add_argument(
+        "--compact", action="store_true",
+        help="write only paper_bench.json, report.md and 3 PNGs in --out (no trials/*.npz)",
+    )  # fmt: skip
+    p.add_argument(
+        "--replot", metavar="DIR", default=None,
+        help="only redraw report.md and the PNGs of DIR from its paper_bench.json (nothing is run)",
+    )  # fmt: skip
+    p.add_argument("--verbose", action="store_true", help="one line per finished trial on stderr")
+    p.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
     p.add_argument("--json", action="store_true", help="print the result JSON on stdout")
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from toolaware_core.errors import ToolawareError
+
+    if args.replot:
+        return _replot(Path(args.replot), compact=args.compact)
     from toolaware_core.eval.paper_bench import PaperBenchConfig, run_paper_bench
+    from toolaware_core.eval.parallel import default_workers
     from toolaware_core.eval.table1 import CONDITIONS, METHODS
     from toolaware_core.workcell import load_workcell
 
@@ -58,6 +86,11 @@ def run(args: argparse.Namespace) -> int:
         raise ToolawareError(f"--trials: got {args.trials}; allowed: an integer >= 1")
     if args.mppi_samples < 2:
         raise ToolawareError(f"--mppi-samples: got {args.mppi_samples}; allowed: an integer >= 2")
+    workers = default_workers() if args.workers is None else args.workers
+    if workers < 1:
+        raise ToolawareError(f"--workers: got {workers}; allowed: an integer >= 1")
+    if args.gpu_workers < 1:
+        raise ToolawareError(f"--gpu-workers: got {args.gpu_workers}; allowed: an integer >= 1")
     cfg = PaperBenchConfig(
         trials=args.trials,
         methods=methods,
@@ -73,15 +106,20 @@ def run(args: argparse.Namespace) -> int:
         compute=not args.no_compute,
         compute_ticks=args.compute_ticks,
         seed0=args.seed,
+        workers=workers,
+        gpu_workers=args.gpu_workers,
+        device=args.device,
+        compact=args.compact,
+        quiet=args.quiet,
     )
     wc_path = Path(args.workcell)
-    progress = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    progress = (lambda s: print(s, file=sys.stderr, flush=True)) if args.verbose else None
     res = run_paper_bench(
         load_workcell(wc_path),
         wc_path,
         Path(args.out),
         cfg,
-        command="toolaware " + " ".join(sys.argv[1:]),
+        command="toolaware bench paper " + " ".join(_argv()),
         progress=progress,
     )
     if args.json:
@@ -89,3 +127,39 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"wrote {Path(args.out) / 'paper_bench.json'} and {Path(args.out) / 'report.md'}")
     return 0
+
+
+def _argv() -> list[str]:
+    """The options after ``bench paper`` (whichever entry point ran)."""
+    a = sys.argv[1:]
+    return a[2:] if a[:2] == ["bench", "paper"] else a
+
+
+def _replot(folder: Path, compact: bool) -> int:
+    from toolaware_core.errors import ToolawareError
+    from toolaware_core.eval.report import write_report
+
+    path = folder / "paper_bench.json"
+    if not path.is_file():
+        raise ToolawareError(f"--replot: {str(path)!r} not found; allowed: a folder written by bench paper")
+    res = json.loads(path.read_text())
+    md = write_report(res, folder, compact=compact or not (folder / "trials").is_dir())
+    print(f"wrote {md}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m app.commands.bench_paper``: this command alone."""
+    from toolaware_core.errors import ToolawareError
+
+    p = argparse.ArgumentParser(prog="toolaware bench paper", description=HELP)
+    add_arguments(p)
+    try:
+        return run(p.parse_args(argv))
+    except ToolawareError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -116,6 +116,10 @@ class BaselineController:
             dt,
             workcell.limits.ee_speed,
         )
+        from toolaware_core.robot.fk_torch import BatchedKinematics
+
+        kin = self.planner.kin
+        self._kin_cpu = kin if kin.device.type == "cpu" else BatchedKinematics(self.chain, dtype=kin.dtype)
         self._last: np.ndarray | None = None
         self.mode = workcell.control.mode
 
@@ -128,7 +132,8 @@ class BaselineController:
     def _jac_lin(self, q: np.ndarray) -> np.ndarray:
         import torch
 
-        _, J = self.planner.kin.jacobian(torch.as_tensor(q, dtype=self.planner.kin.dtype)[None])
+        kin = self._kin_cpu  # the limiter's Jacobian on the CPU, whatever the planner's device
+        _, J = kin.jacobian(torch.as_tensor(q, dtype=kin.dtype)[None])
         return J[0, :3].double().numpy()
 
     def compute(self, inp: ControlInput) -> ControlCommand:

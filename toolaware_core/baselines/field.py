@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from toolaware_core.baselines.shapes import Primitive, union_sdf
+from toolaware_core.baselines.shapes import CachedUnion, Primitive
 from toolaware_core.geometry.transforms import make_transform
 from toolaware_core.workcell.schema import Workcell
 
@@ -76,16 +76,24 @@ class GroundTruthField:
     """Benchmark key."""
     prims: list[Primitive] = field(default_factory=list)
     """Obstacles of the latest update."""
+    _union: CachedUnion = field(default_factory=CachedUnion, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._set(self.prims)
+
+    def _set(self, prims: list[Primitive]) -> None:
+        self.prims = list(prims)
+        fixtures = fixture_primitives(self.workcell) if self.include_fixtures else []
+        self._union.set(self.prims + fixtures)  # tensors per device built on the first query
 
     def reset(self) -> None:
         """Forget the obstacles."""
-        self.prims = []
+        self._set([])
 
     def update(self, inp: PerceptionInput) -> None:
         """Use the ground-truth obstacles of this tick."""
-        self.prims = list(inp.obstacles)
+        self._set(list(inp.obstacles))
 
     def distance(self, p_world: torch.Tensor) -> torch.Tensor:
-        """Exact signed distance to obstacles and fixtures [m]."""
-        prims = self.prims + (fixture_primitives(self.workcell) if self.include_fixtures else [])
-        return union_sdf(prims, p_world)
+        """Exact signed distance to obstacles and fixtures [m] (no host copy after the first query)."""
+        return self._union(p_world)

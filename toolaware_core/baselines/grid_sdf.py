@@ -64,6 +64,16 @@ class GridSDF:
         self._lo, self._ext = lo, ext
         # grid_sample wants (N, C, D, H, W) with W indexed by x: store as (1, 1, nz, ny, nx)
         self._vol = values.permute(2, 1, 0)[None, None].contiguous()
+        self._copies: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, ...]] = {}
+
+    def _on(self, like: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """(volume, lower corner, extent) on the device and dtype of ``like``, copied once."""
+        key = (like.device, like.dtype)
+        c = self._copies.get(key)
+        if c is None:
+            c = self._copies[key] = tuple(t.to(dtype=like.dtype).to(like.device, non_blocking=True)
+                                          for t in (self._vol, self._lo, self._ext))  # fmt: skip
+        return c
 
     @staticmethod
     def from_function(
@@ -78,8 +88,7 @@ class GridSDF:
     def __call__(self, p_world: torch.Tensor) -> torch.Tensor:
         """Trilinearly interpolated distance (...,) at world points (..., 3)."""
         lead = p_world.shape[:-1]
-        vol = self._vol.to(dtype=p_world.dtype, device=p_world.device)
-        lo, ext = self._lo.to(p_world), self._ext.to(p_world)
+        vol, lo, ext = self._on(p_world)
         g = (p_world.reshape(1, -1, 1, 1, 3) - lo) / ext * 2 - 1  # normalized (x, y, z) in [-1, 1]
         out = F.grid_sample(vol, g, mode="bilinear", padding_mode="border", align_corners=True).reshape(lead)
         # outside the grid: the border value plus the distance to the grid box (distances grow away)

@@ -26,7 +26,7 @@ from torch import nn
 
 from toolaware_core.baselines.field import PerceptionInput, fixture_primitives
 from toolaware_core.baselines.grid_sdf import GridSDF, GridSpec
-from toolaware_core.baselines.shapes import union_sdf
+from toolaware_core.baselines.shapes import CachedUnion
 from toolaware_core.errors import BundleError
 from toolaware_core.geometry.transforms import make_transform
 from toolaware_core.perception.voxelizer import VoxelGridSpec, voxelize_numpy
@@ -183,6 +183,7 @@ class LearnedSdfField:
         self.grid_spec = GridSpec.around_workspace(workcell, margin=0.15, resolution=grid_res)
         self._pts = torch.as_tensor(self.grid_spec.points().reshape(1, -1, 3), dtype=torch.float32)
         self.fixtures = fixture_primitives(workcell)
+        self._fixture_sdf = CachedUnion(self.fixtures)
         self.grid: GridSDF | None = None
         self._last_stamp: float | None = None
 
@@ -214,7 +215,7 @@ class LearnedSdfField:
 
     def distance(self, p_world: torch.Tensor) -> torch.Tensor:
         """Learned distance to obstacles (interpolated) and exact distance to fixtures [m]."""
-        d = union_sdf(self.fixtures, p_world)
+        d = self._fixture_sdf(p_world)
         if self.grid is not None:
             d = torch.minimum(d, self.grid(p_world))
         return d

@@ -112,6 +112,11 @@ def quat_from_matrix(R: torch.Tensor) -> torch.Tensor:
     return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
 
 
+def _to_device(a: np.ndarray, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """A host array on ``device`` without a stream synchronization (non-blocking copy)."""
+    return torch.as_tensor(np.asarray(a, float), dtype=dtype).to(device, non_blocking=True)
+
+
 class MppiController:
     """STORM-style joint-space MPPI.
 
@@ -151,8 +156,13 @@ class MppiController:
         self.u_mean = torch.zeros(self.T, self.nq, dtype=self.dtype, device=self.device)
         self.u_prev = torch.zeros(self.nq, dtype=self.dtype, device=self.device)
         self.sigma = self.cfg.sigma * self.u_max.clone()
-        self.last_cost = float("nan")
+        self._last_cost: torch.Tensor | None = None
         self._build_groups()
+
+    @property
+    def last_cost(self) -> float:
+        """Softmax-weighted cost of the last tick's samples (NaN before the first; syncs on CUDA)."""
+        return float("nan") if self._last_cost is None else float(self._last_cost)
 
     def _build_groups(self) -> None:
         joint = self.spheres.spheres.joint
@@ -228,10 +238,15 @@ class MppiController:
 
     @torch.no_grad()
     def step(self, q: np.ndarray, T_base_target: np.ndarray) -> np.ndarray:
-        """One control tick: joint position target q_des (nq,) [rad] within position and speed limits."""
+        """One control tick: joint position target q_des (nq,) [rad] within position and speed limits.
+
+        On CUDA the whole tick stays on the device: q and the target go up once at the start, the
+        field's tensors are copied once per perception update, and the command comes back at the
+        end (the only synchronization).
+        """
         c = self.cfg
-        q0 = torch.as_tensor(np.asarray(q, float), dtype=self.dtype, device=self.device)
-        Tt = torch.as_tensor(np.asarray(T_base_target, float), dtype=self.dtype, device=self.device)
+        q0 = _to_device(q, self.dtype, self.device)
+        Tt = _to_device(T_base_target, self.dtype, self.device)
         eps = self.sample_noise(c.num_samples)
         eps[0] = 0.0  # the current mean
         u = self.u_mean + eps
@@ -241,7 +256,7 @@ class MppiController:
         beta = cost.min()
         spread = (cost - beta).mean().clamp(min=1e-6)
         w = torch.softmax(-(cost - beta) / (c.temperature * spread), dim=0)
-        self.last_cost = float((w * cost).sum())
+        self._last_cost = (w * cost).sum()  # stays on the device: read through last_cost
         new_mean = (w[:, None, None] * u).sum(dim=0)
         if c.cov_step > 0:
             u_spread = torch.sqrt((w[:, None, None] * (u - new_mean) ** 2).sum(dim=0).mean(dim=0))

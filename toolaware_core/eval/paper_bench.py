@@ -12,6 +12,7 @@ import datetime
 import json
 import os
 import platform
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,6 +54,16 @@ class PaperBenchConfig:
     """Ticks per method in the compute measurement."""
     seed0: int = 0
     """First seed."""
+    workers: int = 1
+    """Worker processes for the Table I and grid trials (1: serial, in this process)."""
+    gpu_workers: int = 4
+    """With ``device`` cuda: MPPI trials in flight at most while CPU trials remain."""
+    device: str = "cpu"
+    """Device of MPPI (``cpu``, ``cuda`` or ``auto``); the other methods run on the CPU."""
+    compact: bool = False
+    """Write only ``paper_bench.json``, ``report.md`` and three PNGs (no ``trials/*.npz``)."""
+    quiet: bool = False
+    """No progress bars."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form notes copied into the JSON."""
 
@@ -66,12 +77,15 @@ def _paths(wc_path: Path, cfg: PaperBenchConfig) -> tuple[Path, Path]:
     return bundle, lsdf
 
 
-def _options(method: str, cfg: PaperBenchConfig, bundle: Path, lsdf: Path, samples: int) -> dict[str, Any]:
+def _options(
+    method: str, cfg: PaperBenchConfig, bundle: Path, lsdf: Path, samples: int, device: str = "cpu"
+) -> dict[str, Any]:
     from toolaware_core.control.mppi import MppiConfig
 
     opts: dict[str, Any] = {}
     if method.endswith("mppi"):
         opts["mppi"] = MppiConfig(num_samples=samples)
+        opts["device"] = device
     if method.startswith("lsdf"):
         opts["lsdf_path"] = str(lsdf)
     if method == "ours" and bundle.is_file():
@@ -90,23 +104,34 @@ def run_paper_bench(
     """Run everything configured; write JSON, report and plots into ``out``; return the JSON dict."""
     import torch
 
+    from toolaware_core.baselines.hull import HULL_BACKEND
+    from toolaware_core.eval.parallel import resolve_device
     from toolaware_core.eval.report import write_report
 
     cfg = cfg or PaperBenchConfig()
+    device = resolve_device(cfg.device)
     out.mkdir(parents=True, exist_ok=True)
     bundle, lsdf = _paths(workcell_path, cfg)
-    opts = {m: _options(m, cfg, bundle, lsdf, cfg.mppi_samples) for m in cfg.methods}
+    opts = {m: _options(m, cfg, bundle, lsdf, cfg.mppi_samples, device) for m in cfg.methods}
+    gpu = torch.cuda.get_device_name() if device == "cuda" else None
+    par = {"workers": cfg.workers, "gpu_workers": cfg.gpu_workers if device == "cuda" else 0, "device": device}
     result: dict[str, Any] = {
         "command": command,
         "workcell": str(workcell_path),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
-        f"torch {torch.__version__}, {torch.get_num_threads()} torch thread(s)",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores"
+        + (f", {gpu}" if gpu else "")
+        + f", torch {torch.__version__}, {cfg.workers} worker(s) x 1 torch thread",
+        "parallel": par,
+        "hull_backend": HULL_BACKEND,
         "ours_bundle": str(bundle) if bundle.is_file() else None,
         "lsdf_weights": str(lsdf) if lsdf.is_file() else None,
         "mppi_samples": cfg.mppi_samples,
+        "camera_decimation": cfg.camera_decimation,
+        "wall_s": {},
         "notes": {
-            "table1": f"{cfg.trials} trial(s) per condition (paper: 50); MPPI with {cfg.mppi_samples} samples x 25 steps; "
+            "table1": f"{cfg.trials} trial(s) per condition (paper: 50); MPPI with {cfg.mppi_samples} samples x "
+            f"25 steps on {device}; convex hulls by {HULL_BACKEND}; "
             + (
                 "ours with the trained bundle."
                 if bundle.is_file()
@@ -115,6 +140,7 @@ def run_paper_bench(
             **cfg.extra,
         },
     }
+    pool: dict[str, Any] = {"workers": cfg.workers, "gpu_workers": cfg.gpu_workers, "quiet": cfg.quiet}
     t1cfg = Table1Config(
         trials=cfg.trials,
         seed0=cfg.seed0,
@@ -122,11 +148,22 @@ def run_paper_bench(
         conditions=cfg.conditions,
         camera_decimation=cfg.camera_decimation,
         controller_options=opts,
-        record_dir=str(out / "trials"),
+        record_dir=None if cfg.compact else str(out / "trials"),
+        path_every=5 if cfg.compact else 0,
     )
-    table1, rows = run_table1(workcell, t1cfg, progress)
+    t0 = time.perf_counter()
+    table1, rows = run_table1(workcell, t1cfg, progress, **pool)
+    result["wall_s"]["table1"] = round(time.perf_counter() - t0, 1)
     result["table1"] = table1
-    result["table1_trials"] = rows_as_dicts(rows)
+    trial_dicts = rows_as_dicts(rows)
+    first = {}
+    for r in trial_dicts:
+        tr = r.pop("trace")
+        if tr is not None:
+            first[f"{r['method']}_{r['condition']}"] = tr
+    result["table1_trials"] = trial_dicts
+    if first:
+        result["table1_first_trials"] = first
     if cfg.table2_episodes > 0:
         from toolaware_core.eval.table2 import run_table2
 
@@ -136,10 +173,11 @@ def run_paper_bench(
     if cfg.grid:
         from toolaware_core.eval.tracking_grid import GRID_CONTROLLERS, GridConfig, run_tracking_grid
 
+        t0 = time.perf_counter()
         gs = cfg.grid_mppi_samples or cfg.mppi_samples
         ctrls: dict[str, tuple[str, dict[str, Any]]] = {}
         for k, (name, o) in GRID_CONTROLLERS.items():
-            extra = _options("ours" if name == "ours" else "gt+mppi", cfg, bundle, lsdf, gs)
+            extra = _options("ours" if name == "ours" else "gt+mppi", cfg, bundle, lsdf, gs, device)
             ctrls[k] = (name, {**o, **extra})
         result["tracking_grid"] = run_tracking_grid(
             workcell,
@@ -147,25 +185,34 @@ def run_paper_bench(
                 controllers=ctrls, max_points=cfg.grid_points, camera_decimation=cfg.camera_decimation
             ),
             progress,
+            **pool,
         )
         result["tracking_grid"]["mppi_samples"] = gs
+        result["wall_s"]["tracking_grid"] = round(time.perf_counter() - t0, 1)
     if cfg.compute:
         from toolaware_core.eval.compute import mppi_step_latency, run_compute
 
+        t0 = time.perf_counter()
         methods: dict[str, tuple[str, dict[str, Any]]] = {}
         for m in cfg.methods:
             child: dict[str, Any] = {}
             if m.endswith("mppi"):
                 child["mppi_samples"] = cfg.mppi_samples
+                child["device"] = device
             if m.startswith("lsdf"):
                 child["lsdf_path"] = str(lsdf)
             if m == "ours" and bundle.is_file():
                 child["bundle"] = str(bundle)
             methods[m] = (m.replace("+", "-"), child)
+        if progress is not None:
+            progress(f"compute: {len(methods) + 1} subprocesses of {cfg.compute_ticks} ticks")
         result["compute"] = run_compute(
             str(workcell_path), methods, ticks=cfg.compute_ticks, camera_decimation=cfg.camera_decimation
         )
         result["compute"]["mppi_step_cpu_4000"] = mppi_step_latency(workcell, 4000, ticks=3)
+        if device == "cuda":
+            result["compute"]["mppi_step_cuda_4000"] = mppi_step_latency(workcell, 4000, ticks=20, device="cuda")
+        result["wall_s"]["compute"] = round(time.perf_counter() - t0, 1)
     (out / "paper_bench.json").write_text(json.dumps(result, indent=2, default=str))
-    write_report(result, out)
+    write_report(result, out, compact=cfg.compact)
     return result

@@ -121,25 +121,50 @@ def grid_markdown(grid: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot_grid(grid: dict[str, Any], out: Path) -> list[Path]:
-    """One heat map per controller: log10 tracking error [mm] on the yz plane (N/A blank)."""
-    import matplotlib
-
+def _pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend, or None where matplotlib is missing (the GPU machine)."""
+    try:
+        import matplotlib
+    except ImportError:
+        return None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    paths = []
+    return plt
+
+
+def _grid_image(ax: Any, fig: Any, grid: dict[str, Any], name: str, err: list[list[float | None]]) -> None:
     ys, zs = np.asarray(grid["y"]), np.asarray(grid["z"])
-    for name, err in grid.get("errors", {}).items():
-        a = np.array([[np.nan if e is None else e * 1e3 for e in row] for row in err], float)
+    a = np.array([[np.nan if e is None else e * 1e3 for e in row] for row in err], float)
+    with np.errstate(divide="ignore"):
+        im = ax.imshow(np.log10(np.maximum(a, 1e-6)), origin="lower", cmap="viridis",
+                       extent=(ys[0] - 0.05, ys[-1] + 0.05, zs[0] - 0.05, zs[-1] + 0.05))  # fmt: skip
+    fig.colorbar(im, ax=ax, label="log10 error [mm]")
+    ax.set_xlabel("y [m]")
+    ax.set_ylabel("z [m]")
+    ax.set_title(f"tracking error, {name} (x = {grid['x']} m)")
+
+
+def plot_grid(grid: dict[str, Any], out: Path, combined: bool = False) -> list[Path]:
+    """Heat maps of log10 tracking error [mm] on the yz plane (N/A blank): one per controller, or one
+    figure with a panel per controller (``combined``)."""
+    plt = _pyplot()
+    errors = grid.get("errors", {})
+    if plt is None or not errors:
+        return []
+    if combined:
+        fig, axes = plt.subplots(1, len(errors), figsize=(5 * len(errors), 3), squeeze=False)
+        for ax, (name, err) in zip(axes[0], errors.items()):
+            _grid_image(ax, fig, grid, name, err)
+        p = out / "grid.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        return [p]
+    paths = []
+    for name, err in errors.items():
         fig, ax = plt.subplots(figsize=(5, 3))
-        with np.errstate(divide="ignore"):
-            im = ax.imshow(np.log10(np.maximum(a, 1e-6)), origin="lower", cmap="viridis",
-                           extent=(ys[0] - 0.05, ys[-1] + 0.05, zs[0] - 0.05, zs[-1] + 0.05))  # fmt: skip
-        fig.colorbar(im, ax=ax, label="log10 error [mm]")
-        ax.set_xlabel("y [m]")
-        ax.set_ylabel("z [m]")
-        ax.set_title(f"tracking error, {name} (x = {grid['x']} m)")
+        _grid_image(ax, fig, grid, name, err)
         p = out / f"grid_{name}.png"
         fig.tight_layout()
         fig.savefig(p, dpi=100)
@@ -148,30 +173,65 @@ def plot_grid(grid: dict[str, Any], out: Path) -> list[Path]:
     return paths
 
 
-def plot_trajectories(record_dir: Path, out: Path) -> list[Path]:
-    """EE paths (top view, y vs x) of every recorded trial, one figure per condition."""
-    import matplotlib
+def _traces_from_records(record_dir: Path) -> dict[str, dict[str, Any]]:
+    """``<method>_<condition>`` -> trace (as ``table1_first_trials``) from the recorded npz files."""
+    out: dict[str, dict[str, Any]] = {}
+    for f in sorted(record_dir.glob("*.npz")):
+        d = np.load(f)
+        method, cond = f.stem.rsplit("_", 1)
+        hit = np.nonzero(d["collision"])[0]
+        out[f"{method.replace('_', '+', 1)}_{cond}"] = {
+            "t": d["t"], "p_world_ee": d["p_world_ee"], "v_body": d["v_body"], "v_tool": d["v_tool"],
+            "p_collision": d["p_world_ee"][hit[0]] if hit.size else None,
+        }  # fmt: skip
+    return out
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    paths = []
-    for cond in ("static", "0.2", "0.4"):
-        files = sorted(record_dir.glob(f"*_{cond}.npz"))
-        if not files:
+def _paths_axes(ax: Any, traces: dict[str, dict[str, Any]], cond: str) -> bool:
+    drawn = False
+    for key, tr in traces.items():
+        method, c = key.rsplit("_", 1)
+        if c != cond:
             continue
-        fig, ax = plt.subplots(figsize=(5, 4))
-        for f in files:
-            d = np.load(f)
-            p = d["p_world_ee"]
-            ax.plot(p[:, 1], p[:, 0], label=f.stem.rsplit("_", 1)[0].replace("_", "+", 1))
-            hit = np.nonzero(d["collision"])[0]
-            if hit.size:
-                ax.plot(p[hit[0], 1], p[hit[0], 0], "kx")
-        ax.set_xlabel("y [m]")
-        ax.set_ylabel("x [m]")
-        ax.set_title(f"EE paths, {cond} (x: first collision)")
+        p = np.asarray(tr["p_world_ee"], float)
+        ax.plot(p[:, 1], p[:, 0], label=method)
+        if tr.get("p_collision") is not None:
+            pc = np.asarray(tr["p_collision"], float)
+            ax.plot(pc[1], pc[0], "kx")
+        drawn = True
+    ax.set_xlabel("y [m]")
+    ax.set_ylabel("x [m]")
+    ax.set_title(f"EE paths, {cond} (x: first collision)")
+    if drawn:
         ax.legend(fontsize=7)
+    return drawn
+
+
+def plot_trajectories(
+    traces: dict[str, dict[str, Any]] | Path, out: Path, combined: bool = False
+) -> list[Path]:
+    """EE paths (top view, y vs x) of the first trial of every method: one figure per condition, or one
+    figure with a panel per condition (``combined``). ``traces``: ``table1_first_trials`` or a folder of
+    recorded trials."""
+    plt = _pyplot()
+    if isinstance(traces, Path):
+        traces = _traces_from_records(traces)
+    conds = [c for c in ("static", "0.2", "0.4") if any(k.endswith(f"_{c}") for k in traces)]
+    if plt is None or not conds:
+        return []
+    if combined:
+        fig, axes = plt.subplots(1, len(conds), figsize=(5 * len(conds), 4), squeeze=False)
+        for ax, cond in zip(axes[0], conds):
+            _paths_axes(ax, traces, cond)
+        pth = out / "trajectories.png"
+        fig.tight_layout()
+        fig.savefig(pth, dpi=90)
+        plt.close(fig)
+        return [pth]
+    paths = []
+    for cond in conds:
+        fig, ax = plt.subplots(figsize=(5, 4))
+        _paths_axes(ax, traces, cond)
         pth = out / f"trajectories_{cond}.png"
         fig.tight_layout()
         fig.savefig(pth, dpi=100)
@@ -180,24 +240,22 @@ def plot_trajectories(record_dir: Path, out: Path) -> list[Path]:
     return paths
 
 
-def plot_critic(record_dir: Path, out: Path) -> list[Path]:
+def plot_critic(traces: dict[str, dict[str, Any]] | Path, out: Path) -> list[Path]:
     """V_body, V_tool and the switch threshold over time for ``ours`` in every condition."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    files = sorted(record_dir.glob("ours_*.npz"))
-    if not files:
+    plt = _pyplot()
+    if isinstance(traces, Path):
+        traces = _traces_from_records(traces)
+    keys = sorted(k for k in traces if k.startswith("ours_"))
+    if plt is None or not keys:
         return []
-    fig, axes = plt.subplots(len(files), 1, figsize=(6, 2.2 * len(files)), squeeze=False)
-    for ax, f in zip(axes[:, 0], files):
-        d = np.load(f)
+    fig, axes = plt.subplots(len(keys), 1, figsize=(6, 2.2 * len(keys)), squeeze=False)
+    for ax, k in zip(axes[:, 0], keys):
+        d = traces[k]
         ax.plot(d["t"], d["v_body"], label="V_body")
         ax.plot(d["t"], d["v_tool"], label="V_tool")
         ax.axhline(0.8, color="k", lw=0.8, ls="--", label="threshold")
         ax.set_ylim(-0.05, 1.05)
-        ax.set_title(f.stem)
+        ax.set_title(k)
         ax.legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("t [s]")
     p = out / "critic_traces.png"
@@ -207,19 +265,27 @@ def plot_critic(record_dir: Path, out: Path) -> list[Path]:
     return [p]
 
 
-def write_report(result: dict[str, Any], out: Path) -> Path:
-    """``report.md`` (and the plots it links) in ``out``."""
+def write_report(result: dict[str, Any], out: Path, compact: bool = False) -> Path:
+    """``report.md`` (and the plots it links) in ``out``.
+
+    The trajectory and critic plots come from ``out/trials/*.npz`` when present, else from the JSON's
+    ``table1_first_trials``; ``compact`` puts every condition (every grid column) in one PNG, so the
+    folder holds five files. Without matplotlib the report is written without plots (rerun
+    ``toolaware bench paper --replot DIR`` where matplotlib is installed).
+    """
     plots: list[Path] = []
     rec = out / "trials"
-    if rec.is_dir():
-        plots += plot_trajectories(rec, out) + plot_critic(rec, out)
+    traces: dict[str, dict[str, Any]] | Path = rec if rec.is_dir() else result.get("table1_first_trials", {})
+    plots += plot_trajectories(traces, out, combined=compact) + plot_critic(traces, out)
     if "tracking_grid" in result and result["tracking_grid"].get("errors"):
-        plots += plot_grid(result["tracking_grid"], out)
+        plots += plot_grid(result["tracking_grid"], out, combined=compact)
+    no_plots = _pyplot() is None
     md = [
         "# Toolaware: the paper's experiments side by side",
         "",
         f"Command: `{result.get('command', '')}`  ",
-        f"Machine: {result.get('machine', '')}; measured {result.get('date', '')}.",
+        f"Machine: {result.get('machine', '')}; measured {result.get('date', '')}.  ",
+        f"Wall time [s]: {result.get('wall_s', {})}; parallel: {result.get('parallel', {})}.",
         "",
         "## Table I: dynamic obstacles (MuJoCo, lock-step), measured (paper) [%]",
         "",
@@ -243,6 +309,8 @@ def write_report(result: dict[str, Any], out: Path) -> Path:
         "",
     ]
     md += [f"![{p.stem}]({p.name})" for p in plots]
+    if no_plots:
+        md.append("No plots: matplotlib is not installed here (`toolaware bench paper --replot DIR` draws them).")
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
     return path

@@ -63,6 +63,8 @@ class Table1Config:
     """Registry options per method key (e.g. ``{"gt+mppi": {"mppi": MppiConfig(...)}}``)."""
     record_dir: str | None = None
     """Write the first trial of every (method, condition) as ``<dir>/<method>_<condition>.npz``."""
+    path_every: int = 0
+    """Keep every k-th tick of the first trial's flange path and critics in its row (0: none)."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,8 @@ class TrialRow:
     final_pos_err: float
     total_ms_p50: float
     wall_s: float
+    trace: dict[str, list[Any]] | None = None
+    """Subsampled flange path and critics of the first trial (``path_every`` > 0), for the plots."""
 
 
 def summarize(rows: list[TrialRow]) -> dict[str, Any]:
@@ -110,50 +114,134 @@ def summarize(rows: list[TrialRow]) -> dict[str, Any]:
     return out
 
 
+@dataclass(frozen=True)
+class Table1Trial:
+    """One Table I trial, the unit of work of the parallel runner (picklable)."""
+
+    method: str
+    """Table I key (``gt+apf``, ..., ``ours``)."""
+    condition: str
+    """Column (``static``, ``0.2``, ``0.4``)."""
+    seed: int
+    """Scenario seed."""
+    options: dict[str, Any] = field(default_factory=dict)
+    """Registry options of the controller."""
+    camera_decimation: int = 2
+    """Camera pixel decimation."""
+    record_path: str | None = None
+    """Write the trajectory here (npz), or None."""
+    path_every: int = 0
+    """Keep every k-th flange position and critic value in the row (0: none)."""
+    gpu: bool = False
+    """The controller runs on CUDA (MPPI with ``device="cuda"``)."""
+
+    def label(self) -> str:
+        """``<method> <condition> seed <k>``."""
+        return f"{self.method} {self.condition} seed {self.seed}"
+
+    def run(self, workcell: Workcell) -> TrialRow:
+        """Run the lock-step trial."""
+        from toolaware_core.sim.loop import run_trial
+
+        t0 = time.perf_counter()
+        rec = self.record_path
+        tmp = None
+        if rec is None and self.path_every > 0:
+            import tempfile
+
+            tmp = tempfile.NamedTemporaryFile(suffix=".npz", delete=False)
+            tmp.close()
+            rec = tmp.name
+        try:
+            res = run_trial(
+                workcell,
+                CONDITIONS[self.condition],
+                controller_name(self.method),
+                self.seed,
+                controller_options=self.options,
+                camera_decimation=self.camera_decimation,
+                record_path=rec,
+            )
+            trace = _trace(Path(rec), self.path_every) if rec is not None and self.path_every > 0 else None
+        finally:
+            if tmp is not None:
+                Path(tmp.name).unlink(missing_ok=True)
+        return TrialRow(
+            self.method,
+            self.condition,
+            self.seed,
+            res.outcome,
+            res.steps,
+            res.time_s,
+            float(res.min_clearance),
+            float(res.final_pos_err),
+            float(res.timing_p50_ms.get("total_ms", float("nan"))),
+            time.perf_counter() - t0,
+            trace,
+        )
+
+
+def _trace(path: Path, every: int) -> dict[str, list[Any]]:
+    """Every ``every``-th row of a recording: t, flange xyz (world), V_body, V_tool, first collision tick."""
+    d = np.load(path)
+    sl = slice(None, None, every)
+    hit = np.nonzero(d["collision"])[0]
+    return {
+        "t": np.round(d["t"][sl], 3).tolist(),
+        "p_world_ee": np.round(d["p_world_ee"][sl], 4).tolist(),
+        "v_body": np.round(np.nan_to_num(d["v_body"][sl], nan=-1.0), 3).tolist(),
+        "v_tool": np.round(np.nan_to_num(d["v_tool"][sl], nan=-1.0), 3).tolist(),
+        "collision_tick": int(hit[0]) if hit.size else None,
+        "p_collision": np.round(d["p_world_ee"][hit[0]], 4).tolist() if hit.size else None,
+    }
+
+
+def table1_units(cfg: Table1Config) -> list[Table1Trial]:
+    """Every (method, condition, seed) of the configuration, in table order."""
+    units = []
+    for method in cfg.methods:
+        opts = cfg.controller_options.get(method, {})
+        gpu = str(opts.get("device", "cpu")).startswith("cuda")
+        for cond in cfg.conditions:
+            for k in range(cfg.trials):
+                rec = None
+                if cfg.record_dir is not None and k == 0:
+                    rec = str(Path(cfg.record_dir) / f"{method.replace('+', '_')}_{cond}.npz")
+                every = cfg.path_every if k == 0 else 0
+                units.append(
+                    Table1Trial(method, cond, cfg.seed0 + k, opts, cfg.camera_decimation, rec, every, gpu)
+                )
+    return units
+
+
 def run_table1(
     workcell: Workcell,
     cfg: Table1Config | None = None,
     progress: Callable[[str], None] | None = None,
+    *,
+    workers: int = 1,
+    gpu_workers: int = 1,
+    quiet: bool = True,
 ) -> tuple[dict[str, Any], list[TrialRow]]:
-    """Run every (method, condition, seed) trial; returns (the ``table1`` dict, the trial rows)."""
-    from toolaware_core.sim.loop import run_trial
+    """Run every (method, condition, seed) trial; returns (the ``table1`` dict, the trial rows).
+
+    ``workers`` > 1 runs the trials in that many processes (same rows as the serial run);
+    ``progress`` gets one line per finished trial, ``quiet=False`` shows a tqdm bar on stderr.
+    """
+    from toolaware_core.eval.parallel import run_units
 
     cfg = cfg or Table1Config()
-    rows: list[TrialRow] = []
-    for method in cfg.methods:
-        opts = cfg.controller_options.get(method, {})
-        for cond in cfg.conditions:
-            scen = CONDITIONS[cond]
-            for k in range(cfg.trials):
-                seed = cfg.seed0 + k
-                rec = None
-                if cfg.record_dir is not None and k == 0:
-                    rec = Path(cfg.record_dir) / f"{method.replace('+', '_')}_{cond}.npz"
-                t0 = time.perf_counter()
-                res = run_trial(
-                    workcell,
-                    scen,
-                    controller_name(method),
-                    seed,
-                    controller_options=opts,
-                    camera_decimation=cfg.camera_decimation,
-                    record_path=rec,
-                )
-                row = TrialRow(
-                    method,
-                    cond,
-                    seed,
-                    res.outcome,
-                    res.steps,
-                    res.time_s,
-                    float(res.min_clearance),
-                    float(res.final_pos_err),
-                    float(res.timing_p50_ms.get("total_ms", float("nan"))),
-                    time.perf_counter() - t0,
-                )
-                rows.append(row)
-                if progress is not None:
-                    progress(f"{method} {cond} seed {seed}: {res.outcome} ({row.wall_s:.1f} s)")
+    if cfg.record_dir is not None:
+        Path(cfg.record_dir).mkdir(parents=True, exist_ok=True)
+
+    def done(u: Table1Trial, row: TrialRow) -> str:
+        msg = f"{u.label()}: {row.outcome} ({row.wall_s:.1f} s)"
+        if progress is not None:
+            progress(msg)
+        return msg
+
+    units = table1_units(cfg)
+    rows = run_units(workcell, units, workers, gpu_workers, desc="Table I", quiet=quiet, on_result=done)
     return summarize(rows), rows
 
 

@@ -58,61 +58,125 @@ def grid_targets(wc: Workcell, cfg: GridConfig) -> tuple[np.ndarray, np.ndarray]
     return ys, zs
 
 
-def run_tracking_grid(
-    wc: Workcell, cfg: GridConfig | None = None, progress: Callable[[str], None] | None = None
-) -> dict[str, Any]:
-    """Errors per controller as (nz, ny) nested lists [m] (None = N/A), with the axes."""
+@dataclass(frozen=True)
+class GridTrial:
+    """One grid target of one controller, the unit of work of the parallel runner (picklable)."""
+
+    column: str
+    """Grid column (``ours``, ``rl_only``, ``mppi``)."""
+    controller: str
+    """Registry name."""
+    options: dict[str, Any]
+    """Registry options."""
+    iz: int
+    """Row of the target (z index)."""
+    iy: int
+    """Column of the target (y index)."""
+    cfg: GridConfig
+    """The grid (plane, obstacle, duration)."""
+    gpu: bool = False
+    """The controller runs on CUDA."""
+
+    def label(self) -> str:
+        """``grid <column> (iz, iy)``."""
+        return f"grid {self.column} ({self.iz}, {self.iy})"
+
+    def run(self, workcell: Workcell) -> tuple[float, str]:
+        """(final flange error [m], outcome) of the 3 s lock-step trial from home."""
+        from toolaware_core.robot.chain import load_chain
+        from toolaware_core.sim.loop import run_trial
+        from toolaware_core.sim.obstacles import ScriptedObstacle
+        from toolaware_core.sim.scenarios import Scenario, ScenarioCommand
+
+        cfg = self.cfg
+        chain = load_chain(workcell)
+        R_home = chain.link_pose(chain.q_home, chain.ee_frame)[:3, :3]
+        ys, zs = grid_targets(workcell, cfg)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R_home, (cfg.x, ys[self.iy], zs[self.iz])
+
+        def schedule(t: float, T_base_ee: np.ndarray) -> ScenarioCommand:
+            return ScenarioCommand(T, "protective", "track", False)
+
+        obstacle = ScriptedObstacle("box", cfg.obstacle_size, cfg.obstacle_centre)
+        sc = Scenario("tracking", 0, (obstacle,), cfg.duration_s, chain.q_home.copy(), schedule)
+        res = run_trial(
+            workcell, sc, self.controller, 0, controller_options=self.options,
+            camera_decimation=cfg.camera_decimation,
+        )  # fmt: skip
+        return float(res.final_pos_err), res.outcome
+
+
+def grid_units(wc: Workcell, cfg: GridConfig) -> list[GridTrial]:
+    """Every (column, target) trial, targets near the obstacle (N/A) left out."""
     import torch
 
     from toolaware_core.baselines.shapes import Primitive, primitive_sdf
     from toolaware_core.geometry.transforms import make_transform
     from toolaware_core.robot.chain import load_chain
-    from toolaware_core.sim.loop import run_trial
-    from toolaware_core.sim.obstacles import ScriptedObstacle
-    from toolaware_core.sim.scenarios import Scenario, ScenarioCommand
 
-    cfg = cfg or GridConfig()
     chain = load_chain(wc)
-    R_home = chain.link_pose(chain.q_home, chain.ee_frame)[:3, :3]
     ys, zs = grid_targets(wc, cfg)
     box = Primitive("box", make_transform(cfg.obstacle_centre, (0, 0, 0)), cfg.obstacle_size)
     tool = wc.tool.default
     reach = tool.offset[2] + tool.size[2] / 2
-    obstacle = ScriptedObstacle("box", cfg.obstacle_size, cfg.obstacle_centre)
     Twb = chain.T_world_base
     points = [(iz, iy) for iz in range(len(zs)) for iy in range(len(ys))]
     if cfg.max_points is not None and len(points) > cfg.max_points:
         points = [points[i] for i in np.linspace(0, len(points) - 1, cfg.max_points).round().astype(int)]
+    free = []
+    for iz, iy in points:
+        p_world = Twb[:3, :3] @ np.array([cfg.x, ys[iy], zs[iz]]) + Twb[:3, 3]
+        # the flange and the tool hanging below it must both be clear of the obstacle
+        probe = torch.as_tensor(np.stack([p_world, p_world - [0.0, 0.0, reach]]))
+        if float(primitive_sdf(box, probe).min()) >= cfg.clearance:
+            free.append((iz, iy))
+    units = []
+    for col, (name, opts) in cfg.controllers.items():
+        gpu = str(opts.get("device", "cpu")).startswith("cuda")
+        units += [GridTrial(col, name, opts, iz, iy, cfg, gpu) for iz, iy in free]
+    return units
+
+
+def run_tracking_grid(
+    wc: Workcell,
+    cfg: GridConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+    *,
+    workers: int = 1,
+    gpu_workers: int = 1,
+    quiet: bool = True,
+) -> dict[str, Any]:
+    """Errors per controller as (nz, ny) nested lists [m] (None = N/A), with the axes.
+
+    ``workers`` > 1 runs the targets in that many processes (same numbers as the serial run).
+    """
+    from toolaware_core.eval.parallel import run_units
+
+    cfg = cfg or GridConfig()
+    ys, zs = grid_targets(wc, cfg)
+    units = grid_units(wc, cfg)
+
+    def done(u: GridTrial, r: tuple[float, str]) -> str:
+        msg = f"grid {u.column} y={ys[u.iy]:+.2f} z={zs[u.iz]:.2f}: {r[0] * 1e3:.2f} mm {r[1]}"
+        if progress is not None:
+            progress(msg)
+        return msg
+
+    res = run_units(wc, units, workers, gpu_workers, desc="grid", quiet=quiet, on_result=done)
     out: dict[str, Any] = {
         "x": cfg.x,
         "y": ys.tolist(),
         "z": zs.tolist(),
         "spacing": cfg.spacing,
         "errors": {},
+        "obstacle": {"centre": list(cfg.obstacle_centre), "size": list(cfg.obstacle_size)},
     }
-    out["obstacle"] = {"centre": list(cfg.obstacle_centre), "size": list(cfg.obstacle_size)}
-    for col, (name, opts) in cfg.controllers.items():
+    for col in cfg.controllers:
         err: list[list[float | None]] = [[None] * len(ys) for _ in zs]
-        for iz, iy in points:
-            p_base = np.array([cfg.x, ys[iy], zs[iz]])
-            p_world = Twb[:3, :3] @ p_base + Twb[:3, 3]
-            # the flange and the tool hanging below it must both be clear of the obstacle
-            probe = torch.as_tensor(np.stack([p_world, p_world - [0.0, 0.0, reach]]))
-            if float(primitive_sdf(box, probe).min()) < cfg.clearance:
-                continue
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R_home, p_base
-
-            def schedule(t: float, T_base_ee: np.ndarray, T=T) -> ScenarioCommand:  # noqa: ANN001
-                return ScenarioCommand(T, "protective", "track", False)
-
-            sc = Scenario("tracking", 0, (obstacle,), cfg.duration_s, chain.q_home.copy(), schedule)
-            res = run_trial(wc, sc, name, 0, controller_options=opts, camera_decimation=cfg.camera_decimation)
-            err[iz][iy] = None if res.collision else float(res.final_pos_err)
-            if progress is not None:
-                progress(
-                    f"grid {col} y={ys[iy]:+.2f} z={zs[iz]:.2f}: {res.final_pos_err * 1e3:.2f} mm {res.outcome}"
-                )
+        for u, (e, outcome) in zip(units, res):
+            if u.column == col:
+                err[u.iz][u.iy] = None if outcome == "collision" else e
         vals = [e for row in err for e in row if e is not None]
         out["errors"][col] = err
         out.setdefault("summary", {})[col] = {
