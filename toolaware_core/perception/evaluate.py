@@ -14,8 +14,9 @@ ticks and environments):
     critic_auroc_body / _tool AUROC of V_body / V_tool for "a violation within the next 0.5 s (25 ticks)
                               under the nominal controller" (tool: Protective-mode ticks only, the only
                               mode where the tool constraint exists);
-    inference_ms_cpu_batch1   median latency of one forward pass, batch 1, one CPU thread (eager module;
-                              ``_frozen``: the TorchScript copy, FrozenPerception).
+    inference_ms_cpu_batch1   median latency of one forward pass, batch 1, one CPU thread, of the graph the
+                              runtime controller executes (FrozenPerception: the frozen batch-1 graph);
+                              ``_eager``: the eager training module, for comparison.
 """
 
 from __future__ import annotations
@@ -195,10 +196,10 @@ def evaluate_model(
         "ticks": float(T * n),
     }
     if measure_speed:
-        sp = inference_ms_cpu_batch1(model)
+        sp = inference_ms_cpu_batch1(model, frozen=True)  # what the controller runs
         metrics["inference_ms_cpu_batch1"] = sp["median"]
         metrics["inference_ms_cpu_batch1_p90"] = sp["p90"]
-        metrics["inference_ms_cpu_batch1_frozen"] = inference_ms_cpu_batch1(model, frozen=True)["median"]
+        metrics["inference_ms_cpu_batch1_eager"] = inference_ms_cpu_batch1(model)["median"]
     h = occ_hist.cpu().numpy()
     with np.errstate(invalid="ignore", divide="ignore"):
         occ_bins = (occ_psum.cpu().numpy() / h, occ_pos.cpu().numpy() / h, h)
