@@ -21,7 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=10.0, help="length of the streaming window [s]")
     p.add_argument("--edits", type=int, default=30, help="GUI edits timed for the latency")
     p.add_argument("--scenario", default="dynamic_0.2", help="live scenario")
-    p.add_argument("--render-hz", type=float, default=30.0, help="robot / critic plot push rate [Hz]")
+    p.add_argument("--render-hz", type=float, default=30.0, help="critic plot / status push rate [Hz]")
+    p.add_argument("--scene-hz", type=float, default=15.0, help="robot / obstacles push rate [Hz]")
     p.add_argument("--geometry-hz", type=float, default=15.0, help="cloud / occupancy push rate [Hz]")
     p.add_argument(
         "--screenshots", default=None, help="folder for PNGs of the Configure, Live and Train panels"
@@ -41,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
         scenario=args.scenario,
         render_hz=args.render_hz,
         geometry_hz=args.geometry_hz,
+        scene_hz=args.scene_hz,
         screenshots=args.screenshots,
     )
     print(json.dumps(res, indent=2))

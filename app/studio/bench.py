@@ -40,6 +40,7 @@ def bench_studio(
     scenario: str = "dynamic_0.2",
     render_hz: float = 30.0,
     geometry_hz: float = 15.0,
+    scene_hz: float = 15.0,
     screenshots: str | Path | None = None,
     first_frame_timeout_s: float = 90.0,
 ) -> dict[str, Any]:
@@ -51,6 +52,7 @@ def bench_studio(
             port=free_port(),
             render_hz=render_hz,
             geometry_hz=geometry_hz,
+            scene_hz=scene_hz,
             train=screenshots is not None,
             runs_dir=runs_tmp,
             extra={"scenario": scenario},
@@ -87,27 +89,43 @@ def bench_studio(
                 raise RuntimeError(f"no live frame reached the browser within {first_frame_timeout_s} s")
             time.sleep(1.0)  # settle
             tick0, wall0, pushed0 = _tick(live), time.monotonic(), live.frames
+            geo0, sc0 = live.geometry_frames, live.scene_frames
             f0, o0 = len(br.frames()), len(br.occupancy_frames())
+            r0, ro0, d0 = len(br.received("live")), len(br.received("occ")), len(br.drawn_frames())
             for _ in tqdm(range(int(seconds * 10)), desc="streaming", unit="x0.1s", leave=False):
                 time.sleep(0.1)
             tick1, wall1, pushed1 = _tick(live), time.monotonic(), live.frames
+            geo1, sc1 = live.geometry_frames, live.scene_frames
+            render_ms = list(live.render_ms)[-max(1, pushed1 - pushed0) :]
             frames = br.frames()[f0:]
-            stream_hz = _rate(frames)
-            occupancy_hz = _rate(br.occupancy_frames()[o0:])
+            rx = br.received("live")[r0:]
+            rx_occ = br.received("occ")[ro0:]
+            drawn = br.drawn_frames()[d0:]
+            stream_hz_dom = _rate(frames)
+            occupancy_hz_dom = _rate(br.occupancy_frames()[o0:])
+            stream_hz = _rate(rx)
+            occupancy_hz = _rate(rx_occ)
+            browser_fps = _rate([(t, 0) for t in drawn])
+            # every frame the server pushed in the window reached the page (frame numbers are consecutive)
+            n_rx = {n for _, n in rx}
+            missed = sum(1 for n in range(min(n_rx, default=0), max(n_rx, default=-1) + 1) if n not in n_rx)
             control_hz = (tick1 - tick0) / (wall1 - wall0)
             pushed_hz = (pushed1 - pushed0) / (wall1 - wall0)
             br.click_tab("Configure")
             lat: list[float] = []
+            lat_rx: list[float] = []
             timeouts = 0
             n_handled0 = len(studio.configure.binder.handle_ms)
             base = studio.editor.workcell.tool.default.size[0]
             for i in tqdm(range(edits), desc="gui edits", leave=False):
                 v = round(base + (0.01 if i % 2 == 0 else 0.0), 4)
-                ms = br.edit_latency_ms("Box size [m]", v)
+                ms, ms_rx = br.edit_latency_ms("Box size [m]", v)
                 if ms < 0:
                     timeouts += 1
                 else:
                     lat.append(ms)
+                    if ms_rx >= 0:
+                        lat_rx.append(ms_rx)
             tick2, wall2 = _tick(live), time.monotonic()
             server_ms = list(studio.configure.binder.handle_ms)[n_handled0:]
             if shots is not None:
@@ -124,6 +142,10 @@ def bench_studio(
     return {
         "stream_hz": round(stream_hz, 2),
         "occupancy_stream_hz": round(occupancy_hz, 2),
+        "stream_hz_dom": round(stream_hz_dom, 2),
+        "occupancy_stream_hz_dom": round(occupancy_hz_dom, 2),
+        "browser_fps": round(browser_fps, 2),
+        "stream_frames_missed": missed,
         "control_hz": round(control_hz, 2),
         "control_hz_during_edits": round((tick2 - tick1) / (wall2 - wall1), 2),
         "control_hz_without_browser": round(control_hz_alone, 2),
@@ -133,12 +155,17 @@ def bench_studio(
             "n": len(lat),
             "timeouts": timeouts,
         },
+        "gui_event_received_ms": {"p50": _pct(lat_rx, 50), "p99": _pct(lat_rx, 99), "n": len(lat_rx)},
         "gui_event_server_ms": {"p50": _pct(server_ms, 50), "p99": _pct(server_ms, 99), "n": len(server_ms)},
         "server_push_hz": round(pushed_hz, 2),
+        "server_frame_ms": {"p50": _pct(render_ms, 50), "p99": _pct(render_ms, 99), "n": len(render_ms)},
+        "server_occupancy_push_hz": round((geo1 - geo0) / (wall1 - wall0), 2),
+        "server_scene_push_hz": round((sc1 - sc0) / (wall1 - wall0), 2),
         "render_hz": render_hz,
         "geometry_hz": geometry_hz,
+        "scene_hz": scene_hz,
         "stream_window_s": seconds,
-        "frames_received": len(frames),
+        "frames_received": len(rx),
         "critic_samples_shown": samples,
         "first_page_load_s": round(load_s, 2),
         "scenario": scenario,

@@ -1,8 +1,16 @@
 """Headless Chromium driving the studio (Playwright): the end-to-end test and ``toolaware bench studio``.
 
 Uses Debian's ``/usr/bin/chromium`` with WebGL on SwiftShader (flags from DESIGN.md). The probes run in
-the page: a MutationObserver on the status line records when each live frame and each workcell
-revision reached the browser, so the numbers are what the browser received, not what the server sent.
+the page, so the numbers are what the browser received, not what the server sent:
+
+- a hook on the viser client's websocket worker (installed before the page's scripts run) records when
+  each batch of server messages reached the page's main thread, and the live frame, occupancy frame
+  and workcell revision numbers it carries (parsed from the status line's markdown update); the
+  client applies a batch on its next animation frame (or at once for a GUI-only batch);
+- a MutationObserver on the status line records when each of those numbers appeared in the DOM
+  (applied and shown; React commits at most once per animation frame, so several received frames can
+  collapse into one DOM change);
+- a wrapper of ``requestAnimationFrame`` and the WebGL draw calls counts the frames the page drew.
 """
 
 from __future__ import annotations
@@ -34,6 +42,50 @@ def find_chromium() -> str | None:
     return None
 
 
+_NET_JS = """
+(() => {
+  const st = {live: [], occ: [], revs: [], plot: [], drawn: [], draws: 0};
+  window.__taNet = st;
+  const raf = window.requestAnimationFrame.bind(window);
+  window.requestAnimationFrame = (cb) => raf((t) => {
+    if (st.draws > 0) st.drawn.push(performance.now());
+    st.draws = 0;
+    cb(t);
+  });
+  for (const C of [window.WebGL2RenderingContext, window.WebGLRenderingContext]) {
+    if (!C) continue;
+    for (const n of ['drawArrays', 'drawElements', 'drawArraysInstanced', 'drawElementsInstanced']) {
+      const o = C.prototype[n];
+      if (o) C.prototype[n] = function (...a) { st.draws++; return o.apply(this, a); };
+    }
+  }
+  const desc = Object.getOwnPropertyDescriptor(Worker.prototype, 'onmessage');
+  Object.defineProperty(Worker.prototype, 'onmessage', {
+    configurable: true,
+    get() { return desc.get.call(this); },
+    set(fn) {
+      this.addEventListener('message', (e) => {
+        const d = e.data;
+        if (!d || d.type !== 'message_batch') return;
+        const now = performance.now();
+        for (const m of d.messages) {
+          if (m.type !== 'GuiUpdateMessage' || !m.updates) continue;
+          if ('data' in m.updates) st.plot.push(now);
+          const c = m.updates._markdown ?? m.updates.content;
+          if (typeof c !== 'string') continue;
+          const f = /live frame (\\d+)/.exec(c), o = /occupancy frame (\\d+)/.exec(c), r = /rev (\\d+)/.exec(c);
+          const add = (a, x) => { if (x && (!a.length || a[a.length - 1][1] !== +x[1])) a.push([now, +x[1]]); };
+          add(st.live, f);
+          add(st.occ, o);
+          add(st.revs, r);
+        }
+      });
+      desc.set.call(this, fn);
+    },
+  });
+})();
+"""
+
 _PROBE_JS = """
 () => {
   if (window.__ta) return;
@@ -47,7 +99,10 @@ _PROBE_JS = """
     const now = performance.now();
     if (f && (st.frames.length === 0 || st.frames[st.frames.length - 1][1] !== +f[1])) st.frames.push([now, +f[1]]);
     if (o && (st.occ.length === 0 || st.occ[st.occ.length - 1][1] !== +o[1])) st.occ.push([now, +o[1]]);
-    if (r && (st.revs.length === 0 || st.revs[st.revs.length - 1][1] !== +r[1])) st.revs.push([now, +r[1]]);
+    if (r && (st.revs.length === 0 || st.revs[st.revs.length - 1][1] !== +r[1])) {
+      st.revs.push([now, +r[1]]);
+      if (st.onrev) st.onrev();
+    }
   };
   new MutationObserver(scan).observe(document.body, {subtree: true, childList: true, characterData: true});
   scan();
@@ -55,21 +110,26 @@ _PROBE_JS = """
 """
 
 _EDIT_JS = """
-async ([inputId, value, timeoutMs]) => {
+([inputId, value, timeoutMs]) => new Promise((resolve) => {
+  // resolved by the status line's MutationObserver (no polling loop competing for the main thread)
   const st = window.__ta;
   const rev0 = st.revs.length ? st.revs[st.revs.length - 1][1] : -1;
   const input = document.getElementById(inputId);
   const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, 'value').set;
-  const t0 = performance.now();
+  let t0 = 0;
+  const timer = setTimeout(() => { st.onrev = null; resolve([-1, -1]); }, timeoutMs);
+  st.onrev = () => {
+    const last = st.revs[st.revs.length - 1];
+    if (!last || last[1] === rev0 || last[0] < t0) return;
+    st.onrev = null;
+    clearTimeout(timer);
+    const net = window.__taNet ? window.__taNet.revs.find(x => x[1] === last[1] && x[0] >= t0) : null;
+    resolve([last[0] - t0, net ? net[0] - t0 : -1]);
+  };
+  t0 = performance.now();
   setter.call(input, String(value));
   input.dispatchEvent(new Event('input', {bubbles: true}));
-  while (performance.now() - t0 < timeoutMs) {
-    const last = st.revs[st.revs.length - 1];
-    if (last && last[1] !== rev0 && last[0] >= t0) return last[0] - t0;
-    await new Promise(r => setTimeout(r, 1));
-  }
-  return -1;
-}
+})
 """
 
 
@@ -98,6 +158,7 @@ class StudioBrowser:
         self.browser = self._pw.chromium.launch(executable_path=exe, args=list(CHROMIUM_FLAGS))
         self.page = self.browser.new_page(viewport={"width": self.size[0], "height": self.size[1]})
         self.page.set_default_timeout(self.timeout_ms)
+        self.page.add_init_script(_NET_JS)
         self.page.goto(self.url)
         self.wait_for_scene()
         self.page.evaluate(_PROBE_JS)
@@ -130,6 +191,15 @@ class StudioBrowser:
         """Click the (first visible) button called ``name``."""
         self.page.get_by_role("button", name=name, exact=True).first.click()
 
+    def received(self, what: str = "live") -> list[tuple[float, int]]:
+        """(browser time [ms], number) for every ``live`` frame, ``occ`` (occupancy) frame or ``revs``
+        (workcell revision) that reached the page's main thread over the websocket."""
+        return [(float(t), int(n)) for t, n in self.page.evaluate(f"() => window.__taNet.{what}")]
+
+    def drawn_frames(self) -> list[float]:
+        """Browser times [ms] of the animation frames in which the page issued WebGL draw calls."""
+        return [float(t) for t in self.page.evaluate("() => window.__taNet.drawn")]
+
     def frames(self) -> list[tuple[float, int]]:
         """(browser time [ms], live frame number) for every frame the page showed."""
         return [(float(t), int(n)) for t, n in self.page.evaluate("() => window.__ta.frames")]
@@ -145,12 +215,14 @@ class StudioBrowser:
         m = re.search(r"critic samples (\d+)", self.page.inner_text("body"))
         return int(m.group(1)) if m else 0
 
-    def edit_latency_ms(self, label: str, value: float, timeout_ms: float = 5000.0) -> float:
-        """Type ``value`` into the number field labelled ``label`` (its first component) and return the
-        time until the browser received the next workcell revision (sent after the scene update) [ms];
-        -1 when it did not arrive within ``timeout_ms``."""
+    def edit_latency_ms(self, label: str, value: float, timeout_ms: float = 5000.0) -> tuple[float, float]:
+        """Type ``value`` into the number field labelled ``label`` (its first component) and return
+        (shown, received) [ms]: the time until the next workcell revision (sent after the scene update)
+        appeared in the page's DOM (applied with the scene update, on the same animation frame), and
+        until it reached the page over the websocket; -1 when it did not arrive within ``timeout_ms``."""
         input_id = self.page.get_by_text(label, exact=True).first.get_attribute("for")
-        return float(self.page.evaluate(_EDIT_JS, [input_id, value, timeout_ms]))
+        shown, rx = self.page.evaluate(_EDIT_JS, [input_id, value, timeout_ms])
+        return float(shown), float(rx)
 
     def plot_has_curve(self, title: str = "Safety critic", rgb: tuple[int, int, int] = (31, 119, 180)) -> int:
         """Pixels of colour ``rgb`` (the V_body stroke) in the uPlot under ``title``: > 0 once drawn."""

@@ -34,9 +34,10 @@ OCC_MIN_P = 0.2
 OCC_MAX_VOXELS = 4000
 """At most this many (the most probable) occupancy voxels are drawn per frame."""
 CLOUD_MAX_POINTS = 2000
-CLOUD_POINT_SIZE = 0.008
-"""Edge of the cube drawn per cloud point [m]."""
-"""Cloud points drawn per frame (an even stride through the snapshot's cloud, repeating if fewer)."""
+"""Cloud points drawn per frame (an even stride through the snapshot's cloud)."""
+CLOUD_POINT_SIZE = 0.01
+"""Size of the square drawn per cloud point [m]."""
+CLOUD_COLOR = (60, 160, 200)
 PLOT_SECONDS = 10.0
 """Length of the critic plot window [s]."""
 STATUS_PERIOD_S = 0.1
@@ -127,6 +128,7 @@ class LivePanel:
         *,
         render_hz: float = 30.0,
         geometry_hz: float = 15.0,
+        scene_hz: float = 15.0,
         sim_factory: SimFactory | None = None,
         scenario: str | None = None,
         bundle: Path | None = None,
@@ -138,11 +140,19 @@ class LivePanel:
         self.status_bar = status
         self.render_hz = render_hz
         self.geometry_hz = geometry_hz
-        """Rate of the cloud and occupancy updates [Hz] (geometry uploads are the browser's costliest
-        work; robot, obstacles, critic plot and status go at ``render_hz``)."""
+        """Rate of the cloud and occupancy updates [Hz] (sent with a scene update, so at most
+        ``scene_hz``)."""
+        self.scene_hz = scene_hz
+        """Rate of the scene updates (robot, target, obstacles; cloud and occupancy at ``geometry_hz``
+        at most) [Hz]: each one makes the browser redraw the 3D view. The critic plot and the status
+        go at ``render_hz`` as GUI-only updates, which the browser applies without a redraw."""
         self._last_geometry = 0.0
+        self._last_scene = 0.0
+        self._target_shown: np.ndarray | None = None
         self.geometry_frames = 0
         """Cloud + occupancy updates pushed to the browser."""
+        self.scene_frames = 0
+        """Scene updates (robot, target, obstacles) pushed to the browser."""
         self.sim_factory = sim_factory or default_sim_factory
         self.bundle = bundle
         """Model bundle used live (None: the runtime's default)."""
@@ -163,6 +173,8 @@ class LivePanel:
         self._tick_clock: collections.deque[tuple[float, int]] = collections.deque(maxlen=60)
         self.frames = 0
         """Stream frames pushed to the browser (one per new snapshot)."""
+        self.render_ms: collections.deque[float] = collections.deque(maxlen=2000)
+        """Server time of each pushed frame [ms] (the render thread's work; the bench reads it)."""
         self.control_hz = 0.0
         """Control ticks per second of wall time, measured over the last ~2 s."""
         self._centres = voxel_centres(editor.workcell)
@@ -170,7 +182,7 @@ class LivePanel:
         self._occ_cap = 0
         self._occ_res = 0.0
         self._cloud_handle: Any = None
-        self._ob_handles: dict[int, tuple[Any, Any]] = {}
+        self._ob_handles: dict[int, tuple[Any, Any, np.ndarray | None]] = {}
         self.worker = CommandWorker(on_error=self._show_error)
         scenarios = runtime_scenarios() or ("(runtime not installed)",)
         with tab:
@@ -404,7 +416,9 @@ class LivePanel:
         nxt = time.monotonic()
         while not self._stop_render.is_set():
             try:
-                self.render_once()
+                t0 = time.perf_counter()
+                if self.render_once():
+                    self.render_ms.append((time.perf_counter() - t0) * 1e3)
             except Exception as e:  # keep rendering; show what went wrong
                 self._show_error(f"render: {type(e).__name__}: {e}")
             nxt += period
@@ -415,7 +429,15 @@ class LivePanel:
             self._stop_render.wait(delay)
 
     def render_once(self) -> bool:
-        """Push the latest snapshot to the browser; False when there is nothing new."""
+        """Push the latest snapshot to the browser; False when there is nothing new.
+
+        Two streams, each coalesced into one atomic message batch: the GUI stream (critic plot,
+        status, counters) on every call (``render_hz``), and the scene stream (robot pose, target,
+        obstacles, and at ``geometry_hz`` the cloud and occupancy) at most at ``scene_hz``. The viser
+        client applies a batch that touches only the GUI at once, but a batch that touches the 3D
+        scene on its next animation frame, and every such frame redraws the whole scene: keeping the
+        scene stream at a rate the browser can draw leaves it idle time, so the GUI stream and GUI
+        edits are not queued behind frames (docs/studio.md, "Measuring it")."""
         if self.sim is None:
             return False
         snap = self._latest
@@ -430,20 +452,24 @@ class LivePanel:
         if self._tick_clock and now - self._tick_clock[0][0] > 2.0:
             self._tick_clock.popleft()
         self.frames += 1
+        if now - self._last_scene >= 1.0 / self.scene_hz - 1e-3:
+            self._last_scene = now
+            self.scene_frames += 1
+            with self.server.atomic():
+                self.scene.set_robot_q(np.asarray(snap.q))
+                if not self._user_target and self.scene.robot is not None and snap.T_base_target is not None:
+                    T = self.scene.robot.T_world_base @ np.asarray(snap.T_base_target)
+                    self._set_target_pose(T)
+                if now - self._last_geometry >= 1.0 / self.geometry_hz - 1e-3:
+                    self._last_geometry = now
+                    self.geometry_frames += 1
+                    self._draw_cloud(snap.points)
+                    self._draw_occupancy(snap.occupancy)
+                self._draw_obstacles(getattr(snap, "obstacles", ()))
+            self.server.flush()  # its own websocket batch, not merged with the GUI batch below
         thr = self.editor.workcell.control.critic_threshold
         samples = list(self._samples)
         with self.server.atomic():
-            self.scene.set_robot_q(np.asarray(snap.q))
-            if not self._user_target and self.scene.robot is not None and snap.T_base_target is not None:
-                T = self.scene.robot.T_world_base @ np.asarray(snap.T_base_target)
-                self.target.position = T[:3, 3]
-                self.target.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
-            if now - self._last_geometry >= 1.0 / self.geometry_hz:
-                self._last_geometry = now
-                self.geometry_frames += 1
-                self._draw_cloud(snap.points)
-                self._draw_occupancy(snap.occupancy)
-            self._draw_obstacles(getattr(snap, "obstacles", ()))
             if samples:
                 a = np.asarray(samples, dtype=np.float64)
                 self.plot.data = (a[:, 0] - a[-1, 0], a[:, 1], a[:, 2], np.full(len(a), thr))
@@ -456,6 +482,16 @@ class LivePanel:
                     f"critic samples {self._n_samples}"
                 )
         return True
+
+    def _set_target_pose(self, T_world_target: np.ndarray) -> None:
+        """Move the target gizmo to the scenario's target; nothing is sent when it did not move."""
+        pos = np.round(T_world_target[:3, 3], 6)
+        wxyz = np.round(vtf.SO3.from_matrix(T_world_target[:3, :3]).wxyz, 6)
+        if self._target_shown is not None and np.array_equal(self._target_shown, np.r_[pos, wxyz]):
+            return
+        self._target_shown = np.r_[pos, wxyz]
+        self.target.position = pos
+        self.target.wxyz = wxyz
 
     def _status_text(self, snap: Any) -> str:
         timings = dict(getattr(snap, "timings", {}) or {})
@@ -470,14 +506,16 @@ class LivePanel:
 
     def _draw_occupancy(self, occupancy: Any) -> None:
         """Update the occupancy cubes in place; the node is re-created only when its capacity (a power
-        of two >= the voxel count) changes, so the browser is not remounting a mesh 30 times a second."""
+        of two >= the voxel count, never shrinking) must grow, so the browser keeps its buffers and
+        shader."""
         occ = None if occupancy is None else np.asarray(occupancy)
         if not self.show_occ.value or occ is None or occ.size != len(self._centres):
             if self._occ_handle is not None:
                 self._occ_handle.visible = False
             return
         pos, col, p = occupancy_instances(self._centres, occ)
-        cap = max(64, 1 << max(0, int(len(pos) - 1).bit_length()))
+        # grow-only capacity: re-creating the node makes the browser compile its shader again
+        cap = max(self._occ_cap, 256, 1 << max(0, int(len(pos) - 1).bit_length()))
         k = len(pos)
         P = np.zeros((cap, 3), np.float32)
         P[:k] = pos
@@ -533,42 +571,43 @@ class LivePanel:
                     node = self.server.scene.add_cylinder(
                         name, ob.size[0] / 2, ob.size[2], (200, 40, 40), opacity=0.6
                     )
-                self._ob_handles[i] = h = (key, node)
+                self._ob_handles[i] = h = (key, node, None)
+            pose = np.round(T[:3, :4], 6)
+            if h[2] is not None and np.array_equal(h[2], pose):
+                continue  # not moving: nothing to resend
+            self._ob_handles[i] = (key, h[1], pose)
             h[1].position = T[:3, 3]
             h[1].wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
         for i in [k for k in self._ob_handles if k >= len(obstacles)]:
             self._ob_handles.pop(i)[1].remove()
 
     def _draw_cloud(self, points: Any) -> None:
-        """The camera cloud as instanced tiny cubes of one colour, updated in place.
+        """The camera cloud as a point cloud of one colour (one vertex per point), updated in place.
 
-        Always exactly CLOUD_MAX_POINTS instances (an even stride through the snapshot's cloud,
-        repeating points of a small one), so the browser reuses its instance buffer; viser's point
-        cloud node re-uploads its geometry on every change, which costs most of a frame on software
-        WebGL."""
+        At most CLOUD_MAX_POINTS points (an even stride through the snapshot's cloud). Points cost the
+        browser a vertex each; the cubes drawn before cost 12 triangles each, most of a frame on
+        software WebGL (docs/studio.md, "Measuring it")."""
         pts = None if points is None else np.asarray(points, np.float32)
         if not self.show_cloud.value or pts is None or len(pts) == 0:
             if self._cloud_handle is not None:
                 self._cloud_handle.visible = False
             return
-        idx = (np.arange(CLOUD_MAX_POINTS) * (len(pts) / CLOUD_MAX_POINTS)).astype(np.int64)
-        pts = np.ascontiguousarray(pts[np.minimum(idx, len(pts) - 1)])
+        if len(pts) > CLOUD_MAX_POINTS:
+            idx = (np.arange(CLOUD_MAX_POINTS) * (len(pts) / CLOUD_MAX_POINTS)).astype(np.int64)
+            pts = pts[idx]
+        pts = np.ascontiguousarray(pts)
         if self._cloud_handle is None:
-            self._cloud_handle = self.server.scene.add_batched_meshes_simple(
+            self._cloud_handle = self.server.scene.add_point_cloud(
                 "/live/cloud",
-                _CUBE_V * CLOUD_POINT_SIZE,
-                _CUBE_F,
-                batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (CLOUD_MAX_POINTS, 1)),
-                batched_positions=pts,
-                batched_colors=(60, 160, 200),
-                lod="off",
-                flat_shading=True,
-                cast_shadow=False,
-                receive_shadow=False,
+                pts,
+                colors=CLOUD_COLOR,
+                point_size=CLOUD_POINT_SIZE,
+                point_shape="square",
             )
             return
-        self._cloud_handle.batched_positions = pts
-        self._cloud_handle.visible = True
+        self._cloud_handle.points = pts
+        if not self._cloud_handle.visible:
+            self._cloud_handle.visible = True
 
     # -- teardown -------------------------------------------------------------------------------
     def _close_sim(self) -> None:

@@ -34,9 +34,14 @@ class StudioConfig:
     port: int = 8080
     """TCP port of the web app."""
     render_hz: float = 30.0
-    """Rate at which the live panel pushes the robot, critic plot and status to the browser [Hz]."""
+    """Rate at which the live panel pushes the critic plot and the status to the browser [Hz]
+    (GUI-only updates: the browser applies them without redrawing the 3D view)."""
     geometry_hz: float = 15.0
-    """Rate of the point cloud and occupancy updates [Hz] (the browser's costliest work)."""
+    """Rate of the point cloud and occupancy updates [Hz] (sent with a scene update: at most
+    ``scene_hz``)."""
+    scene_hz: float = 15.0
+    """Rate of the scene updates (robot pose, target, obstacles) [Hz]; each makes the browser redraw
+    the 3D view, the costliest work of a software-WebGL browser (docs/studio.md)."""
     live: bool = True
     """Build the Live panel (needs the runtime, ``toolaware_core.sim``)."""
     train: bool = True
@@ -75,8 +80,10 @@ class Studio:
 
     def _build(self, config: StudioConfig) -> None:
         self.scene = WorkcellScene(self.server)
-        # shadows cost most of a frame on software WebGL (headless browsers, remote desktops)
+        # shadows and the image-based lighting of the default environment map cost most of a frame on
+        # software WebGL (headless browsers, remote desktops): the two default lights, no shadows
         self.server.scene.configure_default_lights(True, cast_shadow=False)
+        self.server.scene.configure_environment_map(None)
         ws = self.editor.workcell.workspace.pose.xyz
         self.server.initial_camera.look_at = ws
         self.server.initial_camera.position = (ws[0] + 1.3, ws[1] - 1.2, ws[2] + 0.9)
@@ -99,6 +106,7 @@ class Studio:
                 self.scene,
                 render_hz=config.render_hz,
                 geometry_hz=config.geometry_hz,
+                scene_hz=config.scene_hz,
                 status=self.status,
                 **config.extra,
             )
