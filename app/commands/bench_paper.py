@@ -58,6 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--replot", metavar="DIR", default=None,
         help="only redraw report.md and the PNGs of DIR from its paper_bench.json (nothing is run)",
     )  # fmt: skip
+    p.add_argument(
+        "--table1-budget", type=float, default=None, metavar="S",
+        help="start no Table I trial after S seconds (trials run seed-major: every row keeps the first seeds)",
+    )  # fmt: skip
     p.add_argument("--verbose", action="store_true", help="one line per finished trial on stderr")
     p.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
     p.add_argument("--json", action="store_true", help="print the result JSON on stdout")
@@ -111,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         compact=args.compact,
         quiet=args.quiet,
+        table1_budget_s=args.table1_budget,
     )
     wc_path = Path(args.workcell)
     progress = (lambda s: print(s, file=sys.stderr, flush=True)) if args.verbose else None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
@@ -92,3 +93,56 @@ def test_noise_is_smooth_and_bounded(workcell) -> None:  # noqa: ANN001
     assert eps.shape == (64, 25, 6)
     jump = (eps[:, 1:] - eps[:, :-1]).abs().max()
     assert jump < eps.abs().max() / 2  # interpolated between 4 knots: no white-noise jumps
+
+
+def _gt_field(workcell):  # noqa: ANN001, ANN202
+    chain = load_chain(workcell)
+    box = Primitive("box", make_transform((0.45, 0.1, 0.3), (0, 0, 0.3)), (0.1, 0.2, 0.3))
+    f = GroundTruthField(workcell)
+    f.update(PerceptionInput(q=chain.q_home, stamp=0.0, obstacles=(box,)))
+    return chain, f
+
+
+def test_lean_fk_matches_batched_kinematics(workcell) -> None:  # noqa: ANN001
+    chain, f = _gt_field(workcell)
+    m = MppiController(chain, f, 0.02, MppiConfig(num_samples=8))
+    q = torch.as_tensor(np.random.default_rng(0).uniform(-2, 2, (50, chain.nq)), dtype=torch.float32)
+    R, p = m.joint_frames(q)
+    T = m.kin.joint_transforms(q)
+    torch.testing.assert_close(R, T[..., :3, :3], atol=2e-6, rtol=0)
+    torch.testing.assert_close(p, T[..., :3, 3], atol=2e-6, rtol=0)
+
+
+def test_gathered_spheres_give_the_grouped_costs(workcell) -> None:  # noqa: ANN001
+    chain, f = _gt_field(workcell)
+    tool = ((0.08, 0.1, 0.12), (0.0, 0.0, 0.06))
+    m = MppiController(chain, f, 0.02, MppiConfig(num_samples=64), tool=tool)
+    q0 = torch.as_tensor(chain.q_home, dtype=torch.float32)
+    T = torch.as_tensor(chain.link_pose(chain.q_home + 0.1, chain.ee_frame), dtype=torch.float32)
+    u = m.sample_noise(64) * 3
+    m.gather_spheres = False
+    grouped = m.costs(q0, u, T)
+    m.gather_spheres = True
+    gathered = m.costs(q0, u, T)
+    torch.testing.assert_close(gathered, grouped, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_step_synchronizes_only_for_the_command(workcell) -> None:  # noqa: ANN001
+    import warnings
+
+    chain, f = _gt_field(workcell)
+    m = MppiController(chain, f, 0.02, MppiConfig(num_samples=256), device="cuda")
+    q = chain.q_home.copy()
+    T = chain.link_pose(q + 0.1, chain.ee_frame)
+    m.step(q, T)  # first query copies the field's tensors
+    f.update(PerceptionInput(q=q, stamp=0.02, obstacles=tuple(f.prims)))
+    torch.cuda.set_sync_debug_mode("warn")
+    try:
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            m.step(q, T)
+    finally:
+        torch.cuda.set_sync_debug_mode(0)
+    syncs = [x for x in w if "synchroniz" in str(x.message)]
+    assert len(syncs) <= 1, [str(x.message) for x in syncs]

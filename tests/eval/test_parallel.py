@@ -51,3 +51,12 @@ def test_device_auto_falls_back_to_cpu_without_a_gpu() -> None:
 
     assert resolve_device("cpu") == "cpu"
     assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def test_nothing_starts_after_the_deadline(workcell) -> None:  # noqa: ANN001
+    import time
+
+    units = [_Square(i) for i in range(3)]
+    assert run_units(workcell, units, workers=1, deadline=time.monotonic() - 1, quiet=True) == [None] * 3
+    got = run_units(workcell, units, workers=1, dispatch_key=lambda u: -u.x, quiet=True)
+    assert got == [0, 1, 4]  # started last-first, rows still in unit order

@@ -157,7 +157,41 @@ class MppiController:
         self.u_prev = torch.zeros(self.nq, dtype=self.dtype, device=self.device)
         self.sigma = self.cfg.sigma * self.u_max.clone()
         self._last_cost: torch.Tensor | None = None
+        self._build_fk()
         self._build_groups()
+        self.gather_spheres = self.device.type == "cuda"
+        """Pose all spheres in one gather and query the field once (fewer, larger kernels: CUDA);
+        False: one batch per joint group (no (K T, P, 3, 3) temporary: the CPU)."""
+
+    def _build_fk(self) -> None:
+        """Constants of :meth:`joint_frames`: Rodrigues' K and K^2 of every axis, parent offsets."""
+        kin = self.kin
+        a = kin.axes  # (nq, 3)
+        z = torch.zeros_like(a[:, 0])
+        K = torch.stack([z, -a[:, 2], a[:, 1], a[:, 2], z, -a[:, 0], -a[:, 1], a[:, 0], z], -1).view(-1, 3, 3)
+        self._K, self._K2 = K, K @ K
+        self._R_parent, self._p_parent = kin.T_parent_joint[:, :3, :3], kin.T_parent_joint[:, :3, 3]
+        self._eye3 = torch.eye(3, dtype=self.dtype, device=self.device)
+
+    def joint_frames(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """R_base_joint (N, nq, 3, 3) and p_base_joint (N, nq, 3) for q (N, nq) [rad].
+
+        The same frames as :meth:`BatchedKinematics.joint_transforms` in about a fifth of the torch
+        ops (they bound MPPI's speed on CUDA): R_j = R_parent_j (I + sin q_j K_j + (1 - cos q_j) K_j^2),
+        composed down the chain.
+        """
+        s, c = torch.sin(q)[..., None, None], torch.cos(q)[..., None, None]
+        R_loc = self._R_parent @ (self._eye3 + s * self._K + (1 - c) * self._K2)  # (N, nq, 3, 3)
+        Rs: list[torch.Tensor] = []
+        ps: list[torch.Tensor] = []
+        for j, parent in enumerate(self.kin.parents):
+            if parent < 0:
+                Rs.append(R_loc[:, j])
+                ps.append(self._p_parent[j].expand(q.shape[0], 3))
+            else:
+                Rs.append(Rs[parent] @ R_loc[:, j])
+                ps.append(Rs[parent] @ self._p_parent[j] + ps[parent])
+        return torch.stack(Rs, dim=1), torch.stack(ps, dim=1)
 
     @property
     def last_cost(self) -> float:
@@ -166,6 +200,7 @@ class MppiController:
 
     def _build_groups(self) -> None:
         joint = self.spheres.spheres.joint
+        self._sphere_joint = torch.as_tensor(joint, dtype=torch.long, device=self.device)
         self.groups = [
             (int(j), torch.as_tensor(np.nonzero(joint == j)[0], device=self.device)) for j in np.unique(joint)
         ]
@@ -202,28 +237,34 @@ class MppiController:
         c = self.cfg
         K, T, nq = u.shape
         qs = self.rollout(q0, u).reshape(K * T, nq)
-        Tj = self.kin.joint_transforms(qs)  # (KT, nj, 4, 4)
+        R, p = self.joint_frames(qs)  # (KT, nq, 3, 3), (KT, nq, 3)
         # goal
-        T_ee = Tj[:, self.ee_joint] @ self.T_joint_ee
-        pos_err = torch.linalg.vector_norm(T_ee[:, :3, 3] - T_base_target[:3, 3], dim=-1)
-        q_ee = quat_from_matrix(T_ee[:, :3, :3])
+        R_j, p_j = R[:, self.ee_joint], p[:, self.ee_joint]
+        T_je = self.T_joint_ee
+        R_ee, p_ee = R_j @ T_je[:3, :3], R_j @ T_je[:3, 3] + p_j
+        pos_err = torch.linalg.vector_norm(p_ee - T_base_target[:3, 3], dim=-1)
+        q_ee = quat_from_matrix(R_ee)
         q_t = quat_from_matrix(T_base_target[:3, :3])
         rot_err = 2 * torch.arccos((q_ee @ q_t).abs().clamp(max=1 - 1e-7))
         goal = (c.w_pos * pos_err + c.w_rot * rot_err).reshape(K, T)
-        # collision: sphere centres per joint group (no (KT, P, 4, 4) gather)
+        # collision: clearance of every sphere, d = sdf(centre) - radius
         R_wb, p_wb = self.spheres.R_world_base, self.spheres.p_world_base
-        d_min = torch.full((K * T,), float("inf"), dtype=self.dtype, device=self.device)
-        soft = torch.zeros(K * T, dtype=self.dtype, device=self.device)
-        for j, idx in self.groups:
-            pl = self.spheres.p_joint[idx]
-            if j < 0:
-                p_base = pl.expand(K * T, -1, -1)
-            else:
-                Tg = Tj[:, j]
-                p_base = torch.einsum("nab,pb->npa", Tg[:, :3, :3], pl) + Tg[:, None, :3, 3]
-            d = self.field.distance(p_base @ R_wb.T + p_wb) - self.spheres.radius[idx]
-            soft = soft + (torch.relu(c.margin - d) / c.margin).sum(dim=1)
-            d_min = torch.minimum(d_min, d.min(dim=1).values)
+        if self.gather_spheres:
+            d_all = self._sphere_clearance_gathered(R, p)
+            soft = (torch.relu(c.margin - d_all) / c.margin).sum(dim=1)
+            d_min = d_all.min(dim=1).values
+        else:  # per joint group: no (KT, P, 3, 3) gather
+            d_min = torch.full((K * T,), float("inf"), dtype=self.dtype, device=self.device)
+            soft = torch.zeros(K * T, dtype=self.dtype, device=self.device)
+            for j, idx in self.groups:
+                pl = self.spheres.p_joint[idx]
+                if j < 0:
+                    p_base = pl.expand(K * T, -1, -1)
+                else:
+                    p_base = torch.einsum("nab,pb->npa", R[:, j], pl) + p[:, j, None]
+                d = self.field.distance(p_base @ R_wb.T + p_wb) - self.spheres.radius[idx]
+                soft = soft + (torch.relu(c.margin - d) / c.margin).sum(dim=1)
+                d_min = torch.minimum(d_min, d.min(dim=1).values)
         coll = (c.w_coll * soft + c.w_hit * (d_min < 0).to(self.dtype)).reshape(K, T)
         # joint limits
         mid, half = (self.hi + self.lo) / 2, (self.hi - self.lo) / 2
@@ -235,6 +276,16 @@ class MppiController:
         disc = c.gamma ** torch.arange(T, dtype=self.dtype, device=self.device)
         running = ((goal + coll + lim + smooth) * disc).sum(dim=1)
         return running + c.w_terminal * goal[:, -1]
+
+    def _sphere_clearance_gathered(self, R: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """Clearance (N, P) [m] of every sphere, posed by one gather and queried in one field call."""
+        sj = self._sphere_joint  # (P,) joint of each sphere; base spheres (-1) read an identity frame
+        n = R.shape[0]
+        R_all = torch.cat([self._eye3.expand(n, 1, 3, 3), R], dim=1)[:, sj + 1]  # (N, P, 3, 3)
+        p_all = torch.cat([torch.zeros_like(p[:, :1]), p], dim=1)[:, sj + 1]  # (N, P, 3)
+        p_base = (R_all @ self.spheres.p_joint[:, :, None])[..., 0] + p_all
+        p_world = p_base @ self.spheres.R_world_base.T + self.spheres.p_world_base
+        return self.field.distance(p_world) - self.spheres.radius
 
     @torch.no_grad()
     def step(self, q: np.ndarray, T_base_target: np.ndarray) -> np.ndarray:

@@ -64,6 +64,9 @@ class PaperBenchConfig:
     """Write only ``paper_bench.json``, ``report.md`` and three PNGs (no ``trials/*.npz``)."""
     quiet: bool = False
     """No progress bars."""
+    table1_budget_s: float | None = None
+    """Start no Table I trial after this many seconds (None: run them all); the table then holds the
+    first seeds of every method (trials are dispatched seed-major) and the notes say so."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form notes copied into the JSON."""
 
@@ -152,7 +155,14 @@ def run_paper_bench(
         path_every=5 if cfg.compact else 0,
     )
     t0 = time.perf_counter()
-    table1, rows = run_table1(workcell, t1cfg, progress, **pool)
+    deadline = None if cfg.table1_budget_s is None else time.monotonic() + cfg.table1_budget_s
+    table1, rows = run_table1(workcell, t1cfg, progress, **pool, deadline=deadline)
+    planned = len(cfg.methods) * len(cfg.conditions) * cfg.trials
+    if len(rows) < planned:
+        result["notes"]["table1_budget"] = (
+            f"stopped by the {cfg.table1_budget_s} s Table I budget: {len(rows)} of {planned} trials ran "
+            "(seed-major, so every row has the first seeds; see trials_per_condition)"
+        )
     result["wall_s"]["table1"] = round(time.perf_counter() - t0, 1)
     result["table1"] = table1
     trial_dicts = rows_as_dicts(rows)

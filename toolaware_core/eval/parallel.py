@@ -103,6 +103,8 @@ def run_units(
     desc: str = "trials",
     quiet: bool = False,
     on_result: Callable[[U, Any], str | None] | None = None,
+    dispatch_key: Callable[[U], Any] | None = None,
+    deadline: float | None = None,
 ) -> list[Any]:
     """Run every unit; rows in the order of ``units`` whatever the completion order.
 
@@ -115,19 +117,28 @@ def run_units(
         quiet: no progress bar.
         on_result: called in this process for every finished unit; a returned string is shown
             as the bar's postfix.
+        dispatch_key: start the units in this order (default: their order); e.g. seed-major, so
+            that a run stopped by ``deadline`` has about as many trials of every method.
+        deadline: ``time.monotonic()`` after which no unit is started; the rows of units never
+            started are None (the running ones finish).
     """
+    import time
+
     results: list[Any] = [None] * len(units)
+    order = sorted(range(len(units)), key=lambda i: dispatch_key(units[i])) if dispatch_key else range(len(units))
+    late = lambda: deadline is not None and time.monotonic() > deadline  # noqa: E731
     bar = _bar(len(units), desc, quiet)
     try:
         if workers <= 1 or len(units) <= 1:
             with one_thread():
-                for i, u in enumerate(units):
-                    results[i] = u.run(workcell)
-                    _done(bar, on_result, u, results[i])
+                for i in order:
+                    if late():
+                        break
+                    results[i] = units[i].run(workcell)
+                    _done(bar, on_result, units[i], results[i])
             return results
-        # longest first: GPU (MPPI) units are the slowest; keep their relative order otherwise
-        gpu_q = [i for i, u in enumerate(units) if u.gpu]
-        cpu_q = [i for i, u in enumerate(units) if not u.gpu]
+        gpu_q = [i for i in order if units[i].gpu]
+        cpu_q = [i for i in order if not units[i].gpu]
         n = min(workers, len(units))
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker, initargs=(workcell,)) as ex:
@@ -137,6 +148,10 @@ def run_units(
                 return sum(units[i].gpu for i in running.values())
 
             while gpu_q or cpu_q or running:
+                if late():
+                    gpu_q, cpu_q = [], []
+                    if not running:
+                        break
                 while len(running) < n and (gpu_q or cpu_q):
                     if gpu_q and (gpu_in_flight() < max(1, gpu_workers) or not cpu_q):
                         i = gpu_q.pop(0)

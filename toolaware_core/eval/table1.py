@@ -222,11 +222,14 @@ def run_table1(
     workers: int = 1,
     gpu_workers: int = 1,
     quiet: bool = True,
+    deadline: float | None = None,
 ) -> tuple[dict[str, Any], list[TrialRow]]:
     """Run every (method, condition, seed) trial; returns (the ``table1`` dict, the trial rows).
 
     ``workers`` > 1 runs the trials in that many processes (same rows as the serial run);
-    ``progress`` gets one line per finished trial, ``quiet=False`` shows a tqdm bar on stderr.
+    ``progress`` gets one line per finished trial, ``quiet=False`` shows a tqdm bar on stderr;
+    no trial starts after ``deadline`` (``time.monotonic()``): the rows then hold the trials that ran
+    (seed-major, so every method and condition has the first seeds).
     """
     from toolaware_core.eval.parallel import run_units
 
@@ -241,8 +244,14 @@ def run_table1(
         return msg
 
     units = table1_units(cfg)
-    rows = run_units(workcell, units, workers, gpu_workers, desc="Table I", quiet=quiet, on_result=done)
-    return summarize(rows), rows
+    rank = {m: k for k, m in enumerate(cfg.methods)}
+    rows = run_units(
+        workcell, units, workers, gpu_workers, desc="Table I", quiet=quiet, on_result=done,
+        dispatch_key=lambda u: (u.seed, rank[u.method], u.condition),  # seed-major: even counts if stopped
+        deadline=deadline,
+    )  # fmt: skip
+    done_rows = [r for r in rows if r is not None]
+    return summarize(done_rows), done_rows
 
 
 def rows_as_dicts(rows: list[TrialRow]) -> list[dict[str, Any]]:
