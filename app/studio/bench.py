@@ -41,10 +41,16 @@ def bench_studio(
     render_hz: float = 30.0,
     geometry_hz: float = 15.0,
     scene_hz: float = 15.0,
+    browser_dpr: float | None = None,
+    viewport: tuple[int, int] = (1400, 900),
     screenshots: str | Path | None = None,
     first_frame_timeout_s: float = 90.0,
 ) -> dict[str, Any]:
-    """Run the studio live with a headless browser and measure it; returns the JSON-able result."""
+    """Run the studio live with a headless browser and measure it; returns the JSON-able result.
+
+    ``browser_dpr``: a fixed canvas pixel ratio for the page (viser's ``?fixedDpr=`` setting; None:
+    viser's adaptive ratio, 0.75 to 1 of the device's, the default a user gets); ``viewport``: the
+    browser window (width, height) [px]."""
     runs_tmp = Path(tempfile.mkdtemp(prefix="toolaware-bench-runs-"))
     studio = Studio(
         StudioConfig(
@@ -79,7 +85,8 @@ def bench_studio(
         control_hz_alone = (_tick(live) - tick_a) / (time.monotonic() - wall_a)
         # B: a browser connected, streaming the Live tab
         t_load = time.monotonic()
-        with StudioBrowser(studio.url) as br:
+        url = studio.url if browser_dpr is None else f"{studio.url}/?fixedDpr={browser_dpr:g}"
+        with StudioBrowser(url, width=viewport[0], height=viewport[1]) as br:
             load_s = time.monotonic() - t_load
             br.click_tab("Live")
             deadline = time.monotonic() + first_frame_timeout_s
@@ -114,12 +121,14 @@ def bench_studio(
             br.click_tab("Configure")
             lat: list[float] = []
             lat_rx: list[float] = []
+            t_inputs: list[float] = []
             timeouts = 0
             n_handled0 = len(studio.configure.binder.handle_ms)
             base = studio.editor.workcell.tool.default.size[0]
             for i in tqdm(range(edits), desc="gui edits", leave=False):
                 v = round(base + (0.01 if i % 2 == 0 else 0.0), 4)
-                ms, ms_rx = br.edit_latency_ms("Box size [m]", v)
+                ms, ms_rx, t_in = br.edit_latency_ms("Box size [m]", v)
+                t_inputs.append(t_in)
                 if ms < 0:
                     timeouts += 1
                 else:
@@ -128,6 +137,14 @@ def bench_studio(
                         lat_rx.append(ms_rx)
             tick2, wall2 = _tick(live), time.monotonic()
             server_ms = list(studio.configure.binder.handle_ms)[n_handled0:]
+            walls = list(studio.configure.binder.handle_wall)[n_handled0:]
+            # page -> server (input to the server's handler) and server -> page (handler end to receipt)
+            up_ms = [(w0 - ti) * 1e3 for ti, (w0, _) in zip(t_inputs, walls, strict=False)]
+            down_ms = [
+                ti * 1e3 + rx - w1 * 1e3
+                for ti, (_, w1), rx in zip(t_inputs, walls, lat_rx, strict=False)
+                if len(lat_rx) == len(t_inputs)
+            ]
             if shots is not None:
                 br.click_tab("Live")
                 time.sleep(1.5)
@@ -157,6 +174,8 @@ def bench_studio(
         },
         "gui_event_received_ms": {"p50": _pct(lat_rx, 50), "p99": _pct(lat_rx, 99), "n": len(lat_rx)},
         "gui_event_server_ms": {"p50": _pct(server_ms, 50), "p99": _pct(server_ms, 99), "n": len(server_ms)},
+        "gui_event_to_server_ms": {"p50": _pct(up_ms, 50), "p99": _pct(up_ms, 99)},
+        "gui_event_from_server_ms": {"p50": _pct(down_ms, 50), "p99": _pct(down_ms, 99)},
         "server_push_hz": round(pushed_hz, 2),
         "server_frame_ms": {"p50": _pct(render_ms, 50), "p99": _pct(render_ms, 99), "n": len(render_ms)},
         "server_occupancy_push_hz": round((geo1 - geo0) / (wall1 - wall0), 2),
@@ -164,6 +183,8 @@ def bench_studio(
         "render_hz": render_hz,
         "geometry_hz": geometry_hz,
         "scene_hz": scene_hz,
+        "browser_dpr": browser_dpr if browser_dpr is not None else "adaptive (viser default)",
+        "viewport": list(viewport),
         "stream_window_s": seconds,
         "frames_received": len(rx),
         "critic_samples_shown": samples,

@@ -117,14 +117,14 @@ _EDIT_JS = """
   const input = document.getElementById(inputId);
   const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, 'value').set;
   let t0 = 0;
-  const timer = setTimeout(() => { st.onrev = null; resolve([-1, -1]); }, timeoutMs);
+  const timer = setTimeout(() => { st.onrev = null; resolve([-1, -1, performance.timeOrigin + t0]); }, timeoutMs);
   st.onrev = () => {
     const last = st.revs[st.revs.length - 1];
     if (!last || last[1] === rev0 || last[0] < t0) return;
     st.onrev = null;
     clearTimeout(timer);
     const net = window.__taNet ? window.__taNet.revs.find(x => x[1] === last[1] && x[0] >= t0) : null;
-    resolve([last[0] - t0, net ? net[0] - t0 : -1]);
+    resolve([last[0] - t0, net ? net[0] - t0 : -1, performance.timeOrigin + t0]);
   };
   t0 = performance.now();
   setter.call(input, String(value));
@@ -215,14 +215,17 @@ class StudioBrowser:
         m = re.search(r"critic samples (\d+)", self.page.inner_text("body"))
         return int(m.group(1)) if m else 0
 
-    def edit_latency_ms(self, label: str, value: float, timeout_ms: float = 5000.0) -> tuple[float, float]:
+    def edit_latency_ms(
+        self, label: str, value: float, timeout_ms: float = 5000.0
+    ) -> tuple[float, float, float]:
         """Type ``value`` into the number field labelled ``label`` (its first component) and return
-        (shown, received) [ms]: the time until the next workcell revision (sent after the scene update)
-        appeared in the page's DOM (applied with the scene update, on the same animation frame), and
-        until it reached the page over the websocket; -1 when it did not arrive within ``timeout_ms``."""
+        (shown, received) [ms] and the Unix time of the input [s]: the time until the next workcell
+        revision (sent after the scene update) appeared in the page's DOM (applied with the scene update,
+        on the same animation frame), and until it reached the page over the websocket; -1 when it
+        did not arrive within ``timeout_ms``."""
         input_id = self.page.get_by_text(label, exact=True).first.get_attribute("for")
-        shown, rx = self.page.evaluate(_EDIT_JS, [input_id, value, timeout_ms])
-        return float(shown), float(rx)
+        shown, rx, t_input_ms = self.page.evaluate(_EDIT_JS, [input_id, value, timeout_ms])
+        return float(shown), float(rx), float(t_input_ms) / 1000
 
     def plot_has_curve(self, title: str = "Safety critic", rgb: tuple[int, int, int] = (31, 119, 180)) -> int:
         """Pixels of colour ``rgb`` (the V_body stroke) in the uPlot under ``title``: > 0 once drawn."""

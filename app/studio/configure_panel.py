@@ -80,6 +80,8 @@ class ConfigurePanel:
         self.editor = editor
         self.scene = scene
         self.binder = Binder(editor)
+        # the redrawn scene and the synced fields leave at once, not at viser's next send window
+        self.binder.after_edit = server.flush
         self.gizmos: dict[str, viser.TransformControlsHandle] = {}
         self.selected_obstacle = 0
         self.cam_index = 0

@@ -3,8 +3,9 @@ Protective, pick a scenario, and watch the point cloud, the predicted occupancy,
 the active branch and the latency.
 
 Threads: the runtime (``toolaware_core.sim.LiveSim``) ticks in its own thread; GUI callbacks only queue
-commands on a :class:`CommandWorker`; a render thread copies the latest snapshot into the scene at
-``render_hz``. Critic samples of every control tick arrive through ``LiveSim.subscribe`` into a ring
+commands on a :class:`CommandWorker`; a render thread copies the latest snapshot to the browser: the
+critic plot and status at ``render_hz`` (GUI-only updates), the robot, obstacles, cloud and occupancy
+at ``scene_hz`` (each makes the browser redraw the 3D view). Critic samples of every control tick arrive through ``LiveSim.subscribe`` into a ring
 buffer (an append, nothing else, on the sim thread).
 """
 

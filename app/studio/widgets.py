@@ -43,8 +43,12 @@ class Binder:
         self.errors: list[viser.GuiMarkdownHandle] = []
         self.folder = ""
         """Name of the folder being built; fields are registered as ``folder/label``."""
+        self.after_edit: Callable[[], None] | None = None
+        """Called after each handled field edit (the studio flushes the server's outgoing messages)."""
         self.handle_ms: collections.deque[float] = collections.deque(maxlen=1000)
         """Server time of each field edit [ms]: validation, scene redraw, field sync (the bench reads it)."""
+        self.handle_wall: collections.deque[tuple[float, float]] = collections.deque(maxlen=1000)
+        """(start, end) of each field edit, Unix time [s] (the bench lines them up with the browser's clock)."""
         self.fields: dict[str, Any] = {}
         """Every bound input by ``folder/label`` (e.g. ``workspace/Resolution [m]``)."""
 
@@ -70,10 +74,13 @@ class Binder:
         def _(_: Any) -> None:
             if self._syncing:
                 return
-            t0 = time.perf_counter()
+            t0, wall0 = time.perf_counter(), time.time()
             self.report(self.editor.set_many(b.write(handle.value)), error)
             self.sync(self.editor.workcell)
             self.handle_ms.append((time.perf_counter() - t0) * 1e3)
+            self.handle_wall.append((wall0, time.time()))
+            if self.after_edit is not None:
+                self.after_edit()
 
         return handle
 

@@ -161,3 +161,45 @@ def test_geometry_is_throttled_but_plot_is_not(live: tuple[LivePanel, list[FakeL
     assert len(panel.plot.data[0]) == 3
     assert panel.status_bar is not None
     assert "live frame 3 · occupancy frame 1 · critic samples 3" in panel.status_bar.content
+
+
+def test_scene_stream_is_throttled_and_apart_from_the_gui_stream(
+    live: tuple[LivePanel, list[FakeLiveSim]],
+) -> None:
+    """The critic plot and the status go on every frame; the robot, obstacles, cloud and occupancy at
+    most at ``scene_hz`` (each scene update makes the browser redraw the 3D view)."""
+    panel, made = live
+    panel.scene_hz = panel.geometry_hz = 0.5  # at most one scene update per 2 s
+    panel.start()
+    assert panel.worker.idle()
+    sim = made[0]
+    for _ in range(3):
+        sim.step()
+        assert panel.render_once()
+    assert panel.frames == 3 and panel.scene_frames == 1 and panel.geometry_frames == 1
+    assert len(panel.plot.data[0]) == 3
+    assert len(panel.render_ms) == 0  # only the render thread times its frames (none ran: sim stopped)
+
+
+def test_cloud_and_occupancy_update_in_place(live: tuple[LivePanel, list[FakeLiveSim]]) -> None:
+    """The cloud is one point-cloud node and the occupancy one batched mesh whose capacity never
+    shrinks: updates change their buffers, the browser does not rebuild nodes or shaders."""
+    panel, made = live
+    panel.start()
+    assert panel.worker.idle()
+    sim = made[0]
+    shape = sim.wc.grid_shape
+    many = np.ones(shape, np.float32)
+    few = np.zeros(shape, np.float32)
+    few.reshape(-1)[:3] = 0.9
+    handles = []
+    for occ in (many, few, many):
+        panel._last_scene = panel._last_geometry = 0.0  # due now
+        sim.step(occupancy=occ)
+        assert panel.render_once()
+        handles.append((panel._cloud_handle, panel._occ_handle, panel._occ_cap))
+    assert all(h[0] is handles[0][0] for h in handles)
+    assert all(h[1] is handles[0][1] and h[2] == handles[0][2] for h in handles)
+    assert isinstance(panel._cloud_handle, viser.PointCloudHandle)
+    k = int((np.asarray(panel._occ_handle.batched_scales) > 0).sum())
+    assert k == min(many.size, 4000)
