@@ -99,9 +99,11 @@ def bench_studio(
             geo0, sc0 = live.geometry_frames, live.scene_frames
             f0, o0 = len(br.frames()), len(br.occupancy_frames())
             r0, ro0, d0 = len(br.received("live")), len(br.received("occ")), len(br.drawn_frames())
+            long0 = br.long_task_ms()
             for _ in tqdm(range(int(seconds * 10)), desc="streaming", unit="x0.1s", leave=False):
                 time.sleep(0.1)
             tick1, wall1, pushed1 = _tick(live), time.monotonic(), live.frames
+            long_share = (br.long_task_ms() - long0) / 1e3 / (wall1 - wall0) if long0 >= 0 else -1.0
             geo1, sc1 = live.geometry_frames, live.scene_frames
             render_ms = list(live.render_ms)[-max(1, pushed1 - pushed0) :]
             frames = br.frames()[f0:]
@@ -162,6 +164,7 @@ def bench_studio(
         "stream_hz_dom": round(stream_hz_dom, 2),
         "occupancy_stream_hz_dom": round(occupancy_hz_dom, 2),
         "browser_fps": round(browser_fps, 2),
+        "browser_long_task_share": round(long_share, 3),
         "stream_frames_missed": missed,
         "control_hz": round(control_hz, 2),
         "control_hz_during_edits": round((tick2 - tick1) / (wall2 - wall1), 2),

@@ -44,8 +44,12 @@ def find_chromium() -> str | None:
 
 _NET_JS = """
 (() => {
-  const st = {live: [], occ: [], revs: [], plot: [], drawn: [], draws: 0};
+  const st = {live: [], occ: [], revs: [], plot: [], drawn: [], draws: 0, longMs: 0};
   window.__taNet = st;
+  try {  // main-thread tasks over 50 ms (the page cannot react to anything while one runs)
+    new PerformanceObserver((l) => { for (const e of l.getEntries()) st.longMs += e.duration; })
+      .observe({type: 'longtask', buffered: false});
+  } catch (e) { st.longMs = -1; }
   const raf = window.requestAnimationFrame.bind(window);
   window.requestAnimationFrame = (cb) => raf((t) => {
     if (st.draws > 0) st.drawn.push(performance.now());
@@ -199,6 +203,10 @@ class StudioBrowser:
     def drawn_frames(self) -> list[float]:
         """Browser times [ms] of the animation frames in which the page issued WebGL draw calls."""
         return [float(t) for t in self.page.evaluate("() => window.__taNet.drawn")]
+
+    def long_task_ms(self) -> float:
+        """Total time of the page's main-thread tasks longer than 50 ms so far [ms] (-1: unsupported)."""
+        return float(self.page.evaluate("() => window.__taNet.longMs"))
 
     def frames(self) -> list[tuple[float, int]]:
         """(browser time [ms], live frame number) for every frame the page showed."""
