@@ -125,17 +125,30 @@ def run_compute(
     ticks: int = 30,
     threads: int = 1,
     camera_decimation: int = 2,
+    parallel: int = 1,
 ) -> dict[str, Any]:
-    """Latency and peak memory of each method (name -> (registry name, JSON-able options))."""
-    ref = _run_child(workcell_path, "ik", ticks, threads, {}, camera_decimation)
+    """Latency and peak memory of each method (name -> (registry name, JSON-able options)).
+
+    ``parallel`` subprocesses run at once (each with ``threads`` torch threads; keep
+    ``parallel * threads`` within the idle cores, or the latencies include preemption).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs: dict[str, tuple[str, dict[str, Any]]] = {"ik": ("ik", {}), **methods}
+    with ThreadPoolExecutor(max(1, parallel)) as ex:
+        futs = {k: ex.submit(_run_child, workcell_path, n, ticks, threads, o, camera_decimation)
+                for k, (n, o) in jobs.items()}  # fmt: skip
+        got = {k: f.result() for k, f in futs.items()}
+    ref = got.pop("ik")
     ref_mb = ref.get("maxrss_kb", float("nan")) / 1024
     out: dict[str, Any] = {
-        "protocol": f"{ticks} lock-step ticks of dynamic_0.2 per method, {threads} torch thread(s), subprocess each",
+        "protocol": f"{ticks} lock-step ticks of dynamic_0.2 per method, {threads} torch thread(s), "
+        f"subprocess each, {max(1, parallel)} at once",
         "reference_ik": {**_stats(ref.get("total_ms", [])), "peak_rss_mb": ref_mb},
         "methods": {},
     }
-    for key, (name, opts) in methods.items():
-        r = _run_child(workcell_path, name, ticks, threads, opts, camera_decimation)
+    for key, (_, opts) in methods.items():
+        r = got[key]
         if "error" in r:
             out["methods"][key] = {"error": r["error"]}
             continue

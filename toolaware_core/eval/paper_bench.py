@@ -217,8 +217,9 @@ def run_paper_bench(
         if progress is not None:
             progress(f"compute: {len(methods) + 1} subprocesses of {cfg.compute_ticks} ticks")
         result["compute"] = run_compute(
-            str(workcell_path), methods, ticks=cfg.compute_ticks, camera_decimation=cfg.camera_decimation
-        )
+            str(workcell_path), methods, ticks=cfg.compute_ticks, camera_decimation=cfg.camera_decimation,
+            parallel=min(cfg.workers, len(methods) + 1),
+        )  # fmt: skip
         result["compute"]["mppi_step_cpu_4000"] = mppi_step_latency(workcell, 4000, ticks=3)
         if device == "cuda":
             result["compute"]["mppi_step_cuda_4000"] = mppi_step_latency(workcell, 4000, ticks=20, device="cuda")
