@@ -68,3 +68,58 @@ def test_field_removes_robot_points_and_tracks_obstacle(workcell) -> None:  # no
     centre = torch.tensor([[0.6, 0.3 - 0.2 * 0.36, 0.2]])
     assert field.distance(centre).item() < -0.02  # inside the tracked hull
     assert field.distance(torch.tensor([[0.6, 0.3, 0.45]])).item() > 0.15
+
+
+def test_numpy_labels_equal_scipy() -> None:
+    from scipy import ndimage
+
+    from toolaware_core.baselines.hull import _label26_numpy
+
+    rng = np.random.default_rng(3)
+    for density in (0.1, 0.3, 0.5):
+        grid = rng.random((12, 9, 7)) < density
+        ref, n = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+        got, m = _label26_numpy(grid)
+        assert m == n and np.array_equal(got, ref)
+
+
+def test_kdop_planes_contain_the_points(monkeypatch) -> None:  # noqa: ANN001
+    import toolaware_core.baselines.hull as hull
+
+    monkeypatch.setattr(hull, "HULL_BACKEND", "kdop64")
+    pts = np.random.default_rng(0).normal(size=(300, 3)) * [0.05, 0.1, 0.2]
+    planes = hull.hull_planes(pts)
+    assert planes is not None and planes.shape == (64, 4)
+    d = hull.hull_distance(planes, torch.as_tensor(pts))
+    assert float(d.max()) <= 1e-9  # every point inside (or on) the polytope
+    far = torch.as_tensor(np.random.default_rng(1).uniform(-0.4, 0.4, (2000, 3)))
+    nearest = torch.cdist(far, torch.as_tensor(pts)).min(dim=1).values
+    d_far = hull.hull_distance(planes, far)
+    assert bool((d_far <= nearest + 1e-9).all())  # a lower bound of the distance to the points, as qhull's
+    monkeypatch.setattr(hull, "HULL_BACKEND", "qhull")
+    exact = hull.hull_distance(hull.hull_planes(pts), far)
+    near = (exact > 0) & (exact < 0.1)  # where the planners look (margins of 5-10 cm)
+    assert float((d_far - exact)[near].abs().mean()) < 0.02
+
+
+def test_batched_track_distance_equals_per_track(workcell) -> None:  # noqa: ANN001
+    from toolaware_core.baselines.hull import HullField, Track, hull_distance, hull_planes
+    from toolaware_core.baselines.kalman import CentroidKalman
+    from toolaware_core.baselines.shapes import union_sdf
+    from toolaware_core.robot import load_chain
+
+    f = HullField(workcell, load_chain(workcell))
+    rng = np.random.default_rng(1)
+    for k, centre in enumerate(([0.5, 0.1, 0.3], [0.4, -0.3, 0.2])):
+        pts = rng.normal(size=(50 + 30 * k, 3)) * 0.04 + centre
+        pl = hull_planes(pts)
+        cen = pts.mean(axis=0)
+        rel = pl.copy()
+        rel[:, 3] = pl[:, 3] + pl[:, :3] @ cen
+        f.tracks.append(Track(CentroidKalman(cen, 0.0, f.cfg.kalman), rel))
+    p = torch.as_tensor(rng.uniform(-0.2, 0.8, (200, 3)))
+    ref = union_sdf(f.fixtures, p)
+    for tr in f.tracks:
+        cen_t = torch.as_tensor(tr.kf.position)
+        ref = torch.minimum(ref, hull_distance(tr.planes_rel, p - cen_t) - f.cfg.inflate)
+    torch.testing.assert_close(f.distance(p), ref, atol=1e-9, rtol=0)

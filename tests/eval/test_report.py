@@ -47,3 +47,19 @@ def test_grid_targets_cover_the_target_box(workcell) -> None:  # noqa: ANN001
         ys.min() >= workcell.targets.position_min[1] - 1e-9
         and zs.max() <= workcell.targets.position_max[2] + 1e-9
     )
+
+
+def test_compact_report_draws_three_pngs_from_the_json_traces(tmp_path: Path) -> None:
+    t = np.linspace(0, 1, 5).tolist()
+    trace = {"t": t, "p_world_ee": [[x, x, x] for x in t], "v_body": t, "v_tool": t, "collision_tick": None,
+             "p_collision": None}  # fmt: skip
+    result = {
+        "table1": {"ours": {"static_success": 0.0, "static_collision": 0.0, "trials": 1}},
+        "table1_first_trials": {"ours_static": trace, "gt+apf_static": {**trace, "p_collision": [0.5, 0.5, 0.5]}},
+        "tracking_grid": {"x": 0.5, "y": [0.0, 0.1], "z": [0.1], "errors": {"ours": [[0.001, None]],
+                          "mppi": [[None, 0.002]]}, "summary": {}},  # fmt: skip
+    }
+    write_report(result, tmp_path, compact=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "critic_traces.png", "grid.png", "report.md", "trajectories.png"
+    ]  # fmt: skip
