@@ -218,7 +218,7 @@ def run_paper_bench(
             progress(f"compute: {len(methods) + 1} subprocesses of {cfg.compute_ticks} ticks")
         result["compute"] = run_compute(
             str(workcell_path), methods, ticks=cfg.compute_ticks, camera_decimation=cfg.camera_decimation,
-            parallel=min(cfg.workers, len(methods) + 1),
+            parallel=max(1, min(cfg.workers, (os.cpu_count() or 2) // 2, len(methods) + 1)),  # idle cores
         )  # fmt: skip
         result["compute"]["mppi_step_cpu_4000"] = mppi_step_latency(workcell, 4000, ticks=3)
         if device == "cuda":
