@@ -25,6 +25,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="training seed")
     p.add_argument("--bundle-out", default=None, help="also copy the bundle to this path (e.g. models/X.pt)")
     p.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation at the end")
+    p.add_argument(
+        "--init-from",
+        default=None,
+        help="start from this bundle's perception weights (same workcell; new critic inputs start at zero)",
+    )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
@@ -71,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         resume=args.resume,
         command=command,
         evaluate_at_end=not args.no_eval,
+        init_from=args.init_from,
         progress=sys.stderr.isatty() or True,
     )
     if args.bundle_out:

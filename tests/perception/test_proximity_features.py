@@ -67,3 +67,21 @@ def test_config_without_the_field_loads_with_it_off() -> None:
     del d["critic_proximity"]
     assert PerceptionConfig.from_dict(d).critic_proximity is False
     assert PerceptionConfig.from_dict(PerceptionConfig().to_dict()).critic_proximity is True
+
+
+def test_warm_start_from_a_bundle_without_proximity_computes_the_same_critic() -> None:
+    from toolaware_core.perception.train import warm_start
+
+    wc = load_workcell(DEFAULT_WORKCELL_PATH)
+    torch.manual_seed(3)
+    old = PerceptionModel.from_workcell(wc, PerceptionConfig(critic_proximity=False)).eval()
+    new = PerceptionModel.from_workcell(wc, PerceptionConfig()).eval()
+    assert warm_start(new, old) == len(old.state_dict())
+    g = old.grid_shape
+    vox = (torch.rand(2, *g) < 0.1).float()
+    mem = torch.rand(2, *g)
+    pro = torch.randn(2, old.proprio_dim) * 0.3
+    a, b = old(vox, mem, pro), new(vox, mem, pro)
+    torch.testing.assert_close(a.v_body_logit, b.v_body_logit)
+    torch.testing.assert_close(a.v_tool_logit, b.v_tool_logit)
+    torch.testing.assert_close(a.occ_logits, b.occ_logits)

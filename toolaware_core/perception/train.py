@@ -78,6 +78,10 @@ class TrainState:
     """Training wall-clock time over all runs [s]."""
     runs: int = 0
     """Number of (resumed) runs so far."""
+    warm_start: str = ""
+    """Bundle whose weights started the run ("" = fresh weights)."""
+    warm_start_keys: int = 0
+    """Tensors copied from that bundle."""
 
 
 def losses(
@@ -120,6 +124,31 @@ def losses(
     }
 
 
+@torch.no_grad()
+def warm_start(model: PerceptionModel, source: PerceptionModel) -> int:
+    """Copy ``source``'s weights into ``model`` where they fit; returns how many tensors were copied.
+
+    Tensors of the same name and shape are copied (normalizers included). A 2-D weight that grew
+    along its input dimension (the critic's first layer when ``critic_proximity`` adds inputs after
+    the latent) gets the source's columns first and zeros for the new inputs, so the warm-started model
+    computes what the source did until training uses the new inputs.
+    """
+    dst = model.state_dict()
+    n = 0
+    for k, v in source.state_dict().items():
+        if k not in dst:
+            continue
+        d = dst[k]
+        if d.shape == v.shape:
+            d.copy_(v)
+            n += 1
+        elif d.dim() == 2 and v.dim() == 2 and d.shape[0] == v.shape[0] and d.shape[1] > v.shape[1]:
+            d.zero_()
+            d[:, : v.shape[1]].copy_(v)
+            n += 1
+    return n
+
+
 def _save_checkpoint(
     path: Path, model: PerceptionModel, target: PerceptionModel, opt: Any, **rest: Any
 ) -> None:
@@ -141,8 +170,12 @@ def train_perception(
     world_factory: WorldFactory | None = None,
     evaluate_at_end: bool = True,
     progress: bool = True,
+    init_from: str | Path | None = None,
 ) -> dict[str, Any]:
     """Train (or resume training) for ``workcell``; write checkpoint.pt and bundle.pt into ``out_dir``.
+
+    ``init_from``: a bundle of the same workcell whose perception weights start a new run (see
+    :func:`warm_start`); ignored when resuming from a checkpoint.
 
     Returns a summary dict (iterations, samples, elapsed_s, losses, metrics, paths).
     """
@@ -185,6 +218,11 @@ def train_perception(
         model.load_state_dict(ck["model"])
         target.load_state_dict(ck["target"])
         opt.load_state_dict(ck["optim"])
+    elif init_from is not None:
+        src = ModelBundle.load(init_from, workcell).perception
+        state.warm_start = str(init_from)
+        state.warm_start_keys = warm_start(model, src)
+        target.load_state_dict(model.state_dict())
     else:
         batch0 = rollouts.collect(model, max(2, cfg.rollout_steps // 2))
         p = batch0.proprio.reshape(-1, batch0.proprio.shape[-1])
