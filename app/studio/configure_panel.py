@@ -87,6 +87,8 @@ class ConfigurePanel:
         self.cam_index = 0
         """Index of the camera the Camera fields and gizmo edit."""
         self.add_shape = "off"
+        self.obstacles_locked = ""
+        """Why obstacle placement is off (empty: it is on); see :meth:`lock_obstacles`."""
         self.status = status if status is not None else StatusBar(server.gui)
         with tab:
             self._build_file()
@@ -461,8 +463,20 @@ class ConfigurePanel:
             return
         self.add_obstacle(self.add_shape, hit)
 
+    def lock_obstacles(self, reason: str) -> None:
+        """Turn obstacle placement off (a real robot: scene obstacles do not apply), showing ``reason``."""
+        self.obstacles_locked = reason
+        self.add_mode.value = "off"  # type: ignore[misc]
+        self.add_shape = "off"
+        self.add_mode.disabled = True
+        self.obstacle_md.content = f"**Off** — {reason}"
+
     def add_obstacle(self, shape: str, at_world: np.ndarray) -> EditResult:
         """Add a ``box`` or ``cylinder`` standing on the table at ``at_world`` (x, y used) [m]."""
+        if self.obstacles_locked:
+            res = EditResult(False, "scene_obstacles", f"refused: {self.obstacles_locked}")
+            self.binder.report(res, self.ob_err)
+            return res
         wc = self.editor.workcell
         size: V3 = (0.1, 0.1, 0.3)
         z = table_top_z(wc) + size[2] / 2
@@ -583,7 +597,9 @@ class ConfigurePanel:
         nx, ny, nz = wc.grid_shape
         self.grid_md.content = f"Grid **{nx} × {ny} × {nz}** = {nx * ny * nz:,} voxels"
         self.obstacle_md.content = (
-            f"{len(wc.scene_obstacles)} obstacle(s). Pick a shape above, then click on the table."
+            f"**Off** — {self.obstacles_locked}"
+            if self.obstacles_locked
+            else f"{len(wc.scene_obstacles)} obstacle(s). Pick a shape above, then click on the table."
         )
         tr, tb = wc.tool, wc.tool.default
         outside = any(s < a or s > b for s, a, b in zip(tb.size, tr.size_min, tr.size_max, strict=True))

@@ -7,6 +7,11 @@ commands on a :class:`CommandWorker`; a render thread copies the latest snapshot
 critic plot and status at ``render_hz`` (GUI-only updates), the robot, obstacles, cloud and occupancy
 at ``scene_hz`` (each makes the browser redraw the 3D view). Critic samples of every control tick arrive through ``LiveSim.subscribe`` into a ring
 buffer (an append, nothing else, on the sim thread).
+
+With ``real`` options (``toolaware studio --robot indy ...``) the source is the real loop
+(:class:`app.studio.real_source.RealSource`): the tab says that a REAL robot is connected and whether
+it is a dry run, scenarios are refused, and the render thread is the operator's heartbeat of the
+dead-man rule (:meth:`LivePanel._keepalive`: only while a browser is connected).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import viser
@@ -29,6 +34,9 @@ from app.studio.editor import WorkcellEditor
 from app.studio.scene import WorkcellScene, voxel_centres
 from app.studio.status import StatusBar
 from toolaware_core.workcell import Workcell
+
+if TYPE_CHECKING:
+    from app.service.real_session import RealSessionOptions
 
 OCC_MIN_P = 0.2
 """Voxels with a predicted obstacle probability below this are not drawn."""
@@ -89,6 +97,10 @@ def default_sim_factory(wc: Workcell, scenario: str, bundle: Path | None) -> Liv
     return sim
 
 
+REAL_NO_SCENARIO = "(none: real robot)"
+"""The only entry of the scenario dropdown when the source is a real robot."""
+
+
 def runtime_scenarios() -> tuple[str, ...]:
     """Scenario names offered by the runtime (empty when it is not installed)."""
     try:
@@ -134,8 +146,14 @@ class LivePanel:
         scenario: str | None = None,
         bundle: Path | None = None,
         status: StatusBar | None = None,
+        real: RealSessionOptions | None = None,
     ) -> None:
         self.server = server
+        self.real = real
+        """The real robot the source drives (None: the simulation); see the module docstring."""
+        self.heartbeats = 0
+        """Operator heartbeats sent to a real loop (see :meth:`_keepalive`)."""
+        self._fault_shown: BaseException | None = None
         self.editor = editor
         self.scene = scene
         self.status_bar = status
@@ -170,6 +188,7 @@ class LivePanel:
         self._n_samples = 0
         self._latest: Any = None
         self._last_status = 0.0
+        self._status_tick = -1
         self._last_tick = -1
         self._tick_clock: collections.deque[tuple[float, int]] = collections.deque(maxlen=60)
         self.frames = 0
@@ -186,7 +205,18 @@ class LivePanel:
         self._ob_handles: dict[int, tuple[Any, Any, np.ndarray | None]] = {}
         self.worker = CommandWorker(on_error=self._show_error)
         scenarios = runtime_scenarios() or ("(runtime not installed)",)
+        if real is not None:
+            scenarios = (REAL_NO_SCENARIO,)
         with tab:
+            if real is not None:
+                from app.studio.real_source import describe_options
+
+                self.real_md = server.gui.add_markdown(
+                    f"{describe_options(real)}\n\nDead-man: the arm holds when no browser has been "
+                    f"connected to this studio for {real.heartbeat_timeout_s:g} s, on a cloud older than "
+                    "the workcell's limit, or on a fault. Scenarios and scene obstacles are simulated "
+                    "only: they do not apply to the real cell."
+                )
             self.status = server.gui.add_markdown("Stopped.")
             self.error_md = server.gui.add_markdown("")
             self.start_btn = server.gui.add_button("Start", icon=viser.Icon.PLAYER_PLAY, color="green")
@@ -200,6 +230,7 @@ class LivePanel:
                 else ("pick_place" if "pick_place" in scenarios else scenarios[0])
             )
             self.scenario = server.gui.add_dropdown("Scenario", scenarios, initial_value=pick)
+            self.scenario.disabled = real is not None
             self.show_cloud = server.gui.add_checkbox("Show point cloud", True)
             self.show_occ = server.gui.add_checkbox("Show predicted occupancy", True)
             self.plot = server.gui.add_uplot(
@@ -230,6 +261,10 @@ class LivePanel:
             self.start_btn.disabled = self.reset_btn.disabled = True
             self.error_md.content = "The live runtime (`toolaware_core.sim`) is not installed in this build."
         self._update_mode_md()
+        if real is not None and status is not None:
+            status.set(
+                robot=f"**REAL robot** {real.robot_ip} ({'dry run' if real.dry_run else 'STREAMING'}, stopped)"
+            )
         if not self.start_btn.disabled:
             self._buttons()
         self._stop_render = threading.Event()
@@ -304,7 +339,11 @@ class LivePanel:
 
         def go() -> None:
             sim = self._ensure_sim()
+            if self.real is not None:
+                self.error_md.content = f"Connecting to the robot at `{self.real.robot_ip}`…"
             sim.start()
+            self.error_md.content = ""
+            self._fault_shown = None
             self._running = True
             self._buttons()
             self.target.visible = True
@@ -321,8 +360,13 @@ class LivePanel:
                 self.sim.stop()
             self._running = False
             self._buttons()
+            self._robot_stopped()
 
         self.worker.put("run", go)
+
+    def _robot_stopped(self) -> None:
+        if self.real is not None and self.status_bar is not None and self._fault_shown is None:
+            self.status_bar.set(robot=f"**REAL robot** {self.real.robot_ip} (stopped, driver closed)")
 
     def _buttons(self) -> None:
         """Start is offered while stopped, Stop while running."""
@@ -357,7 +401,13 @@ class LivePanel:
             self.worker.put("mode", lambda: sim.set_mode(mode))
 
     def set_scenario(self, name: str) -> None:
-        """Switch scenario (resets the robot)."""
+        """Switch scenario (resets the robot); refused with a real robot."""
+        if self.real is not None:
+            if name != REAL_NO_SCENARIO:
+                self.error_md.content = (
+                    f"**Refused** — scenario {name!r}: scenarios are simulated; the real cell has none"
+                )
+            return
         if self.sim is not None:
             sim = self.sim
             self._user_target = False
@@ -417,6 +467,8 @@ class LivePanel:
         nxt = time.monotonic()
         while not self._stop_render.is_set():
             try:
+                self._keepalive()
+                self._watch_source()
                 t0 = time.perf_counter()
                 if self.render_once():
                     self.render_ms.append((time.perf_counter() - t0) * 1e3)
@@ -428,6 +480,37 @@ class LivePanel:
                 nxt = time.monotonic()
                 delay = 0.0
             self._stop_render.wait(delay)
+
+    def clients_connected(self) -> int:
+        """Browsers (viser websocket clients) connected now."""
+        return len(self.server.get_clients())
+
+    def _keepalive(self) -> None:
+        """The operator heartbeat of a real loop, on every render-thread iteration (``render_hz``)
+        while the loop runs and at least one browser is connected. With no browser (the last one
+        closed its connection) or a stuck render thread no heartbeat goes out, and the loop holds
+        after ``heartbeat_timeout_s`` (``deadman_heartbeat``) until one comes again."""
+        beat = getattr(self.sim, "heartbeat", None)
+        if beat is None or not self._running or self.clients_connected() == 0:
+            return
+        beat()
+        self.heartbeats += 1
+
+    def _watch_source(self) -> None:
+        """A real loop that ended on a fault (driver closed): say so, offer Start again."""
+        err = getattr(self.sim, "error", None)
+        if err is None or err is self._fault_shown:
+            return
+        self._fault_shown = err
+        self._running = False
+        self._buttons()
+        msg = f"{type(err).__name__}: {err}"
+        self.error_md.content = (
+            f"**FAULT** — the real loop stopped ({msg}); the arm was told to hold and the driver is "
+            "closed. Start connects again."
+        )
+        if self.status_bar is not None:
+            self.status_bar.set(robot=f"**REAL robot FAULT** ({msg})")
 
     def render_once(self) -> bool:
         """Push the latest snapshot to the browser; False when there is nothing new.
@@ -443,6 +526,8 @@ class LivePanel:
             return False
         snap = self._latest
         if snap is None or snap.tick == self._last_tick:
+            if snap is not None and self._status_tick != snap.tick:
+                self._update_status(snap, time.monotonic())  # the last frame came within a status period
             return False
         self._last_tick = snap.tick
         now = time.monotonic()
@@ -474,9 +559,7 @@ class LivePanel:
             if samples:
                 a = np.asarray(samples, dtype=np.float64)
                 self.plot.data = (a[:, 0] - a[-1, 0], a[:, 1], a[:, 2], np.full(len(a), thr))
-            if now - self._last_status >= STATUS_PERIOD_S:
-                self._last_status = now
-                self.status.content = self._status_text(snap)
+            self._update_status(snap, now)
             if self.status_bar is not None:
                 self.status_bar.set(
                     live=f"live frame {self.frames} · occupancy frame {self.geometry_frames} · "
@@ -494,15 +577,34 @@ class LivePanel:
         self.target.position = pos
         self.target.wxyz = wxyz
 
+    def _update_status(self, snap: Any, now: float) -> None:
+        """The Live status text (and the status line's robot part), at most every STATUS_PERIOD_S."""
+        if now - self._last_status < STATUS_PERIOD_S:
+            return
+        self._last_status = now
+        self._status_tick = snap.tick
+        self.status.content = self._status_text(snap)
+        if self.real is not None and self.status_bar is not None and self._running:
+            self.status_bar.set(robot=self._robot_status(snap))
+
+    def _robot_status(self, snap: Any) -> str:
+        """The status line's robot part: a real robot is connected, dry run or not, why it holds."""
+        assert self.real is not None
+        run = "dry run" if self.real.dry_run else "STREAMING"
+        hold = f" · HOLD ({snap.hold_reason})" if snap.hold else ""
+        return f"**REAL robot** {self.real.robot_ip} ({run}){hold}"
+
     def _status_text(self, snap: Any) -> str:
         timings = dict(getattr(snap, "timings", {}) or {})
         total = timings.get("total_ms", float("nan"))
         hold = f" · HOLD ({snap.fault})" if snap.hold else ""
+        dist = float(snap.min_distance)
+        dist_txt = f" · min dist {dist:.3f} m" if np.isfinite(dist) else ""
         return (
             f"**{'Running' if self._running else 'Stopped'}** · {snap.scenario} ({snap.phase}) · "
             f"t {snap.t:.1f} s · **branch {str(snap.branch).upper()}**{hold}\n\n"
             f"control {self.control_hz:.1f} Hz · latency {total:.1f} ms · V_body {snap.v_body:.2f} · "
-            f"V_tool {snap.v_tool:.2f} · min dist {snap.min_distance:.3f} m · {snap.outcome}"
+            f"V_tool {snap.v_tool:.2f}{dist_txt} · {snap.outcome}"
         )
 
     def _draw_occupancy(self, occupancy: Any) -> None:

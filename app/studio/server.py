@@ -11,7 +11,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import viser
 
@@ -21,6 +21,9 @@ from app.studio.scene import WorkcellScene
 from app.studio.status import StatusBar
 from toolaware_core.workcell import load_workcell
 from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
+
+if TYPE_CHECKING:
+    from app.service.real_session import RealSessionOptions
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,10 @@ class StudioConfig:
     (0: a free port; None: no API). It shares the studio's job manager."""
     api_token: str | None = None
     """Bearer token of the API (required when ``host`` is not loopback)."""
+    real: RealSessionOptions | None = None
+    """Drive a REAL robot in the Live panel (``toolaware studio --robot indy ...``) instead of the
+    MuJoCo simulation: ``app.studio.real_source.RealSource`` over the service's real-loop session
+    (dry run by default). None: the simulation."""
 
 
 class Studio:
@@ -99,6 +106,16 @@ class Studio:
         if config.live:
             from app.studio.live_panel import LivePanel
 
+            extra = dict(config.extra)
+            if config.real is not None:
+                from app.studio.real_source import real_sim_factory
+
+                extra.setdefault("sim_factory", real_sim_factory(config.real))
+                extra["real"] = config.real
+                self.configure.lock_obstacles(
+                    "A real robot is connected: scene obstacles are simulated only and do not apply "
+                    "to the real cell (the camera sees its obstacles)."
+                )
             self.live = LivePanel(
                 self.server,
                 tabs.add_tab("Live", viser.Icon.PLAYER_PLAY),
@@ -108,7 +125,7 @@ class Studio:
                 geometry_hz=config.geometry_hz,
                 scene_hz=config.scene_hz,
                 status=self.status,
-                **config.extra,
+                **extra,
             )
             self.live.on_start = self._declutter
         if config.train:

@@ -13,7 +13,7 @@ from typing import Any
 class StatusBar:
     """A markdown line assembled from named parts (thread-safe)."""
 
-    ORDER = ("workcell", "rev", "live")
+    ORDER = ("workcell", "rev", "robot", "live")
 
     def __init__(self, gui: Any) -> None:
         self._md = gui.add_markdown("")
@@ -21,7 +21,7 @@ class StatusBar:
         self._lock = threading.Lock()
 
     def set(self, **parts: str) -> None:
-        """Replace some parts (``workcell=..., rev=..., live=...``) and redraw the line."""
+        """Replace some parts (``workcell=..., rev=..., robot=..., live=...``) and redraw the line."""
         with self._lock:
             self._parts.update(parts)
             text = " · ".join(self._parts[k] for k in self.ORDER if self._parts.get(k))
