@@ -188,8 +188,9 @@ class LivePanel:
         self._n_samples = 0
         self._latest: Any = None
         self._last_status = 0.0
-        self._status_tick = -1
-        self._last_tick = -1
+        self._status_snap: Any = None  # the frame the status text shows
+        self._last_snap: Any = None  # the frame last rendered (frames are compared by identity:
+        # a real loop's final fault frame can carry the tick number of the frame before it)
         self._tick_clock: collections.deque[tuple[float, int]] = collections.deque(maxlen=60)
         self.frames = 0
         """Stream frames pushed to the browser (one per new snapshot)."""
@@ -525,11 +526,11 @@ class LivePanel:
         if self.sim is None:
             return False
         snap = self._latest
-        if snap is None or snap.tick == self._last_tick:
-            if snap is not None and self._status_tick != snap.tick:
+        if snap is None or snap is self._last_snap:
+            if snap is not None and self._status_snap is not snap:
                 self._update_status(snap, time.monotonic())  # the last frame came within a status period
             return False
-        self._last_tick = snap.tick
+        self._last_snap = snap
         now = time.monotonic()
         self._tick_clock.append((now, int(snap.tick)))
         t0, k0 = self._tick_clock[0]
@@ -582,7 +583,7 @@ class LivePanel:
         if now - self._last_status < STATUS_PERIOD_S:
             return
         self._last_status = now
-        self._status_tick = snap.tick
+        self._status_snap = snap
         self.status.content = self._status_text(snap)
         if self.real is not None and self.status_bar is not None and self._running:
             self.status_bar.set(robot=self._robot_status(snap))
