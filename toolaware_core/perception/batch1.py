@@ -187,6 +187,7 @@ class Batch1Graph(nn.Module):
         self.proximity = bool(getattr(m, "proximity", False))
         if self.proximity:
             reg("radii", m.proximity_radii.detach().reshape(-1, 1).clone())  # (R, 1) [m]
+            reg("neg_logit", torch.tensor(-30.0))
         sd = m.self_distance
         self.has_self = sd is not None
         self.nq = int(sd.nq) if sd is not None else 0
@@ -262,9 +263,10 @@ class Batch1Graph(nn.Module):
         occ = torch.addmm(self.b_cell2, self.w_cell2, g)  # (1, M)
         c_in = z
         if self.proximity:  # per radius: the largest occupancy probability near the body, the tool
-            p = torch.sigmoid(occ)
-            fb = (p * (d_body[None] < self.radii)).amax(-1)
-            ft = (p * (d_tool[None] < self.radii)).amax(-1)
-            c_in = torch.cat([z, fb, ft])
+            # sigmoid is monotonic: the max of the masked logits, then 2R sigmoids (not M); an empty
+            # mask gives sigmoid(-30) ~ 1e-13 where the eager model gives 0
+            near = torch.stack([d_body, d_tool])[:, None, :] < self.radii  # (2, R, M)
+            f = torch.sigmoid(torch.where(near, occ, self.neg_logit).amax(-1)).reshape(-1)
+            c_in = torch.cat([z, f])
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
         return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]
