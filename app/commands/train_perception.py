@@ -30,6 +30,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="start from this bundle's perception weights (same workcell; new critic inputs start at zero)",
     )
+    p.add_argument(
+        "--critic-only",
+        action="store_true",
+        help="train only the critic head (the latent stays; with --init-from, that bundle's policy is kept)",
+    )
+    p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
@@ -60,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
             ("budget_minutes", args.budget_minutes),
             ("num_envs", args.num_envs),
             ("seed", args.seed),
+            ("gamma", args.gamma),
+            ("critic_only", True if args.critic_only else None),
         )
         if v is not None
     }

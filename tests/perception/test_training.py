@@ -1,5 +1,6 @@
 """Data collection and training on the tiny workcell with a 4-env world (built once per module)."""
 
+import dataclasses
 import json
 
 import pytest
@@ -100,3 +101,33 @@ def test_smoke_training_writes_bundle_and_resumes(tiny_workcell, tiny_world, tmp
         assert key in b.metrics
     assert json.loads((tmp_path / "train_summary.json").read_text())["iterations"] == 4
     assert any((tmp_path / "tb").iterdir())
+
+
+def test_critic_only_training_keeps_the_latent_and_the_policy(tiny_workcell, tiny_world, tmp_path):
+    cfg = PerceptionTrainConfig.smoke(
+        num_envs=4, rollout_steps=3, updates_per_iter=2, max_updates_per_iter=2, minibatch=8, max_iters=2
+    )
+    torch.manual_seed(2)
+    src = ModelBundle(
+        workcell_hash=ModelBundle.untrained(tiny_workcell).workcell_hash,
+        perception=PerceptionModel.from_workcell(tiny_workcell),
+        workcell_name=tiny_workcell.name,
+        policy={"marker": [1, 2, 3]},
+    )
+    src_path = src.save(tmp_path / "src.pt")
+    out = tmp_path / "run"
+    train_perception(
+        tiny_workcell,
+        out,
+        dataclasses.replace(cfg, critic_only=True, gamma=0.99),
+        device="cpu",
+        world_factory=_factory(tiny_world),
+        progress=False,
+        evaluate_at_end=False,
+        init_from=src_path,
+    )
+    b = ModelBundle.load(out / "bundle.pt", tiny_workcell)
+    assert b.policy == {"marker": [1, 2, 3]}
+    before, after = src.perception.state_dict(), b.perception.state_dict()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert changed and all(k.startswith("critic.") for k in changed)

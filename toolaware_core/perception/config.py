@@ -128,6 +128,10 @@ class PerceptionTrainConfig:
     """Weight of the two critic BCE losses against the occupancy loss."""
     occ_pos_weight_max: float = 10.0
     """Occupied cells are weighted sqrt(#free / #occupied) of the batch, at most this."""
+    critic_only: bool = False
+    """Train only the critic head (encoder, decoder and memory frozen). The latent does not change, so a
+    policy trained on it stays valid: a critic's value scale (e.g. another ``gamma``) can be retrained
+    without retraining the policy (``--init-from`` a bundle with a policy keeps that policy)."""
     memory_dropout: float = 0.05
     """Probability per episode tick that the memory input is replaced by zeros (robustness to resets)."""
     budget_minutes: float = 4.0

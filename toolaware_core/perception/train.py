@@ -196,6 +196,7 @@ def train_perception(
 
     state = TrainState()
     ck: dict[str, Any] | None = None
+    keep_policy: dict[str, Any] | None = None
     if resume and ckpt_path.is_file():
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
         if ck.get("workcell_hash") != workcell_hash(workcell):
@@ -213,13 +214,20 @@ def train_perception(
     world = make_world(workcell, cfg.num_envs, dev, cfg.seed + 1009 * state.runs)
     rollouts = NominalRollouts(world, cfg.memory_dropout, seed=cfg.seed + state.runs)
     target = copy.deepcopy(model)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.critic_only:
+        for name, prm in model.named_parameters():
+            prm.requires_grad_(name.startswith("critic."))
+    trainable = [prm for prm in model.parameters() if prm.requires_grad]
+    opt = torch.optim.Adam(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
     if ck is not None:
         model.load_state_dict(ck["model"])
         target.load_state_dict(ck["target"])
         opt.load_state_dict(ck["optim"])
     elif init_from is not None:
-        src = ModelBundle.load(init_from, workcell).perception
+        src_bundle = ModelBundle.load(init_from, workcell)
+        src = src_bundle.perception
+        if cfg.critic_only:  # the latent stays: the source's policy stays valid and is carried over
+            keep_policy = src_bundle.policy
         state.warm_start = str(init_from)
         state.warm_start_keys = warm_start(model, src)
         target.load_state_dict(model.state_dict())
@@ -347,6 +355,8 @@ def train_perception(
             "final_losses": logs,
         },
     )
+    if keep_policy is not None:
+        bundle = bundle.with_policy(keep_policy)
     bpath = bundle.save(out / BUNDLE_NAME)
     emit_artifact(bpath, kind="bundle")
     summary = {
