@@ -94,6 +94,7 @@ class Batch1Graph(nn.Module):
     idx2: torch.Tensor
     idx3: torch.Tensor
     zero1: torch.Tensor
+    neg_logit: torch.Tensor
     w1: torch.Tensor
     b1: torch.Tensor
     w2: torch.Tensor
