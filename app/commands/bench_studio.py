@@ -51,21 +51,25 @@ def _viewport(text: str) -> tuple[int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
     import json
+    import sys
 
     from app.studio.bench import bench_studio
 
-    res = bench_studio(
-        args.workcell,
-        seconds=args.seconds,
-        edits=args.edits,
-        scenario=args.scenario,
-        render_hz=args.render_hz,
-        geometry_hz=args.geometry_hz,
-        scene_hz=args.scene_hz,
-        browser_dpr=args.browser_dpr,
-        viewport=_viewport(args.viewport),
-        screenshots=args.screenshots,
-    )
+    # viser prints its banner on stdout: keep stdout for the one JSON object
+    with contextlib.redirect_stdout(sys.stderr):
+        res = bench_studio(
+            args.workcell,
+            seconds=args.seconds,
+            edits=args.edits,
+            scenario=args.scenario,
+            render_hz=args.render_hz,
+            geometry_hz=args.geometry_hz,
+            scene_hz=args.scene_hz,
+            browser_dpr=args.browser_dpr,
+            viewport=_viewport(args.viewport),
+            screenshots=args.screenshots,
+        )
     print(json.dumps(res, indent=2))
     return 0
