@@ -131,3 +131,11 @@ def test_critic_only_training_keeps_the_latent_and_the_policy(tiny_workcell, tin
     before, after = src.perception.state_dict(), b.perception.state_dict()
     changed = {k for k in before if not torch.equal(before[k], after[k])}
     assert changed and all(k.startswith("critic.") for k in changed)
+
+
+def test_critic_only_without_a_trained_start_is_refused(tiny_workcell, tiny_world, tmp_path):
+    from toolaware_core.perception.config import PerceptionConfigError
+
+    cfg = PerceptionTrainConfig.smoke(num_envs=4, max_iters=1, critic_only=True)
+    with pytest.raises(PerceptionConfigError, match="critic_only"):
+        train_perception(tiny_workcell, tmp_path, cfg, device="cpu", world_factory=_factory(tiny_world))

@@ -34,7 +34,7 @@ import torch.nn.functional as F
 
 from toolaware_core.errors import BundleError
 from toolaware_core.perception.bundle import ModelBundle
-from toolaware_core.perception.config import PerceptionConfig, PerceptionTrainConfig
+from toolaware_core.perception.config import PerceptionConfig, PerceptionConfigError, PerceptionTrainConfig
 from toolaware_core.perception.critic import (
     fvi_targets,
     occupancy_pos_weight,
@@ -194,6 +194,11 @@ def train_perception(
         torch.backends.cudnn.allow_tf32 = True
         torch.backends.cudnn.benchmark = True
 
+    if cfg.critic_only and init_from is None and not (resume and ckpt_path.is_file()):
+        raise PerceptionConfigError(
+            "critic_only", True, "with init_from (a trained bundle) or resume (a checkpoint): the frozen "
+            "encoder must be a trained one"
+        )
     state = TrainState()
     ck: dict[str, Any] | None = None
     keep_policy: dict[str, Any] | None = None
