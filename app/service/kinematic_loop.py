@@ -19,6 +19,7 @@ import numpy as np
 
 from toolaware_core.control.ik import DiffIKConfig, diff_ik_step
 from toolaware_core.robot import load_robot
+from toolaware_core.subscribers import Subscribers
 from toolaware_core.workcell import ToolBox, Workcell
 
 
@@ -87,7 +88,7 @@ class KinematicLoop:
         self._T_target = self.robot.fk(self._q)
         self._mode: str = workcell.control.mode
         self._tool = workcell.tool.default
-        self._subs: list[Callable[[KinematicSnapshot], None]] = []
+        self._subs: Subscribers[KinematicSnapshot] = Subscribers(isolate=True)
         self._snap: KinematicSnapshot | None = None
         self._tick = 0
         self._stop = threading.Event()
@@ -111,15 +112,7 @@ class KinematicLoop:
 
     def subscribe(self, fn: Callable[[KinematicSnapshot], None]) -> Callable[[], None]:
         """Call ``fn(snapshot)`` on the loop thread after every tick; returns the unsubscribe function."""
-        with self._lock:
-            self._subs.append(fn)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if fn in self._subs:
-                    self._subs.remove(fn)
-
-        return unsubscribe
+        return self._subs.add(fn)
 
     def snapshot(self) -> KinematicSnapshot | None:
         """Latest state."""
@@ -168,12 +161,7 @@ class KinematicLoop:
     def _tick_once(self) -> None:
         with self._lock:
             snap = self._step_locked(0.0)
-            subs = list(self._subs)
-        for fn in subs:
-            try:
-                fn(snap)
-            except Exception:  # a broken subscriber never stops the loop
-                pass
+        self._subs.publish(snap)
 
     def _run(self) -> None:
         next_t = time.perf_counter()

@@ -32,6 +32,7 @@ import numpy as np
 from toolaware_core.drivers.errors import DriverError
 from toolaware_core.geometry.transforms import make_transform
 from toolaware_core.robot.chain import load_chain
+from toolaware_core.subscribers import Subscribers
 from toolaware_core.workcell import ToolBox, Workcell
 
 if TYPE_CHECKING:
@@ -146,7 +147,7 @@ class RealLoopSession:
         self._chain = load_chain(workcell)
         self._lock = threading.Lock()
         self._pending: dict[str, Callable[[], None]] = {}
-        self._subs: list[Callable[[RealSnapshot], None]] = []
+        self._subs: Subscribers[RealSnapshot] = Subscribers(isolate=True)  # never stops the robot's loop
         self._snap: RealSnapshot | None = None
         self._t0: float | None = None
         self._thread: threading.Thread | None = None
@@ -186,15 +187,7 @@ class RealLoopSession:
     # ------------------------------------------------------------------ LiveLoop
     def subscribe(self, fn: Callable[[RealSnapshot], None]) -> Callable[[], None]:
         """Call ``fn(snapshot)`` on the loop thread after every tick; returns the unsubscribe function."""
-        with self._lock:
-            self._subs.append(fn)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if fn in self._subs:
-                    self._subs.remove(fn)
-
-        return unsubscribe
+        return self._subs.add(fn)
 
     def snapshot(self) -> RealSnapshot | None:
         """Latest tick, or None before the first."""
@@ -251,15 +244,10 @@ class RealLoopSession:
         snap = self._snapshot_of(rep)
         with self._lock:
             self._snap = snap
-            subs = list(self._subs)
             pending, self._pending = list(self._pending.values()), {}
         for apply in pending:  # between two ticks: the next tick uses them, and its frame shows them
             apply()
-        for fn in subs:
-            try:
-                fn(snap)
-            except Exception:  # a broken subscriber never stops the robot's loop
-                pass
+        self._subs.publish(snap)
 
     def _snapshot_of(self, rep: TickReport) -> RealSnapshot:
         loop, d = self.loop, rep.diag
@@ -319,12 +307,7 @@ class RealLoopSession:
         )
         with self._lock:
             self._snap = snap
-            subs = list(self._subs)
-        for fn in subs:
-            try:
-                fn(snap)
-            except Exception:
-                pass
+        self._subs.publish(snap)
 
 
 def _depth_source(workcell: Workcell, options: RealSessionOptions) -> DepthSource:

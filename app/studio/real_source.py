@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from toolaware_core.errors import ToolawareError
+from toolaware_core.subscribers import Subscribers
 from toolaware_core.workcell import Workcell
 
 if TYPE_CHECKING:
@@ -156,7 +157,7 @@ class RealSource:
         self.workcell, self.options, self.bundle = workcell, options, bundle
         self._open = open_session or open_real_session
         self._lock = threading.Lock()
-        self._subs: list[Callable[[RealFrame], None]] = []
+        self._subs: Subscribers[RealFrame] = Subscribers()
         self.session: RealLoopSession | None = None
         """The running (or faulted) session; None while stopped."""
         self._unsub: Callable[[], None] | None = None
@@ -167,15 +168,7 @@ class RealSource:
     # -- LiveSimLike ---------------------------------------------------------------------------
     def subscribe(self, fn: Callable[[Any], None]) -> Callable[[], None]:
         """Call ``fn(frame)`` on the loop thread after every tick; returns the unsubscribe function."""
-        with self._lock:
-            self._subs.append(fn)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if fn in self._subs:
-                    self._subs.remove(fn)
-
-        return unsubscribe
+        return self._subs.add(fn)
 
     def start(self) -> None:
         """Connect the arm (a new session) and run the loop; nothing happens while one runs.
@@ -285,10 +278,7 @@ class RealSource:
             cloud = None if pc is None else np.asarray(pc.points)
         frame = frame_of(snap, cloud, dry_run=self.options.dry_run)
         self._latest = frame
-        with self._lock:
-            subs = list(self._subs)
-        for fn in subs:
-            fn(frame)
+        self._subs.publish(frame)
 
 
 def describe_options(o: RealSessionOptions) -> str:

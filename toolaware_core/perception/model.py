@@ -162,8 +162,12 @@ class PerceptionModel(nn.Module):
     def self_channel(self, proprio: torch.Tensor) -> torch.Tensor:
         """(N, nx, ny, nz) self-distance feature in [0, 1] (0 = inside body or tool)."""
         assert self.self_distance is not None
+        return self._scaled(self.self_distance(proprio))
+
+    def _scaled(self, d_self: torch.Tensor) -> torch.Tensor:
+        """Self distance [m] clipped to [0, self_distance_clip_m] and scaled to [0, 1]."""
         clip = self.config.self_distance_clip_m
-        return self.self_distance(proprio).clamp(0.0, clip) / clip
+        return d_self.clamp(0.0, clip) / clip
 
     def forward(
         self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
@@ -174,9 +178,7 @@ class PerceptionModel(nn.Module):
         parts: tuple[torch.Tensor, torch.Tensor] | None = None
         if self.self_distance is not None:
             parts = self.self_distance.parts(proprio)
-            clip = self.config.self_distance_clip_m
-            d_self = torch.minimum(parts[0], parts[1]).reshape(n, *self.grid_shape)
-            chans.append(d_self.clamp(0.0, clip) / clip)
+            chans.append(self._scaled(torch.minimum(parts[0], parts[1]).reshape(n, *self.grid_shape)))
         x = torch.stack(chans, dim=1)  # (N, C, nx, ny, nz)
         h1 = F.relu(self.conv1(x))
         h2 = F.relu(self.conv2(h1))

@@ -26,6 +26,7 @@ from toolaware_core.errors import ToolawareError
 from toolaware_core.sim.camera import RayBackend
 from toolaware_core.sim.loop import SimLoop, SimSnapshot
 from toolaware_core.sim.scenarios import make_scenario
+from toolaware_core.subscribers import Subscribers
 from toolaware_core.workcell.schema import SceneObstacle, ToolBox, Workcell
 
 Callback = Callable[[SimSnapshot], None]
@@ -97,7 +98,7 @@ class LiveSim:
         self.workcell = workcell
         self.cfg = config or LiveSimConfig()
         self._lock = threading.RLock()
-        self._subs: list[Callback] = []
+        self._subs: Subscribers[SimSnapshot] = Subscribers()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._scene_obstacles: tuple[SceneObstacle, ...] = workcell.scene_obstacles
@@ -202,15 +203,7 @@ class LiveSim:
     def subscribe(self, callback: Callback) -> Callable[[], None]:
         """Call ``callback(snapshot)`` after every tick (on the sim thread; keep it short).
         Returns a function that unsubscribes."""
-        with self._lock:
-            self._subs.append(callback)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if callback in self._subs:
-                    self._subs.remove(callback)
-
-        return unsubscribe
+        return self._subs.add(callback)
 
     @property
     def running(self) -> bool:
@@ -246,9 +239,7 @@ class LiveSim:
                 snap = loop.finish_tick(cmd, sc, ms, rtf=rtf)
             else:
                 snap = loop.step()
-            subs = list(self._subs)
-        for cb in subs:
-            cb(snap)
+        self._subs.publish(snap)
         return snap
 
     def _run(self) -> None:
