@@ -83,3 +83,84 @@ def test_moving_obstacles_bounce_inside_the_footprint(tiny_workcell: Workcell) -
     dy = (w.obst[..., 1] - ws.pose.xyz[1]).abs()
     assert bool((dx <= ws.size[0] / 2 + 1e-5).all() & (dy <= ws.size[1] / 2 + 1e-5).all())
     torch.testing.assert_close(w.obst_vel.norm(dim=-1), speed0)
+
+
+def test_path_blockers_stand_on_the_straight_ee_path(workcell: Workcell) -> None:
+    """block_path_fraction = 1: every obstacle is static, centred on the middle 40 % of the straight
+    start-to-target segment (within 3 cm), reaching 5 cm above it there, and still clear of the start
+    and the target; the straight path runs into it (checked by sampling the segment)."""
+    w = BatchedWorld(workcell, 64, seed=3, config=replace(SMALL, block_path_fraction=1.0))
+    on = w.obst_on
+    assert int(on.sum()) >= 8  # enough blockers found a valid place to test
+    assert bool((w.obst_vel.norm(dim=-1)[on] == 0).all())
+    p0 = w._capsules(w.q)[2][:, :3, 3]  # start EE, world
+    p1 = (w.T_world_base @ w.T_base_target)[:, :3, 3]
+    c = w.obst[..., :2]
+    seg = (p1 - p0)[:, None, :2]
+    s = (((c - p0[:, None, :2]) * seg).sum(-1) / (seg * seg).sum(-1)).clamp(0, 1)  # projection
+    foot = p0[:, None, :2] + s[..., None] * seg
+    dist = (c - foot).norm(dim=-1)
+    assert bool((dist[on] <= 0.03 * 2**0.5 + 1e-4).all())
+    assert bool(((s[on] >= 0.3 - 0.1) & (s[on] <= 0.7 + 0.1)).all())
+    # tall enough: the top is 5 cm above the path at the projection (or at the height cap)
+    z_path = p0[:, None, 2] + s * (p1 - p0)[:, None, 2]
+    top = w.obst[..., 7] + w.obst[..., 8]
+    cap = workcell.workspace.pose.xyz[2] - workcell.workspace.size[2] / 2 + workcell.obstacles.height_max
+    # the xy jitter moves the projection along the path by up to 4.3 cm: allow the path's rise over it
+    ds = 0.0425 / seg.norm(dim=-1)
+    slack = (p1 - p0)[:, None, 2].abs() * ds
+    need = torch.minimum(z_path + 0.05 - slack, torch.full_like(z_path, cap - 1e-5))
+    assert bool((top[on] >= need[on]).all())
+    # the straight path meets the obstacle: some sample on the segment is inside it
+    t = torch.linspace(0, 1, 201)
+    pts = p0[:, None] + t[None, :, None] * (p1 - p0)[:, None]  # (N, 201, 3)
+    d = scene_sdf(pts, w.obst, on, w.fixtures[:0])  # (N, 201)
+    has = on.any(-1)
+    hit = (d < 0).any(-1)
+    assert float(hit[has].float().mean()) > 0.9
+    # still clear of the start and the target, like every obstacle
+    d_t = scene_sdf(p1[:, None], w.obst, on, w.fixtures[:0])[:, 0]
+    assert bool((d_t > workcell.targets.min_clearance_m).all())
+
+
+def test_block_path_fraction_out_of_range_is_refused() -> None:
+    import pytest
+
+    from toolaware_core.world import WorldConfig, WorldConfigError, training_world_config
+
+    with pytest.raises(WorldConfigError, match=r"block_path_fraction.*\[0, 1\]"):
+        WorldConfig(block_path_fraction=1.5)
+    assert WorldConfig().block_path_fraction == 0.0  # the evaluation world: random scenes
+    assert training_world_config(labels=False).block_path_fraction > 0
+
+
+def test_sweeping_targets_move_at_their_speed_to_the_final_target(workcell: Workcell) -> None:
+    """sweep_fraction = 1: the target starts at the start EE position, moves in a straight line at the
+    drawn speed (hand-computed position after k ticks) and stops at the final target."""
+    cfg = replace(SMALL, sweep_fraction=1.0, terminate_on_collision=False, labels=False)
+    w = BatchedWorld(workcell, 8, seed=4, config=cfg)
+    p_ee0 = w._capsules(w.q)[2]  # world
+    p_start = (torch.linalg.inv(w.T_world_base) @ p_ee0)[:, :3, 3]
+    torch.testing.assert_close(w.T_base_target[:, :3, 3], p_start, atol=1e-5, rtol=0)
+    lo, hi = cfg.sweep_speed_mps
+    assert bool(((w.sweep_v >= lo) & (w.sweep_v <= hi)).all())
+    R0 = w.T_base_target[:, :3, :3].clone()
+    p0, p1, v = w.sweep_p0.clone(), w.sweep_p1.clone(), w.sweep_v.clone()
+    L = (p1 - p0).norm(dim=-1)
+    for k in range(1, 26):
+        w.step(w.q.clone())
+        expect = p0 + ((v * k * w.dt / L).clamp(max=1.0))[:, None] * (p1 - p0)
+        torch.testing.assert_close(w.T_base_target[:, :3, 3], expect, atol=1e-5, rtol=0)
+        torch.testing.assert_close(w.T_base_target[:, :3, :3], R0)  # orientation: the final one
+    far = int(torch.ceil((L / v).max() / w.dt)) + 1
+    for _ in range(far - 25):
+        w.step(w.q.clone())
+    torch.testing.assert_close(w.T_base_target[:, :3, 3], p1, atol=1e-5, rtol=0)
+
+
+def test_targets_stay_put_without_sweeps(tiny_world: BatchedWorld) -> None:
+    T0 = tiny_world.T_base_target.clone()
+    for _ in range(5):
+        tiny_world.step(tiny_world.q.clone())
+    assert bool((tiny_world.sweep_v == 0).all())
+    torch.testing.assert_close(tiny_world.T_base_target, T0)

@@ -107,13 +107,21 @@ def resolve_device(device: str) -> str:
     return device
 
 
-def make_world(workcell: Workcell, num_envs: int, device: str, seed: int, mode: float | None = None) -> Any:
-    """The batched training world for policy training and evaluation (labels off: not needed here)."""
-    from toolaware_core.world import BatchedWorld, WorldConfig
+def make_world(
+    workcell: Workcell,
+    num_envs: int,
+    device: str,
+    seed: int,
+    mode: float | None = None,
+    training: bool = False,
+) -> Any:
+    """The batched world for policy training (``training``: with static obstacles across the EE path,
+    :func:`toolaware_core.world.training_world_config`) and evaluation (random scenes, the Table II
+    protocol); labels off (not needed here)."""
+    from toolaware_core.world import BatchedWorld, WorldConfig, training_world_config
 
-    return BatchedWorld(
-        workcell, num_envs, device=device, seed=seed, mode=mode, config=WorldConfig(labels=False)
-    )
+    cfg = training_world_config(labels=False) if training else WorldConfig(labels=False)
+    return BatchedWorld(workcell, num_envs, device=device, seed=seed, mode=mode, config=cfg)
 
 
 def policy_config(
@@ -142,7 +150,7 @@ def train_policy_phase(
     progress_span: tuple[float, float] = (0.0, 1.0),
 ) -> TrainResult:
     """P3O on the batched world with the bundle's perception frozen."""
-    world = make_world(workcell, cfg.num_envs, device, cfg.seed + 17)
+    world = make_world(workcell, cfg.num_envs, device, cfg.seed + 17, training=True)
     perception = PerceptionMemory(bundle.perception.to(device), cfg.num_envs, workcell.grid_shape, device)
     return train_policy(
         world, perception, workcell, cfg, run_dir, device=device, resume=resume,

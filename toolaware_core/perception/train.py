@@ -53,10 +53,18 @@ WorldFactory = Callable[[Workcell, int, str, int], Any]
 
 
 def default_world_factory(wc: Workcell, num_envs: int, device: str, seed: int) -> Any:
-    """The batched training world of issue 3."""
+    """The batched world with random scenes (held-out evaluation)."""
     from toolaware_core.world import BatchedWorld
 
     return BatchedWorld(wc, num_envs=num_envs, device=device, seed=seed)
+
+
+def training_world_factory(wc: Workcell, num_envs: int, device: str, seed: int) -> Any:
+    """The batched world perception trains in: random scenes plus static obstacles across the EE
+    path (:func:`toolaware_core.world.training_world_config`)."""
+    from toolaware_core.world import BatchedWorld, training_world_config
+
+    return BatchedWorld(wc, num_envs=num_envs, device=device, seed=seed, config=training_world_config())
 
 
 def resolve_device(device: str) -> str:
@@ -188,7 +196,7 @@ def train_perception(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT_NAME
-    make_world = world_factory or default_world_factory
+    make_world = world_factory or training_world_factory
     if dev == "cuda":
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True
@@ -341,7 +349,7 @@ def train_perception(
             steps=cfg.eval_steps,
             seed=cfg.seed + 100_003,
             device=dev,
-            world_factory=make_world,
+            world_factory=world_factory or default_world_factory,
             measure_speed=False,
         )
         metrics = res.metrics

@@ -6,7 +6,13 @@ reachable targets (:mod:`.targets`), the nominal diff-IK (:mod:`.nominal_ik`), t
 (:mod:`.world`) and a gymnasium-style vector env (:mod:`.vec_env`). See docs/world.md.
 """
 
-from toolaware_core.world.config import CameraSimConfig, ServoConfig, WorldConfig, WorldConfigError
+from toolaware_core.world.config import (
+    CameraSimConfig,
+    ServoConfig,
+    WorldConfig,
+    WorldConfigError,
+    training_world_config,
+)
 from toolaware_core.world.costs import COST_NAMES
 from toolaware_core.world.rewards import REWARD_NAMES
 from toolaware_core.world.world import BatchedWorld, StepOutput, WorldLabels, WorldObs
@@ -22,4 +28,5 @@ __all__ = [
     "WorldConfigError",
     "WorldLabels",
     "WorldObs",
+    "training_world_config",
 ]

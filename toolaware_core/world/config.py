@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from toolaware_core.errors import ToolawareError
 
@@ -79,6 +79,19 @@ class WorldConfig:
     """Obstacles start at least this far from the robot's start configuration [m]."""
     toward_time_s: tuple[float, float] = (0.5, 2.5)
     """Range of the time a path-crossing obstacle needs to reach the middle of the EE path [s]."""
+    block_path_fraction: float = 0.0
+    """Share of obstacle slots that are static path blockers, standing on the middle part of the
+    straight EE path from the start to the target and reaching above it, so that the nominal
+    controller runs into them (the paper's static-obstacle test). 0 in the evaluation world (random
+    scenes, the Table II protocol); :func:`training_world_config` turns it on for training."""
+    sweep_fraction: float = 0.0
+    """Share of episodes whose target sweeps: it starts at the start EE position (with the final
+    orientation) and moves in a straight line to the final target at a speed drawn from
+    ``sweep_speed_mps``, then stays (the paper's dynamic test moves its waypoint at 0.25 m/s). The
+    nominal controller then follows a moving waypoint, so the critic learns what a steady approach
+    toward an obstacle leads to. 0 in the evaluation world; on in :func:`training_world_config`."""
+    sweep_speed_mps: tuple[float, float] = (0.1, 0.35)
+    """Range of the sweep speed of the target [m/s]."""
     servo: ServoConfig = field(default_factory=ServoConfig)
     """The joint servo model."""
     camera: CameraSimConfig = field(default_factory=CameraSimConfig)
@@ -98,5 +111,29 @@ class WorldConfig:
         lo, hi = self.toward_time_s
         if not 0 < lo <= hi:
             raise WorldConfigError("toward_time_s", self.toward_time_s, "0 < min <= max [s]")
+        if not 0 <= self.sweep_fraction <= 1:
+            raise WorldConfigError("sweep_fraction", self.sweep_fraction, "[0, 1]")
+        vlo, vhi = self.sweep_speed_mps
+        if not 0 < vlo <= vhi:
+            raise WorldConfigError("sweep_speed_mps", self.sweep_speed_mps, "0 < min <= max [m/s]")
+        if not 0 <= self.block_path_fraction <= 1:
+            raise WorldConfigError("block_path_fraction", self.block_path_fraction, "[0, 1]")
         if not 0 < self.ik_speed_margin <= 1:
             raise WorldConfigError("ik_speed_margin", self.ik_speed_margin, "(0, 1]")
+
+
+TRAINING_BLOCK_PATH_FRACTION = 0.5
+"""Share of obstacle slots placed across the EE path in the training world (perception and policy).
+Without them the nominal controller's straight paths rarely meet a static obstacle, and a critic
+trained on such scenes stays low while the arm drives into one (the paper's dynamic test). About
+2 in 5 blocker slots find a valid place (clear of the start and the target), so with 0.5 about a
+quarter of the episodes have one."""
+TRAINING_SWEEP_FRACTION = 0.3
+"""Share of training episodes whose target sweeps to its final pose (see ``WorldConfig.sweep_fraction``)."""
+
+
+def training_world_config(**changes: object) -> WorldConfig:
+    """The world settings perception and policy training use (:data:`TRAINING_BLOCK_PATH_FRACTION`
+    path blockers, :data:`TRAINING_SWEEP_FRACTION` sweeping targets), with ``changes`` applied."""
+    base = WorldConfig(block_path_fraction=TRAINING_BLOCK_PATH_FRACTION, sweep_fraction=TRAINING_SWEEP_FRACTION)
+    return replace(base, **changes)

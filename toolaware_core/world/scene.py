@@ -185,6 +185,8 @@ def sample_obstacle_candidates(
     toward_time_s: tuple[float, float],
     gen: torch.Generator,
     device: torch.device,
+    block_path_fraction: float = 0.0,
+    path_ends: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> ObstacleCandidates:
     """Draw ``tries`` candidate obstacles for each of the K slots of N environments.
 
@@ -192,6 +194,11 @@ def sample_obstacle_candidates(
     centres inside the workspace footprint. A moving obstacle heads, with probability
     ``toward_path_fraction``, for the middle of the EE path ``path_mid_xy`` (N, 2) [m], which it
     reaches after a time drawn from ``toward_time_s``; otherwise its heading is uniform.
+
+    With probability ``block_path_fraction`` a slot (all its tries alike) is a static path blocker
+    (needs ``path_ends``: the EE start and target, (N, 3) each, world frame [m]): each try puts its
+    centre at a random point of the middle 40 % of the straight path (within 3 cm), tall enough to
+    stand 5 cm above the path there (capped at ``height_max``), so the straight path runs into it.
     """
     f = torch.float32
     o = wc.obstacles
@@ -229,6 +236,16 @@ def sample_obstacle_candidates(
     start = path_mid_xy[:, None, None, :] - vel * T[..., None]
     x = torch.where(toward, start[..., 0], x)
     y = torch.where(toward, start[..., 1], y)
+    if block_path_fraction > 0 and path_ends is not None:
+        block = torch.rand((n, K, 1), generator=gen, device=device) < block_path_fraction
+        block = block.expand(shape)
+        p0, p1 = path_ends[0][:, None, None, :], path_ends[1][:, None, None, :]
+        p = p0 + u(0.3, 0.7)[..., None] * (p1 - p0)  # (n, K, T, 3)
+        x = torch.where(block, p[..., 0] + u(-0.03, 0.03), x)
+        y = torch.where(block, p[..., 1] + u(-0.03, 0.03), y)
+        need = (p[..., 2] - z0 + 0.05).clamp(max=o.height_max)
+        height = torch.where(block, torch.maximum(height, need), height)
+        vel = torch.where(block[..., None], torch.zeros_like(vel), vel)
     prism = pack_prism(x, y, yaw, hx, hy, rr, z0 + height / 2, height / 2)
     count = torch.randint(o.count_min, K + 1, (n,), generator=gen, device=device)
     present = torch.arange(K, device=device)[None, :] < count[:, None]

@@ -248,6 +248,7 @@ class BatchedWorld:
         self.T_base_target = torch.eye(4, device=dev).repeat(n, 1, 1)
         self.mode = z(n)
         self.steps = torch.zeros(n, dtype=torch.long, device=dev)
+        self.sweep_p0, self.sweep_p1, self.sweep_v = z(n, 3), z(n, 3), z(n)
         self.p_ee_prev = z(n, 3)
         self.obst = z(n, self.K, 9)
         self.obst_cyl = torch.zeros(n, self.K, dtype=torch.bool, device=dev)
@@ -301,6 +302,8 @@ class BatchedWorld:
         self.q_des_prev = self.q_des_prev.index_put((idx,), q0)
         self.q_des_prev2 = self.q_des_prev2.index_put((idx,), q0)
         self.T_base_target = self.T_base_target.index_put((idx,), ep["T_t"])
+        for name in ("sweep_p0", "sweep_p1", "sweep_v"):
+            setattr(self, name, getattr(self, name).index_put((idx,), ep[name]))
         self.steps = self.steps.index_put((idx,), torch.zeros(n, dtype=torch.long, device=self.device))
         self._reset_T_be = ep["T_be"]
         self.p_ee_prev = self.p_ee_prev.index_put((idx,), ep["p_ee"])
@@ -325,11 +328,25 @@ class BatchedWorld:
         step = torch.randint(1, max(P, 2), (n, tries), generator=gen, device=dev)
         i_t = self._pick_clear((i_s[:, None] + step) % P, corners)
         ep["q0"] = q0 = self.pool[i_s]
-        ep["T_t"] = T_t = self.pool_T[i_t]
+        T_t = self.pool_T[i_t]  # the final target
         a, b, T_we = self._capsules(q0)
-        ep["T_be"] = self._last_T_be
+        ep["T_be"] = T_be = self._last_T_be
         ep["p_ee"] = T_we[:, :3, 3]
+        # sweeping targets start at the start EE position and move to the final target
+        # (drawn only when on: the random scenes of a world without sweeps stay as they were)
+        v = torch.zeros(n, device=dev)
+        if self.cfg.sweep_fraction > 0:
+            lo, hi = self.cfg.sweep_speed_mps
+            on = torch.rand(n, generator=gen, device=dev) < self.cfg.sweep_fraction
+            v = torch.where(on, lo + (hi - lo) * torch.rand(n, generator=gen, device=dev), v)
+        sweeps = v > 0
+        ep["sweep_v"] = v
+        ep["sweep_p0"], ep["sweep_p1"] = T_be[:, :3, 3].clone(), T_t[:, :3, 3].clone()
+        T_first = T_t.clone()
+        T_first[:, :3, 3] = torch.where(sweeps[:, None], T_be[:, :3, 3], T_t[:, :3, 3])
+        ep["T_t"] = T_first
         if self.K:  # in chunks of envs: the candidate tests are (n, K, tries, capsules, samples) large
+            # (obstacles keep clear of the final target and head for / block the whole path)
             per_env = self.K * self.cfg.obstacle_tries * len(self.chain.capsules) * 17
             chunk = max(1, 16_000_000 // per_env)
             T_wt = self.T_world_base @ T_t
@@ -369,7 +386,17 @@ class BatchedWorld:
         cfg, wc = self.cfg, self.workcell
         n, Tn = int(a.shape[0]), cfg.obstacle_tries
         mid = (T_we[:, :2, 3] + T_wt[:, :2, 3]) / 2
-        cand = sample_obstacle_candidates(wc, n, Tn, mid, cfg.toward_time_s, self.gen, self.device)
+        cand = sample_obstacle_candidates(
+            wc,
+            n,
+            Tn,
+            mid,
+            cfg.toward_time_s,
+            self.gen,
+            self.device,
+            block_path_fraction=cfg.block_path_fraction,
+            path_ends=(T_we[:, :3, 3], T_wt[:, :3, 3]),
+        )
         pr = cand.prism  # (n, K, T, 9)
         # inside the workspace footprint
         c, s = np.cos(self.ws_yaw), np.sin(self.ws_yaw)
@@ -508,6 +535,16 @@ class BatchedWorld:
             self.ik_cfg,
         )
 
+    def _advance_sweeps(self) -> None:
+        """Move sweeping targets along their straight line (``steps`` ticks into the episode)."""
+        d = self.sweep_p1 - self.sweep_p0
+        length = d.norm(dim=-1).clamp(min=1e-6)
+        s = (self.sweep_v * self.steps.to(d.dtype) * self.dt / length).clamp(max=1.0)
+        s = torch.where(self.sweep_v > 0, s, torch.ones_like(s))
+        T = self.T_base_target.clone()
+        T[:, :3, 3] = self.sweep_p0 + s[:, None] * d
+        self.T_base_target = T
+
     def step(self, q_des: torch.Tensor) -> StepOutput:
         """Advance every env one control tick toward joint targets q_des (N, nq) [rad]."""
         if q_des.shape != (self.num_envs, self.nq):
@@ -543,6 +580,8 @@ class BatchedWorld:
         self.q_des_prev2, self.q_des_prev = self.q_des_prev, q_des
         # episode ends
         self.steps = self.steps + 1
+        if self.cfg.sweep_fraction > 0:
+            self._advance_sweeps()
         timeouts = self.steps >= self.episode_steps
         dones = timeouts | (collision if self.cfg.terminate_on_collision else torch.zeros_like(collision))
         info = {
