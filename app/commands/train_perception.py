@@ -36,6 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="train only the critic head (the latent stays; with --init-from, that bundle's policy is kept)",
     )
     p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")
+    p.add_argument("--minibatch", type=int, default=None, help="samples per gradient step (default 2048)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-3)")
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
@@ -67,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
             ("num_envs", args.num_envs),
             ("seed", args.seed),
             ("gamma", args.gamma),
+            ("minibatch", args.minibatch),
+            ("lr", args.lr),
             ("critic_only", True if args.critic_only else None),
         )
         if v is not None
