@@ -95,3 +95,47 @@ def test_depth_voxelizer_counts_non_finite_pixels_off_the_box(tiny_workcell: Wor
     np.testing.assert_array_equal(g, ref)
     dv(np.ones((h, w), np.float32))
     assert dv.last_nonfinite == 0
+
+
+@pytest.mark.parametrize("backend", ["torch", "warp"])
+@pytest.mark.parametrize("stride", [2, 3])
+def test_depth_voxelizer_stride_equals_the_decimated_image(
+    tiny_workcell: Workcell, backend: str, stride: int
+) -> None:
+    """pixel_stride k: the grid of the image with every pixel off rows / columns 0, k, 2k ... zeroed."""
+    cam = tiny_workcell.cameras[0]
+    w, h = cam.resolution
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(0.3, 2.5, (h, w)).astype(np.float32)
+    kept = np.zeros_like(depth)
+    kept[::stride, ::stride] = depth[::stride, ::stride]
+    spec = VoxelGridSpec.from_workcell(tiny_workcell)
+    ref = voxelize_numpy(depth_to_points(kept, cam), spec)
+    g = DepthVoxelizer(spec, cam, backend, pixel_stride=stride)(depth)  # type: ignore[arg-type]
+    g = g.numpy() if hasattr(g, "numpy") else g
+    np.testing.assert_array_equal(g, ref)
+    assert ref.sum() > 5
+
+
+def test_auto_pixel_stride_keeps_four_rays_per_voxel_at_the_far_corner(tiny_workcell: Workcell) -> None:
+    from dataclasses import replace
+
+    from toolaware_core.perception.voxelizer import auto_pixel_stride
+
+    spec = VoxelGridSpec.from_workcell(tiny_workcell)
+    cam = tiny_workcell.cameras[0]
+    corners = np.array(
+        [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float
+    ) * (np.asarray(spec.size) / 2)
+    T = spec.T_world_workspace
+    d_max = np.linalg.norm(corners @ T[:3, :3].T + T[:3, 3] - np.asarray(cam.pose.xyz), axis=1).max()
+    w, h = cam.resolution
+    for c in (cam, replace(cam, resolution=(8 * w, 8 * h), intrinsics=None)):
+        fx, fy, _, _ = c.focal_lengths()
+        spacing = d_max / min(fx, fy)  # between neighbouring rays at the far corner
+        k = auto_pixel_stride(spec, c)
+        assert k == 1 or k * spacing <= spec.resolution / 4  # four rays per voxel width kept
+        assert (k + 1) * spacing > spec.resolution / 4  # the largest such stride
+    assert k > 1  # the 8x finer camera is decimated
+    with pytest.raises(Exception, match="pixel_stride"):
+        DepthVoxelizer(spec, cam, "torch", pixel_stride=0)

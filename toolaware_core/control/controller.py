@@ -38,7 +38,13 @@ from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinema
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
-from toolaware_core.perception.voxelizer import Backend, DepthVoxelizer, Voxelizer, voxelize_torch
+from toolaware_core.perception.voxelizer import (
+    Backend,
+    DepthVoxelizer,
+    Voxelizer,
+    auto_pixel_stride,
+    voxelize_torch,
+)
 from toolaware_core.workcell.io import workcell_hash
 from toolaware_core.workcell.schema import ToolBox, Workcell
 
@@ -57,6 +63,10 @@ class ControllerConfig:
     """Switch threshold; None takes ``workcell.control.critic_threshold`` (paper: 0.8)."""
     drop_nonfinite_points: bool = False
     """True drops NaN/inf points (some cameras mark invalid pixels so); False treats them as a fault."""
+    depth_pixel_stride: int | None = None
+    """Voxelize every k-th row and column of a depth image; None picks the largest k that keeps four
+    rays per voxel width at the far corner of the workspace (``auto_pixel_stride``: 2 for the
+    default cell's 640 x 480 camera, a quarter of the pixels; the training cameras cast fewer)."""
     freeze: bool = True
     """On the CPU, run a bundle's PerceptionModel as a traced, frozen TorchScript copy
     (``FrozenPerception``: same outputs, less dispatch overhead at batch 1)."""
@@ -474,10 +484,11 @@ class ToolAwareController:
             backend: Backend = "torch" if self._cuda else self.cfg.voxel_backend
             if backend == "numpy":
                 backend = "torch"
+            k = self.cfg.depth_pixel_stride or auto_pixel_stride(spec, cams[name])
             try:
-                self._depth_vox[name] = DepthVoxelizer(spec, cams[name], backend, str(self.device))
+                self._depth_vox[name] = DepthVoxelizer(spec, cams[name], backend, str(self.device), k)
             except ImportError:  # no warp-lang
-                self._depth_vox[name] = DepthVoxelizer(spec, cams[name], "torch", str(self.device))
+                self._depth_vox[name] = DepthVoxelizer(spec, cams[name], "torch", str(self.device), k)
         return self._depth_vox[name]
 
     def _proprio(self, T_base_ee: np.ndarray, T_base_target: np.ndarray) -> torch.Tensor:

@@ -320,6 +320,22 @@ def count_nonfinite(a: np.ndarray) -> int:
     return int(a.size - np.count_nonzero(np.isfinite(a)))
 
 
+def auto_pixel_stride(spec: VoxelGridSpec, camera: CameraConfig, rays_per_voxel: float = 4.0) -> int:
+    """The largest pixel stride whose ray spacing at the workspace corner farthest from the camera is
+    at most ``resolution / rays_per_voxel`` (so each voxel width is still crossed by that many rays
+    there, and by more nearer the camera); at least 1."""
+    fx, fy, _, _ = camera.focal_lengths()
+    f = min(fx, fy)
+    half = np.asarray(spec.size) / 2
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    corners_ws = signs * half
+    T = spec.T_world_workspace
+    corners = corners_ws @ T[:3, :3].T + T[:3, 3]
+    d_max = float(np.linalg.norm(corners - np.asarray(camera.pose.xyz), axis=1).max())
+    spacing = d_max / f  # metres between neighbouring rays at d_max
+    return max(1, int(np.floor(spec.resolution / rays_per_voxel / spacing)))
+
+
 class DepthVoxelizer:
     """Voxelization straight from a depth image of a fixed camera (an organized cloud).
 
@@ -328,19 +344,32 @@ class DepthVoxelizer:
     multiply-add for the others. Gives the same grid as unprojecting the image with
     :func:`depth_to_points` and calling :class:`Voxelizer` (a test checks it).
 
+    With ``pixel_stride`` k > 1 only every k-th row and column is used (the pixels (k i, k j)), which
+    is the same as voxelizing the image decimated so; :func:`auto_pixel_stride` picks the largest k
+    that keeps enough rays per voxel.
+
     Args:
         spec: the grid.
         camera: the camera (resolution, intrinsics, pose T_world_camera).
         backend: ``warp`` (CPU) or ``torch`` (``device``).
         device: torch device for the torch backend.
+        pixel_stride: use every k-th row and column (1: every pixel).
     """
 
     def __init__(
-        self, spec: VoxelGridSpec, camera: CameraConfig, backend: Backend = "warp", device: str = "cpu"
+        self,
+        spec: VoxelGridSpec,
+        camera: CameraConfig,
+        backend: Backend = "warp",
+        device: str = "cpu",
+        pixel_stride: int = 1,
     ) -> None:
         if backend not in ("warp", "torch"):
             raise ToolawareError(f"depth voxelizer backend: got {backend!r}; allowed: 'warp', 'torch'")
+        if int(pixel_stride) != pixel_stride or pixel_stride < 1:
+            raise ToolawareError(f"pixel_stride: got {pixel_stride!r}; allowed: an integer >= 1")
         self.spec, self.camera, self.backend = spec, camera, backend
+        self.pixel_stride = k = int(pixel_stride)
         w, h = camera.resolution
         fx, fy, cx, cy = camera.focal_lengths()
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -357,6 +386,9 @@ class DepthVoxelizer:
         eps = 1e-4  # a little slack: the cell test below is exact
         self.z_in = np.maximum(z_in - eps, 0.0)
         self.z_out = np.where(z_out + eps > self.z_in, z_out + eps, -1.0)
+        if k > 1:  # pixels off the stride never mark a voxel
+            off = ((v % k != 0) | (u % k != 0)).reshape(-1)
+            self.z_out[off] = -1.0
         self.shape = (h, w)
         self.n_rays = int(np.count_nonzero(self.z_out >= self.z_in))
         """Pixels whose ray crosses the workspace box (the warp kernel visits only these)."""
