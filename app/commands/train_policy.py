@@ -31,12 +31,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--envs", type=int, default=None, help="parallel environments (default: preset)")
     p.add_argument("--smoke", action="store_true", help="small CPU preset")
     p.add_argument("--no-resume", action="store_true", help="start over even if a checkpoint exists")
+    p.add_argument(
+        "--init-from",
+        default=None,
+        help="fine-tune the policy of this bundle (same workcell and latent) when no checkpoint is resumed",
+    )
     p.add_argument("--seed", type=int, default=0, help="training seed")
 
 
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from toolaware_core.errors import ToolawareError
     from toolaware_core.jobs.progress import emit_artifact
     from toolaware_core.jobs.train_pipeline import policy_config, resolve_device, train_policy_phase
     from toolaware_core.perception.bundle import ModelBundle
@@ -51,9 +57,15 @@ def run(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"policy-{wc_path.stem}"
     budget = args.budget_minutes if args.budget_minutes is not None else (4.0 if args.smoke else 8.0)
     cfg = policy_config(args.smoke, budget, args.envs, args.seed)
+    init = None
+    if args.init_from:
+        init = ModelBundle.load(Path(args.init_from), wc).policy
+        if not init:
+            raise ToolawareError(f"--init-from: {args.init_from} has no policy; allowed: a bundle with a trained policy")
     res = train_policy_phase(
-        wc, bundle, cfg, run_dir, device, resume=not args.no_resume, max_iterations=args.max_iterations
-    )
+        wc, bundle, cfg, run_dir, device, resume=not args.no_resume, max_iterations=args.max_iterations,
+        init_section=init,
+    )  # fmt: skip
     info = {"iterations": res.iterations, "env_steps": res.env_steps, "wall_s": res.wall_s, "device": device}
     out = bundle.with_policy(policy_section(res.policy, cfg, info))
     out.command = "toolaware " + shlex.join(sys.argv[1:])

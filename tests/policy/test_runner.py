@@ -83,3 +83,34 @@ def test_training_improves_tracking(tiny_workcell: Workcell, tmp_path: Path) -> 
     # reward = -position error [m]; a near-zero initial policy barely moves, the trained one tracks
     first, last = sum(hist[:3]) / 3, sum(hist[-3:]) / 3
     assert last > first + 0.03, (first, last)
+
+
+def test_fine_tuning_starts_from_a_policy_section(tiny_workcell: Workcell, tmp_path: Path) -> None:
+    """init_section: the weights are the section's at the start, and the iteration / env-step counters
+    (hence the kappa schedule) continue from its train record; a section of another shape is refused."""
+    from toolaware_core.errors import ToolawareError
+    from toolaware_core.policy.bundle_io import policy_section
+
+    world, perc = _setup(tiny_workcell)
+    res = train_policy(world, perc, tiny_workcell, _cfg(), tmp_path / "a", max_iterations=2, show_progress=False)
+    sec = policy_section(res.policy, _cfg(), {"iterations": 2, "env_steps": 512})
+    start: dict[str, torch.Tensor] = {}
+
+    def grab(it: int, s: dict[str, float]) -> None:
+        start.setdefault("it", torch.tensor(it))
+
+    world2, perc2 = _setup(tiny_workcell)
+    # zero iterations to run past the section's 2: the returned policy is the section's, unchanged
+    same = train_policy(world2, perc2, tiny_workcell, _cfg(), tmp_path / "b", max_iterations=2,
+                        show_progress=False, init_section=sec)  # fmt: skip
+    for k, v in sec["state_dict"].items():
+        torch.testing.assert_close(same.policy.state_dict()[k].cpu(), v)
+    world3, perc3 = _setup(tiny_workcell)
+    res3 = train_policy(world3, perc3, tiny_workcell, _cfg(), tmp_path / "c", max_iterations=4,
+                        show_progress=False, init_section=sec, on_iteration=grab)  # fmt: skip
+    assert int(start["it"]) == 3 and res3.iterations == 4 and res3.env_steps == 512 + 2 * 16 * 16
+    assert res3.metrics["kappa/collision"] == pytest.approx(1.02**3)
+    world4, perc4 = _setup(tiny_workcell)
+    with pytest.raises(ToolawareError, match="policy init"):
+        train_policy(world4, perc4, tiny_workcell, _cfg(actor_hidden=(16,)), tmp_path / "d", max_iterations=3,
+                     show_progress=False, init_section=sec)  # fmt: skip

@@ -148,13 +148,15 @@ def train_policy_phase(
     resume: bool = True,
     max_iterations: int | None = None,
     progress_span: tuple[float, float] = (0.0, 1.0),
+    init_section: dict[str, Any] | None = None,
 ) -> TrainResult:
-    """P3O on the batched world with the bundle's perception frozen."""
+    """P3O on the batched world with the bundle's perception frozen (``init_section``: a policy
+    section to fine-tune when no checkpoint is resumed, see :func:`train_policy`)."""
     world = make_world(workcell, cfg.num_envs, device, cfg.seed + 17, training=True)
     perception = PerceptionMemory(bundle.perception.to(device), cfg.num_envs, workcell.grid_shape, device)
     return train_policy(
         world, perception, workcell, cfg, run_dir, device=device, resume=resume,
-        max_iterations=max_iterations, progress_span=progress_span,
+        max_iterations=max_iterations, progress_span=progress_span, init_section=init_section,
     )  # fmt: skip
 
 

@@ -100,6 +100,7 @@ def train_policy(
     show_progress: bool = True,
     on_iteration: Callable[[int, dict[str, float]], None] | None = None,
     progress_span: tuple[float, float] = (0.0, 1.0),
+    init_section: dict[str, Any] | None = None,
 ) -> TrainResult:
     """Train the evasion policy with P3O; returns the policy and counters.
 
@@ -116,6 +117,13 @@ def train_policy(
         show_progress: tqdm bar on stderr.
         on_iteration: called after each iteration with (iteration, scalars).
         progress_span: the share of a whole job this phase covers, for ``PROGRESS`` lines.
+        init_section: a bundle's policy section to start from when there is no checkpoint to resume
+            (fine-tuning, e.g. on other scenes): its weights and normalizer are loaded and the iteration
+            and env-step counters continue from its ``train`` record, so the kappa and imitation
+            schedules go on where it stopped (``max_iterations`` counts from 0 as with resume).
+
+    Raises:
+        ToolawareError: ``init_section`` was made for another network shape.
     """
     device = torch.device(device)
     run_dir = Path(run_dir)
@@ -141,6 +149,19 @@ def train_policy(
         start_iter, env_steps, lr = int(ck["iteration"]), int(ck["env_steps"]), float(ck["lr"])
         for g in optimizer.param_groups:
             g["lr"] = lr
+    elif init_section is not None:
+        def plain(d: dict[str, Any]) -> dict[str, Any]:
+            return {k: list(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()}
+
+        want, got = plain(dict(policy.hparams)), plain(dict(init_section.get("hparams", {})))
+        if {k: got.get(k) for k in want} != want:
+            raise ToolawareError(
+                f"policy init: the bundle's policy has hparams {got}; allowed: {want} "
+                "(same latent, proprio and hidden sizes as this configuration)"
+            )
+        policy.load_state_dict(init_section["state_dict"])
+        train = init_section.get("train", {})
+        start_iter, env_steps = int(train.get("iterations", 0)), int(train.get("env_steps", 0))
     q_lower = torch.as_tensor(world.chain.q_lower, dtype=torch.float32, device=device)
     q_upper = torch.as_tensor(world.chain.q_upper, dtype=torch.float32, device=device)
     storage = RolloutStorage(cfg.num_steps, N, policy.obs_dim, nq, len(COST_NAMES), device)
