@@ -85,3 +85,66 @@ def test_warm_start_from_a_bundle_without_proximity_computes_the_same_critic() -
     torch.testing.assert_close(a.v_body_logit, b.v_body_logit)
     torch.testing.assert_close(a.v_tool_logit, b.v_tool_logit)
     torch.testing.assert_close(a.occ_logits, b.occ_logits)
+
+
+def test_measured_features_match_brute_force() -> None:
+    """Per radius r: 1 if any input voxel lies with measured_inner_m < d < r of the body (tool), else 0."""
+    m = _model()
+    assert m.self_distance is not None and m.measured
+    n, g = 3, m.grid_shape
+    gen = torch.Generator().manual_seed(2)
+    vox = (torch.rand(n, *g, generator=gen) < 0.02).float()
+    proprio = torch.randn(n, m.proprio_dim, generator=gen) * 0.5
+    d_body, d_tool = m.self_distance.parts(proprio)
+    got = m.measured_features(vox, d_body, d_tool).numpy()
+    x = vox.reshape(n, -1).numpy()
+    db, dt = d_body.numpy(), d_tool.numpy()
+    inner, radii = m.config.measured_inner_m, m.config.measured_radii_m
+    want = np.zeros((n, 2 * len(radii)))
+    for i in range(n):
+        for k, r in enumerate(radii):
+            for j in range(x.shape[1]):
+                if x[i, j] > 0 and inner < db[i, j] < r:
+                    want[i, k] = 1.0
+                if x[i, j] > 0 and inner < dt[i, j] < r:
+                    want[i, len(radii) + k] = 1.0
+    np.testing.assert_array_equal(got, want)
+    assert 0 < want.sum() < want.size  # the test sees both outcomes
+
+
+def test_measured_features_ignore_the_robot_own_points() -> None:
+    """Voxels of cells within measured_inner_m of the body (where the robot's own points fall) do not
+    count; one voxel just outside does."""
+    m = _model()
+    assert m.self_distance is not None
+    proprio = torch.randn(1, m.proprio_dim) * 0.5
+    d_body, d_tool = m.self_distance.parts(proprio)
+    inner = m.config.measured_inner_m
+    near = (torch.minimum(d_body, d_tool)[0] <= inner).float()
+    f = m.measured_features(near.reshape(1, *m.grid_shape), d_body, d_tool)
+    assert float(f.sum()) == 0.0
+    k = len(m.config.measured_radii_m) - 1  # the widest shell
+    shell = (d_body[0] > inner) & (d_body[0] < m.config.measured_radii_m[k])
+    j = int(torch.nonzero(shell)[0])
+    one = torch.zeros(1, *m.grid_shape)
+    one.view(1, -1)[0, j] = 1.0
+    assert float(m.measured_features(one, d_body, d_tool)[0, k]) == 1.0
+
+
+def test_config_without_measured_loads_with_it_off_and_warm_start_keeps_the_critic() -> None:
+    from toolaware_core.perception.train import warm_start
+
+    d = PerceptionConfig().to_dict()
+    del d["critic_measured"]
+    assert PerceptionConfig.from_dict(d).critic_measured is False
+    wc = load_workcell(DEFAULT_WORKCELL_PATH)
+    torch.manual_seed(4)
+    old = PerceptionModel.from_workcell(wc, PerceptionConfig(critic_measured=False)).eval()
+    new = PerceptionModel.from_workcell(wc, PerceptionConfig()).eval()
+    assert new.measured and not old.measured
+    assert warm_start(new, old) == len(old.state_dict())
+    g = old.grid_shape
+    vox = (torch.rand(2, *g) < 0.1).float()
+    mem, pro = torch.rand(2, *g), torch.randn(2, old.proprio_dim) * 0.3
+    torch.testing.assert_close(old(vox, mem, pro).v_body_logit, new(vox, mem, pro).v_body_logit)
+    torch.testing.assert_close(old(vox, mem, pro).v_tool_logit, new(vox, mem, pro).v_tool_logit)

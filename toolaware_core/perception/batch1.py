@@ -41,6 +41,8 @@ def supports(model: PerceptionModel) -> bool:
         return False
     if getattr(model, "proximity", False) and not hasattr(model, "proximity_radii"):
         return False
+    if getattr(model, "measured", False) and not hasattr(model, "measured_radii"):
+        return False
     if len(model.mlp) != 3 or not isinstance(model.mlp[1], nn.ELU) or len(model.critic) != 3:
         return False
     sd = model.self_distance
@@ -189,6 +191,10 @@ class Batch1Graph(nn.Module):
         if self.proximity:
             reg("radii", m.proximity_radii.detach().reshape(-1, 1).clone())  # (R, 1) [m]
             reg("neg_logit", torch.tensor(-30.0))
+        self.measured = bool(getattr(m, "measured", False))
+        if self.measured:
+            reg("m_radii", m.measured_radii.detach().reshape(-1, 1).clone())  # (R', 1) [m]
+            reg("m_inner", torch.tensor(float(m.config.measured_inner_m)))
         sd = m.self_distance
         self.has_self = sd is not None
         self.nq = int(sd.nq) if sd is not None else 0
@@ -269,5 +275,10 @@ class Batch1Graph(nn.Module):
             near = torch.stack([d_body, d_tool])[:, None, :] < self.radii  # (2, R, M)
             f = torch.sigmoid(torch.where(near, occ, self.neg_logit).amax(-1)).reshape(-1)
             c_in = torch.cat([z, f])
+            if self.measured:  # per radius: any input voxel in the shell between inner and r
+                d2 = torch.stack([d_body, d_tool])[:, None, :]  # (2, 1, M)
+                shell = (d2 > self.m_inner) & (d2 < self.m_radii)  # (2, R', M)
+                fm = (voxels.reshape(1, 1, -1) * shell).amax(-1).reshape(-1)
+                c_in = torch.cat([c_in, fm])
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
         return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]

@@ -65,6 +65,18 @@ class PerceptionConfig:
     field existed load with it off."""
     proximity_radii_m: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3)
     """Radii of the proximity features [m] (increasing)."""
+    critic_measured: bool = True
+    """Also give the critic *measured* proximity: for each radius of ``measured_radii_m``, whether any
+    cell of the current input voxels lies between ``measured_inner_m`` and that radius from the body
+    (and the same for the tool box). Cells that far out hold no robot or tool points, so this needs no
+    filtering, and it sees an obstacle next to the arm where the predicted occupancy (which removes
+    robot and tool) tends to erase it. Needs ``critic_proximity``. Bundles written before this field
+    existed load with it off."""
+    measured_inner_m: float = 0.055
+    """Inner radius of the measured shell [m]: half a cell diagonal (4.3 cm at 5 cm) plus 1 cm of
+    sensor noise; a cell whose centre is farther from the body holds none of the body's points."""
+    measured_radii_m: tuple[float, ...] = (0.1, 0.2)
+    """Outer radii of the measured-proximity features [m] (increasing, above ``measured_inner_m``)."""
 
     def __post_init__(self) -> None:
         for name in ("latent_dim", "mlp_hidden", "dec_channels", "cell_hidden", "critic_hidden"):
@@ -80,6 +92,13 @@ class PerceptionConfig:
         r = self.proximity_radii_m
         if not r or any(not (math.isfinite(x) and x > 0) for x in r) or list(r) != sorted(r):
             raise PerceptionConfigError("proximity_radii_m", r, "increasing radii > 0 m (at least one)")
+        if not (math.isfinite(self.measured_inner_m) and self.measured_inner_m >= 0):
+            raise PerceptionConfigError("measured_inner_m", self.measured_inner_m, "a distance >= 0 m")
+        m = self.measured_radii_m
+        if not m or any(not (math.isfinite(x) and x > self.measured_inner_m) for x in m) or list(m) != sorted(m):
+            raise PerceptionConfigError(
+                "measured_radii_m", m, f"increasing radii > measured_inner_m ({self.measured_inner_m} m)"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (stored in bundles)."""
@@ -89,10 +108,12 @@ class PerceptionConfig:
     def from_dict(cls, d: dict[str, Any]) -> PerceptionConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error that names them.
 
-        A dict without ``critic_proximity`` (a bundle from before the field) gets it off, so its
-        weights fit the model that is built."""
+        A dict without ``critic_proximity`` or ``critic_measured`` (a bundle from before the field)
+        gets it off, so its weights fit the model that is built."""
         if "critic_proximity" not in d:
             d = {**d, "critic_proximity": False}
+        if "critic_measured" not in d:
+            d = {**d, "critic_measured": False}
         return _from_dict(cls, d)  # type: ignore[no-any-return]
 
 

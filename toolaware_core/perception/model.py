@@ -131,7 +131,14 @@ class PerceptionModel(nn.Module):
             torch.tensor(cfg.proximity_radii_m, dtype=torch.float32)[None, :, None],
             persistent=False,
         )
+        self.measured = self.proximity and cfg.critic_measured
+        self.register_buffer(
+            "measured_radii",
+            torch.tensor(cfg.measured_radii_m, dtype=torch.float32)[None, :, None],
+            persistent=False,
+        )
         n_prox = 2 * len(cfg.proximity_radii_m) if self.proximity else 0
+        n_prox += 2 * len(cfg.measured_radii_m) if self.measured else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
         self.critic = nn.Sequential(
             nn.Linear(cfg.latent_dim + n_prox, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 2)
@@ -201,7 +208,10 @@ class PerceptionModel(nn.Module):
         occ = torch.matmul(w2, g.reshape(n, g.shape[1], -1)).reshape(n, *self.grid_shape) + _bias(self.cell2)
         if self.proximity:
             assert parts is not None
-            v = self.critic(torch.cat([z, self.proximity_features(occ, parts[0], parts[1])], dim=-1))
+            feats = [z, self.proximity_features(occ, parts[0], parts[1])]
+            if self.measured:
+                feats.append(self.measured_features(voxels, parts[0], parts[1]))
+            v = self.critic(torch.cat(feats, dim=-1))
         else:
             v = self.critic(z)
         vb, vt = v[:, 0], v[:, 1]
@@ -222,6 +232,22 @@ class PerceptionModel(nn.Module):
         p = torch.sigmoid(occ_logits.detach()).reshape(n, 1, -1)  # (N, 1, M)
         fb = (p * (d_body[:, None] < self.proximity_radii)).amax(-1)  # (N, R)
         ft = (p * (d_tool[:, None] < self.proximity_radii)).amax(-1)
+        return torch.cat([fb, ft], dim=-1)
+
+
+    def measured_features(self, voxels: torch.Tensor, d_body: torch.Tensor, d_tool: torch.Tensor) -> torch.Tensor:
+        """(N, 2R') critic features: for each radius r_k of ``measured_radii_m``, the largest input voxel
+        value among cells with ``measured_inner_m < d < r_k`` (body first, then tool).
+
+        Args:
+            voxels: (N, nx, ny, nz) input voxels of this tick.
+            d_body, d_tool: (N, M) cell distances to the body capsules and to the tool box [m].
+        """
+        n = voxels.shape[0]
+        x = voxels.detach().reshape(n, 1, -1)
+        inner = self.config.measured_inner_m
+        fb = (x * ((d_body > inner)[:, None] & (d_body[:, None] < self.measured_radii))).amax(-1)
+        ft = (x * ((d_tool > inner)[:, None] & (d_tool[:, None] < self.measured_radii))).amax(-1)
         return torch.cat([fb, ft], dim=-1)
 
 
