@@ -257,9 +257,13 @@ class Batch1Graph(nn.Module):
             chans.append(torch.minimum(d_body, d_tool).clamp(0.0, self.clip) / self.clip)
         chans.append(self.zero1)
         xf = torch.cat(chans)  # (C * M + 1,): channels, then the zero the padding gathers
-        h1 = F.relu(torch.addmm(self.b1, self.w1, xf[self.idx1]))  # (C1, M / 8)
-        h2 = F.relu(torch.addmm(self.b2, self.w2, torch.cat([h1.reshape(-1), self.zero1])[self.idx2]))
-        h3 = F.relu(torch.addmm(self.b3, self.w3, torch.cat([h2.reshape(-1), self.zero1])[self.idx3]))
+        # im2col by index_select on the flat index (4x faster than advanced indexing with a 2-D index)
+        i1, i2, i3 = self.idx1, self.idx2, self.idx3
+        h1 = F.relu(torch.addmm(self.b1, self.w1, xf.index_select(0, i1.reshape(-1)).view(i1.shape)))
+        h2in = torch.cat([h1.reshape(-1), self.zero1]).index_select(0, i2.reshape(-1)).view(i2.shape)
+        h2 = F.relu(torch.addmm(self.b2, self.w2, h2in))
+        h3in = torch.cat([h2.reshape(-1), self.zero1]).index_select(0, i3.reshape(-1)).view(i3.shape)
+        h3 = F.relu(torch.addmm(self.b3, self.w3, h3in))
         z1 = F.elu(torch.addmv(self.b_mlp0, self.w_mlp0, torch.cat([h3.reshape(-1), pr])))
         z = torch.addmv(self.b_mlp1, self.w_mlp1, z1)
         d = F.elu(torch.addmv(self.b_dec, self.w_dec, z)).reshape(self.dec_channels, -1)
