@@ -88,7 +88,8 @@ def test_warm_start_from_a_bundle_without_proximity_computes_the_same_critic() -
 
 
 def test_measured_features_match_brute_force() -> None:
-    """Per radius r: 1 if any input voxel lies with measured_inner_m < d < r of the body (tool), else 0."""
+    """Per radius r: 1 if any input voxel off the fixtures lies farther than measured_inner_m from both
+    body and tool box and closer than r to the body (tool box), else 0."""
     m = _model()
     assert m.self_distance is not None and m.measured
     n, g = 3, m.grid_shape
@@ -97,16 +98,17 @@ def test_measured_features_match_brute_force() -> None:
     proprio = torch.randn(n, m.proprio_dim, generator=gen) * 0.5
     d_body, d_tool = m.self_distance.parts(proprio)
     got = m.measured_features(vox, d_body, d_tool).numpy()
-    x = vox.reshape(n, -1).numpy()
+    x = vox.reshape(n, -1).numpy() * m.measured_mask.numpy()
     db, dt = d_body.numpy(), d_tool.numpy()
+    dm = np.minimum(db, dt)
     inner, radii = m.config.measured_inner_m, m.config.measured_radii_m
     want = np.zeros((n, 2 * len(radii)))
     for i in range(n):
         for k, r in enumerate(radii):
             for j in range(x.shape[1]):
-                if x[i, j] > 0 and inner < db[i, j] < r:
+                if x[i, j] > 0 and dm[i, j] > inner and db[i, j] < r:
                     want[i, k] = 1.0
-                if x[i, j] > 0 and inner < dt[i, j] < r:
+                if x[i, j] > 0 and dm[i, j] > inner and dt[i, j] < r:
                     want[i, len(radii) + k] = 1.0
     np.testing.assert_array_equal(got, want)
     assert 0 < want.sum() < want.size  # the test sees both outcomes
@@ -124,7 +126,8 @@ def test_measured_features_ignore_the_robot_own_points() -> None:
     f = m.measured_features(near.reshape(1, *m.grid_shape), d_body, d_tool)
     assert float(f.sum()) == 0.0
     k = len(m.config.measured_radii_m) - 1  # the widest shell
-    shell = (d_body[0] > inner) & (d_body[0] < m.config.measured_radii_m[k])
+    dm = torch.minimum(d_body, d_tool)[0]
+    shell = (dm > inner) & (d_body[0] < m.config.measured_radii_m[k]) & (m.measured_mask > 0)
     j = int(torch.nonzero(shell)[0])
     one = torch.zeros(1, *m.grid_shape)
     one.view(1, -1)[0, j] = 1.0
@@ -148,3 +151,19 @@ def test_config_without_measured_loads_with_it_off_and_warm_start_keeps_the_crit
     mem, pro = torch.rand(2, *g), torch.randn(2, old.proprio_dim) * 0.3
     torch.testing.assert_close(old(vox, mem, pro).v_body_logit, new(vox, mem, pro).v_body_logit)
     torch.testing.assert_close(old(vox, mem, pro).v_tool_logit, new(vox, mem, pro).v_tool_logit)
+
+
+def test_fixture_cells_are_left_out_of_the_measured_features() -> None:
+    """The default cell's table top is the workspace floor: its bottom voxel layer (centres 2.5 cm above
+    the table) is masked, the layers above are not; a cell without fixtures masks nothing."""
+    from dataclasses import replace
+
+    from toolaware_core.perception.model import fixture_free_cells
+
+    wc = load_workcell(DEFAULT_WORKCELL_PATH)
+    mask = fixture_free_cells(wc)
+    assert mask.shape == wc.workspace.grid_shape
+    assert float(mask[:, :, 0].max()) == 0.0 and float(mask[:, :, 1:].min()) == 1.0
+    assert float(fixture_free_cells(replace(wc, fixtures=())).min()) == 1.0
+    m = _model()
+    torch.testing.assert_close(m.measured_mask, mask.reshape(-1))

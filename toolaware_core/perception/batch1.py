@@ -195,6 +195,7 @@ class Batch1Graph(nn.Module):
         if self.measured:
             reg("m_radii", m.measured_radii.detach().reshape(-1, 1).clone())  # (R', 1) [m]
             reg("m_inner", torch.tensor(float(m.config.measured_inner_m)))
+            reg("m_mask", m.measured_mask.detach().reshape(1, 1, -1).clone())
         sd = m.self_distance
         self.has_self = sd is not None
         self.nq = int(sd.nq) if sd is not None else 0
@@ -279,10 +280,10 @@ class Batch1Graph(nn.Module):
             near = torch.stack([d_body, d_tool])[:, None, :] < self.radii  # (2, R, M)
             f = torch.sigmoid(torch.where(near, occ, self.neg_logit).amax(-1)).reshape(-1)
             c_in = torch.cat([z, f])
-            if self.measured:  # per radius: any input voxel in the shell between inner and r
+            if self.measured:  # per radius: any input voxel (off fixtures) beyond inner and within r
                 d2 = torch.stack([d_body, d_tool])[:, None, :]  # (2, 1, M)
-                shell = (d2 > self.m_inner) & (d2 < self.m_radii)  # (2, R', M)
-                fm = (voxels.reshape(1, 1, -1) * shell).amax(-1).reshape(-1)
+                shell = (torch.minimum(d_body, d_tool) > self.m_inner) & (d2 < self.m_radii)  # (2, R', M)
+                fm = (voxels.reshape(1, 1, -1) * self.m_mask * shell).amax(-1).reshape(-1)
                 c_in = torch.cat([c_in, fm])
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
         return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]

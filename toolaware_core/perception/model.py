@@ -92,6 +92,7 @@ class PerceptionModel(nn.Module):
         *,
         config: PerceptionConfig | None = None,
         self_distance: SelfDistance | None = None,
+        measured_mask: torch.Tensor | None = None,
     ) -> None:
         super().__init__()
         cfg = config if config is not None else PerceptionConfig()
@@ -137,6 +138,9 @@ class PerceptionModel(nn.Module):
             torch.tensor(cfg.measured_radii_m, dtype=torch.float32)[None, :, None],
             persistent=False,
         )
+        if self.measured:  # 1 = the cell counts for the measured features (0: next to a fixture)
+            m = torch.ones(math.prod(self.grid_shape)) if measured_mask is None else measured_mask.reshape(-1)
+            self.register_buffer("measured_mask", m.float().clone())
         n_prox = 2 * len(cfg.proximity_radii_m) if self.proximity else 0
         n_prox += 2 * len(cfg.measured_radii_m) if self.measured else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
@@ -159,7 +163,10 @@ class PerceptionModel(nn.Module):
         cfg = config if config is not None else PerceptionConfig()
         chain = load_chain(wc)
         sd = SelfDistance.from_workcell(wc, chain) if cfg.self_distance else None
-        return cls(wc.workspace.grid_shape, proprio_dim(chain.nq), config=cfg, self_distance=sd)
+        mask = fixture_free_cells(wc) if cfg.critic_measured else None
+        return cls(
+            wc.workspace.grid_shape, proprio_dim(chain.nq), config=cfg, self_distance=sd, measured_mask=mask
+        )
 
     def set_proprio_normalizer(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Fix the proprio normalization (mean, std: (P,)); std is floored at 1e-3."""
@@ -237,18 +244,36 @@ class PerceptionModel(nn.Module):
 
     def measured_features(self, voxels: torch.Tensor, d_body: torch.Tensor, d_tool: torch.Tensor) -> torch.Tensor:
         """(N, 2R') critic features: for each radius r_k of ``measured_radii_m``, the largest input voxel
-        value among cells with ``measured_inner_m < d < r_k`` (body first, then tool).
+        value among the cells farther than ``measured_inner_m`` from both body and tool box (so none of
+        their own points) and closer than r_k to the body (first R') or to the tool box (last R'),
+        fixture cells left out (``measured_mask``: the table is always there and always near the base).
 
         Args:
             voxels: (N, nx, ny, nz) input voxels of this tick.
             d_body, d_tool: (N, M) cell distances to the body capsules and to the tool box [m].
         """
         n = voxels.shape[0]
-        x = voxels.detach().reshape(n, 1, -1)
-        inner = self.config.measured_inner_m
-        fb = (x * ((d_body > inner)[:, None] & (d_body[:, None] < self.measured_radii))).amax(-1)
-        ft = (x * ((d_tool > inner)[:, None] & (d_tool[:, None] < self.measured_radii))).amax(-1)
+        x = (voxels.detach().reshape(n, -1) * self.measured_mask)[:, None]  # (N, 1, M)
+        out = (torch.minimum(d_body, d_tool) > self.config.measured_inner_m)[:, None]  # (N, 1, M)
+        fb = (x * (out & (d_body[:, None] < self.measured_radii))).amax(-1)
+        ft = (x * (out & (d_tool[:, None] < self.measured_radii))).amax(-1)
         return torch.cat([fb, ft], dim=-1)
+
+
+def fixture_free_cells(wc: Workcell) -> torch.Tensor:
+    """(nx, ny, nz) float mask: 1 where the voxel centre is more than half a voxel plus 1 cm from every
+    fixture (so the table's own points never land in a counted cell), else 0."""
+    from toolaware_core.geometry.sdf_torch import prism_sdf
+    from toolaware_core.perception.self_geometry import voxel_centres_world
+    from toolaware_core.world.scene import fixture_prisms
+
+    shape = wc.workspace.grid_shape
+    prisms, _ = fixture_prisms(wc.fixtures, torch.device("cpu"))
+    if prisms.shape[0] == 0:
+        return torch.ones(shape)
+    c = torch.as_tensor(voxel_centres_world(wc), dtype=torch.float32).reshape(-1, 1, 3)
+    d = prism_sdf(c, prisms[None]).amin(-1)
+    return (d > wc.workspace.resolution / 2 + 0.01).float().reshape(shape)
 
 
 def _bias(conv: nn.Conv3d) -> torch.Tensor:
