@@ -484,7 +484,9 @@ class ToolAwareController:
             backend: Backend = "torch" if self._cuda else self.cfg.voxel_backend
             if backend == "numpy":
                 backend = "torch"
-            k = self.cfg.depth_pixel_stride or auto_pixel_stride(spec, cams[name])
+            k = self.cfg.depth_pixel_stride
+            if k is None:
+                k = auto_pixel_stride(spec, cams[name])
             try:
                 self._depth_vox[name] = DepthVoxelizer(spec, cams[name], backend, str(self.device), k)
             except ImportError:  # no warp-lang
