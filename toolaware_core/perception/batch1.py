@@ -97,6 +97,9 @@ class Batch1Graph(nn.Module):
     idx3: torch.Tensor
     zero1: torch.Tensor
     neg_logit: torch.Tensor
+    m_radii: torch.Tensor
+    m_inner: torch.Tensor
+    m_mask: torch.Tensor
     w1: torch.Tensor
     b1: torch.Tensor
     w2: torch.Tensor

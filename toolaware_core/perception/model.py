@@ -83,6 +83,8 @@ class PerceptionModel(nn.Module):
     proprio_mean: torch.Tensor
     proprio_std: torch.Tensor
     proximity_radii: torch.Tensor
+    measured_radii: torch.Tensor
+    measured_mask: torch.Tensor
 
     def __init__(
         self,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from toolaware_core.errors import ToolawareError
 
@@ -132,7 +133,7 @@ TRAINING_SWEEP_FRACTION = 0.3
 """Share of training episodes whose target sweeps to its final pose (see ``WorldConfig.sweep_fraction``)."""
 
 
-def training_world_config(**changes: object) -> WorldConfig:
+def training_world_config(**changes: Any) -> WorldConfig:
     """The world settings perception and policy training use (:data:`TRAINING_BLOCK_PATH_FRACTION`
     path blockers, :data:`TRAINING_SWEEP_FRACTION` sweeping targets), with ``changes`` applied."""
     base = WorldConfig(block_path_fraction=TRAINING_BLOCK_PATH_FRACTION, sweep_fraction=TRAINING_SWEEP_FRACTION)
