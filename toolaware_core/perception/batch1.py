@@ -256,9 +256,11 @@ class Batch1Graph(nn.Module):
         pr = proprio.reshape(-1)
         chans = [voxels.reshape(-1), prev_occ.reshape(-1)]
         d_body, d_tool = self.zero1, self.zero1
+        d_min = self.zero1
         if self.has_self:
             d_body, d_tool = self.self_distance(pr)
-            chans.append(torch.minimum(d_body, d_tool).clamp(0.0, self.clip) / self.clip)
+            d_min = torch.minimum(d_body, d_tool)  # the self channel; reused by the measured shell
+            chans.append(d_min.clamp(0.0, self.clip) / self.clip)
         chans.append(self.zero1)
         xf = torch.cat(chans)  # (C * M + 1,): channels, then the zero the padding gathers
         # im2col by index_select on the flat index (4x faster than advanced indexing with a 2-D index)
@@ -285,7 +287,7 @@ class Batch1Graph(nn.Module):
             c_in = torch.cat([z, f])
             if self.measured:  # per radius: any input voxel (off fixtures) beyond inner and within r
                 d2 = torch.stack([d_body, d_tool])[:, None, :]  # (2, 1, M)
-                shell = (torch.minimum(d_body, d_tool) > self.m_inner) & (d2 < self.m_radii)  # (2, R', M)
+                shell = (d_min > self.m_inner) & (d2 < self.m_radii)  # (2, R', M)
                 fm = (voxels.reshape(1, 1, -1) * self.m_mask * shell).amax(-1).reshape(-1)
                 c_in = torch.cat([c_in, fm])
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
