@@ -35,6 +35,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="train only the critic head (the latent stays; with --init-from, that bundle's policy is kept)",
     )
+    p.add_argument(
+        "--heads-only",
+        action="store_true",
+        help="train the occupancy decoder and the critic head, encoder frozen (the latent stays; with "
+        "--init-from, that bundle's policy is kept)",
+    )
     p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")
     p.add_argument("--minibatch", type=int, default=None, help="samples per gradient step (default 2048)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-3)")
@@ -72,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
             ("minibatch", args.minibatch),
             ("lr", args.lr),
             ("critic_only", True if args.critic_only else None),
+            ("heads_only", True if args.heads_only else None),
         )
         if v is not None
     }

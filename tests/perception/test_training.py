@@ -103,7 +103,13 @@ def test_smoke_training_writes_bundle_and_resumes(tiny_workcell, tiny_world, tmp
     assert any((tmp_path / "tb").iterdir())
 
 
-def test_critic_only_training_keeps_the_latent_and_the_policy(tiny_workcell, tiny_world, tmp_path):
+@pytest.mark.parametrize(
+    ("mode", "trained"),
+    [("critic_only", ("critic.",)), ("heads_only", ("dec.", "cell1.", "cell2.", "critic."))],
+)
+def test_frozen_latent_training_keeps_the_latent_and_the_policy(
+    tiny_workcell, tiny_world, tmp_path, mode, trained
+):
     cfg = PerceptionTrainConfig.smoke(
         num_envs=4, rollout_steps=3, updates_per_iter=2, max_updates_per_iter=2, minibatch=8, max_iters=2
     )
@@ -119,7 +125,7 @@ def test_critic_only_training_keeps_the_latent_and_the_policy(tiny_workcell, tin
     train_perception(
         tiny_workcell,
         out,
-        dataclasses.replace(cfg, critic_only=True, gamma=0.99),
+        dataclasses.replace(cfg, gamma=0.99, **{mode: True}),
         device="cpu",
         world_factory=_factory(tiny_world),
         progress=False,
@@ -130,12 +136,21 @@ def test_critic_only_training_keeps_the_latent_and_the_policy(tiny_workcell, tin
     assert b.policy == {"marker": [1, 2, 3]}
     before, after = src.perception.state_dict(), b.perception.state_dict()
     changed = {k for k in before if not torch.equal(before[k], after[k])}
-    assert changed and all(k.startswith("critic.") for k in changed)
+    assert changed and all(k.startswith(trained) for k in changed)
+    assert {k.split(".")[0] + "." for k in changed} == set(trained)  # every trained part moved
+    g = tiny_workcell.workspace.grid_shape
+    x = (torch.rand(2, *g) > 0.8).float()
+    pro = torch.randn(2, src.perception.proprio_dim)
+    with torch.no_grad():
+        z0 = src.perception.eval()(x, torch.zeros_like(x), pro).latent
+        z1 = b.perception.eval()(x, torch.zeros_like(x), pro).latent
+    torch.testing.assert_close(z1, z0, rtol=0, atol=0)
 
 
-def test_critic_only_without_a_trained_start_is_refused(tiny_workcell, tiny_world, tmp_path):
+@pytest.mark.parametrize("mode", ["critic_only", "heads_only"])
+def test_frozen_latent_without_a_trained_start_is_refused(tiny_workcell, tiny_world, tmp_path, mode):
     from toolaware_core.perception.config import PerceptionConfigError
 
-    cfg = PerceptionTrainConfig.smoke(num_envs=4, max_iters=1, critic_only=True)
-    with pytest.raises(PerceptionConfigError, match="critic_only"):
+    cfg = PerceptionTrainConfig.smoke(num_envs=4, max_iters=1, **{mode: True})
+    with pytest.raises(PerceptionConfigError, match=mode):
         train_perception(tiny_workcell, tmp_path, cfg, device="cpu", world_factory=_factory(tiny_world))

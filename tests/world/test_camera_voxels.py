@@ -3,6 +3,7 @@ the ESDF grid against direct evaluation; visibility against rays through the vox
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -119,7 +120,7 @@ def test_esdf_grid_matches_direct_evaluation(tiny_world: BatchedWorld) -> None:
     torch.testing.assert_close(grid, ref, atol=1e-6, rtol=0)
     lab = w._compute_labels()
     assert bool(lab.occupancy.any())
-    torch.testing.assert_close(lab.occupancy, lab.esdf < w.res / 2)
+    torch.testing.assert_close(lab.occupancy, lab.esdf < w.res * math.sqrt(3) / 2)
 
 
 def test_visibility_matches_rays_through_voxel_centres(tiny_world: BatchedWorld) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -34,7 +35,7 @@ def test_reset_and_step_shapes(tiny_world: BatchedWorld) -> None:
     lab = out.labels
     assert lab.occupancy.shape == (N, *grid) and lab.occupancy.dtype == torch.bool
     assert lab.visible.shape == (N, *grid) and lab.esdf.dtype == torch.float32
-    torch.testing.assert_close(lab.occupancy, lab.esdf < w.res / 2)
+    torch.testing.assert_close(lab.occupancy, lab.esdf < w.res * math.sqrt(3) / 2)
     # camera every other tick by default
     assert not bool(out.obs.new_frame.any())
     assert bool(w.step(w.nominal_action()).obs.new_frame.all())

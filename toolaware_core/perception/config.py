@@ -153,6 +153,10 @@ class PerceptionTrainConfig:
     """Train only the critic head (encoder, decoder and memory frozen). The latent does not change, so a
     policy trained on it stays valid: a critic's value scale (e.g. another ``gamma``) can be retrained
     without retraining the policy (``--init-from`` a bundle with a policy keeps that policy)."""
+    heads_only: bool = False
+    """Train the occupancy decoder and the critic head; the encoder (conv layers and MLP) is frozen, so
+    the latent, and a policy trained on it, stay valid (``--init-from`` a bundle with a policy keeps that
+    policy). For a new occupancy label or decoder objective without retraining the policy."""
     memory_dropout: float = 0.05
     """Probability per episode tick that the memory input is replaced by zeros (robustness to resets)."""
     budget_minutes: float = 4.0

@@ -37,7 +37,7 @@ class RolloutBatch:
     proprio: torch.Tensor
     """(T + 1, N, P) float32 proprioception."""
     occupancy: torch.Tensor
-    """(T, N, nx, ny, nz) bool obstacle + table label (ESDF < res / 2)."""
+    """(T, N, nx, ny, nz) bool obstacle + table label (ESDF < res * sqrt(3) / 2)."""
     visible: torch.Tensor
     """(T, N, nx, ny, nz) bool cells seen in the current frame."""
     state_cost: torch.Tensor

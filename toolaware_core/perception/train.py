@@ -52,6 +52,10 @@ WorldFactory = Callable[[Workcell, int, str, int], Any]
 """(workcell, num_envs, device, seed) -> BatchedWorld."""
 
 
+HEAD_PREFIXES = ("dec.", "cell1.", "cell2.", "critic.")
+"""Parameters that ``heads_only`` trains: the occupancy decoder and the critic (the latent's encoder stays)."""
+
+
 def default_world_factory(wc: Workcell, num_envs: int, device: str, seed: int) -> Any:
     """The batched world with random scenes (held-out evaluation)."""
     from toolaware_core.world import BatchedWorld
@@ -202,9 +206,13 @@ def train_perception(
         torch.backends.cudnn.allow_tf32 = True
         torch.backends.cudnn.benchmark = True
 
-    if cfg.critic_only and init_from is None and not (resume and ckpt_path.is_file()):
+    frozen_latent = cfg.critic_only or cfg.heads_only
+    if cfg.critic_only and cfg.heads_only:
+        raise PerceptionConfigError("critic_only", True, "critic_only or heads_only, not both")
+    if frozen_latent and init_from is None and not (resume and ckpt_path.is_file()):
+        field = "critic_only" if cfg.critic_only else "heads_only"
         raise PerceptionConfigError(
-            "critic_only", True, "with init_from (a trained bundle) or resume (a checkpoint): the frozen "
+            field, True, "with init_from (a trained bundle) or resume (a checkpoint): the frozen "
             "encoder must be a trained one"
         )
     state = TrainState()
@@ -227,9 +235,10 @@ def train_perception(
     world = make_world(workcell, cfg.num_envs, dev, cfg.seed + 1009 * state.runs)
     rollouts = NominalRollouts(world, cfg.memory_dropout, seed=cfg.seed + state.runs)
     target = copy.deepcopy(model)
-    if cfg.critic_only:
+    if frozen_latent:
+        heads = ("critic.",) if cfg.critic_only else HEAD_PREFIXES
         for name, prm in model.named_parameters():
-            prm.requires_grad_(name.startswith("critic."))
+            prm.requires_grad_(name.startswith(heads))
     trainable = [prm for prm in model.parameters() if prm.requires_grad]
     opt = torch.optim.Adam(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
     if ck is not None:
@@ -239,7 +248,7 @@ def train_perception(
     elif init_from is not None:
         src_bundle = ModelBundle.load(init_from, workcell)
         src = src_bundle.perception
-        if cfg.critic_only:  # the latent stays: the source's policy stays valid and is carried over
+        if frozen_latent:  # the latent stays: the source's policy stays valid and is carried over
             keep_policy = src_bundle.policy
         state.warm_start = str(init_from)
         state.warm_start_keys = warm_start(model, src)

@@ -13,6 +13,7 @@ One tick (``dt = 1 / control.rate_hz``) of :meth:`BatchedWorld.step`:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -74,7 +75,9 @@ class WorldLabels:
     """Ground truth for ``obs`` (robot and tool excluded from occupancy and ESDF).
 
     Attributes:
-        occupancy: (N, nx, ny, nz) bool, obstacle or fixture ESDF < res / 2 at the voxel centre.
+        occupancy: (N, nx, ny, nz) bool, the cell's cube may hold a point of an obstacle or fixture
+            surface: ESDF at the voxel centre < half the cell diagonal (``occupancy_radius``), so every
+            cell a camera return of the scene can fall into is occupied.
         visible: (N, nx, ny, nz) bool, voxel centres the cameras saw in the latest frame.
         esdf: (N, nx, ny, nz) float32 [m], signed distance of the centre to obstacles and fixtures.
     """
@@ -109,6 +112,17 @@ class StepOutput:
     timeouts: torch.Tensor
     labels: WorldLabels
     info: dict[str, torch.Tensor]
+
+
+def occupancy_radius(resolution: float) -> float:
+    """ESDF below which a voxel is labelled occupied [m]: half the cell diagonal, res * sqrt(3) / 2.
+
+    Every point of a cell's cube lies within this distance of its centre, so a cell that holds a
+    point of an obstacle's or the table's surface (where the camera's returns fall) is occupied, and
+    the label is conservative (a cell whose circumscribed sphere touches an obstacle counts). A
+    tighter radius (the cube's inscribed sphere, res / 2) would leave out half the cells the camera
+    marks and, with the table top on a cell face, the table's own layer by float rounding."""
+    return float(resolution) * math.sqrt(3.0) / 2.0
 
 
 def _tf(T: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
@@ -495,7 +509,7 @@ class BatchedWorld:
             z = torch.zeros(shape, device=self.device)
             return WorldLabels(z.bool(), self.visible.reshape(shape), z)
         esdf = self.esdf_grid(self.obst, self.obst_on).reshape(shape)
-        return WorldLabels(esdf < self.res / 2, self.visible.reshape(shape), esdf)
+        return WorldLabels(esdf < occupancy_radius(self.res), self.visible.reshape(shape), esdf)
 
     def _obs(self, T_base_ee: torch.Tensor | None = None) -> WorldObs:
         if T_base_ee is None:
