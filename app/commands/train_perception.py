@@ -44,6 +44,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")
     p.add_argument("--minibatch", type=int, default=None, help="samples per gradient step (default 2048)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-3)")
+    p.add_argument(
+        "--occ-self-weight",
+        type=float,
+        default=None,
+        help="weight of the occupancy loss on cells holding robot / tool points (default 1)",
+    )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
@@ -77,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
             ("gamma", args.gamma),
             ("minibatch", args.minibatch),
             ("lr", args.lr),
+            ("occ_self_weight", args.occ_self_weight),
             ("critic_only", True if args.critic_only else None),
             ("heads_only", True if args.heads_only else None),
         )

@@ -53,6 +53,9 @@ def test_weighted_bce_by_hand():
     m = torch.tensor([True, True, False])
     ref_m = (-w * math.log(sig(2.0)) - math.log(1 - sig(-1.0))) / 2
     assert abs(float(weighted_bce_with_logits(x, y, w, m)) - ref_m) < 1e-6
+    u = torch.tensor([1.0, 5.0, 2.0])  # per-cell weights on top of the class weight
+    ref_u = (-w * math.log(sig(2.0)) - 5 * math.log(1 - sig(-1.0)) - 2 * w * math.log(sig(0.5))) / 3
+    assert abs(float(weighted_bce_with_logits(x, y, w, cell_weight=u)) - ref_u) < 1e-6
 
 
 def test_pos_weight():

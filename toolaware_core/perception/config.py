@@ -149,6 +149,10 @@ class PerceptionTrainConfig:
     """Weight of the two critic BCE losses against the occupancy loss."""
     occ_pos_weight_max: float = 10.0
     """Occupied cells are weighted sqrt(#free / #occupied) of the batch, at most this."""
+    occ_self_weight: float = 1.0
+    """Weight of the occupancy BCE on cells that hold camera points but no obstacle or table (the
+    robot's and the tool's own cells, and sensor speckle), which the decoder must clear; 1 = unweighted.
+    Raise it when ``robot_tool_false_positive_rate`` is too high."""
     critic_only: bool = False
     """Train only the critic head (encoder, decoder and memory frozen). The latent does not change, so a
     policy trained on it stays valid: a critic's value scale (e.g. another ``gamma``) can be retrained
@@ -191,7 +195,7 @@ class PerceptionTrainConfig:
             raise PerceptionConfigError("gamma", self.gamma, "a discount in (0, 1)")
         if not 0.0 < self.target_tau <= 1.0:
             raise PerceptionConfigError("target_tau", self.target_tau, "a rate in (0, 1]")
-        for name in ("lr", "budget_minutes", "checkpoint_every_s", "occ_pos_weight_max"):
+        for name in ("lr", "budget_minutes", "checkpoint_every_s", "occ_pos_weight_max", "occ_self_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise PerceptionConfigError(name, v, "a finite number > 0")

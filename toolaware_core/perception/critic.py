@@ -56,15 +56,22 @@ def occupancy_pos_weight(labels: torch.Tensor, max_weight: float) -> float:
 
 
 def weighted_bce_with_logits(
-    logits: torch.Tensor, target: torch.Tensor, pos_weight: float = 1.0, mask: torch.Tensor | None = None
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    pos_weight: float = 1.0,
+    mask: torch.Tensor | None = None,
+    cell_weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Mean of  -(w * y * log sigma(x) + (1 - y) * log(1 - sigma(x)))  over the cells (where ``mask``).
+    """Mean of  -u * (w * y * log sigma(x) + (1 - y) * log(1 - sigma(x)))  over the cells (where ``mask``).
 
-    Class-imbalance weighting: occupied cells (y = 1) count ``pos_weight`` times. Numerically stable
+    Class-imbalance weighting: occupied cells (y = 1) count ``pos_weight`` times; ``cell_weight`` (u,
+    same shape as ``logits``; default 1) weights cells on top of it. Numerically stable
     (log sigma(x) = -softplus(-x)).
     """
     y = target.to(logits.dtype)
     loss = pos_weight * y * F.softplus(-logits) + (1.0 - y) * F.softplus(logits)
+    if cell_weight is not None:
+        loss = loss * cell_weight.to(logits.dtype)
     if mask is None:
         return loss.mean()
     m = mask.to(logits.dtype)

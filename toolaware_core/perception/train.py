@@ -111,7 +111,11 @@ def losses(
     mem = batch.memory[t, n].float()
     pro = batch.proprio[t, n]
     out = model(vox, mem, pro)
-    l_occ = weighted_bce_with_logits(out.occ_logits, batch.occupancy[t, n], pos_weight)
+    lab_occ = batch.occupancy[t, n]
+    self_cells = None
+    if cfg.occ_self_weight != 1.0:  # cells with the robot's / tool's own points (no obstacle there)
+        self_cells = 1.0 + (cfg.occ_self_weight - 1.0) * ((vox > 0.5) & ~lab_occ).float()
+    l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pos_weight, cell_weight=self_cells)
     with torch.no_grad():
         nxt = target(batch.voxels[t + 1, n].float(), batch.memory[t + 1, n].float(), batch.proprio[t + 1, n])
         k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]
