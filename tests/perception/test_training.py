@@ -70,6 +70,33 @@ def test_gradient_steps_decrease_the_loss(tiny_workcell, tiny_rollout):
     assert last < 0.7 * first
 
 
+def test_self_weight_scales_the_occupancy_loss_on_cells_near_the_robot(tiny_workcell, tiny_rollout):
+    from toolaware_core.perception.critic import weighted_bce_with_logits
+    from toolaware_core.world.world import occupancy_radius
+
+    _, batch = tiny_rollout
+    torch.manual_seed(3)
+    model = PerceptionModel.from_workcell(tiny_workcell).eval()
+    idx = torch.arange(5 * 4)
+    near = occupancy_radius(tiny_workcell.workspace.resolution)
+    cfg = dataclasses.replace(PerceptionTrainConfig.smoke(), occ_self_weight=5.0)
+    got = losses(model, model, batch, idx, cfg, 2.0, near)["loss_occ"]
+    N = batch.num_envs
+    t, n = idx // N, idx % N
+    with torch.no_grad():
+        out = model(batch.voxels[t, n].float(), batch.memory[t, n].float(), batch.proprio[t, n])
+        d = model.self_distance(batch.proprio[t, n]).reshape(out.occ_logits.shape)
+    close = d < near
+    assert close.any() and (~close).any()
+    y = batch.occupancy[t, n].float()
+    x = out.occ_logits
+    per_cell = 2.0 * y * torch.nn.functional.softplus(-x) + (1 - y) * torch.nn.functional.softplus(x)
+    ref = (per_cell * torch.where(close, 5.0, 1.0)).mean()
+    torch.testing.assert_close(got, ref)
+    plain = losses(model, model, batch, idx, PerceptionTrainConfig.smoke(), 2.0, near)["loss_occ"]
+    torch.testing.assert_close(plain, weighted_bce_with_logits(x, y, 2.0))
+
+
 def test_smoke_training_writes_bundle_and_resumes(tiny_workcell, tiny_world, tmp_path):
     cfg = PerceptionTrainConfig.smoke(
         num_envs=4,

@@ -150,9 +150,10 @@ class PerceptionTrainConfig:
     occ_pos_weight_max: float = 10.0
     """Occupied cells are weighted sqrt(#free / #occupied) of the batch, at most this."""
     occ_self_weight: float = 1.0
-    """Weight of the occupancy BCE on cells that hold camera points but no obstacle or table (the
-    robot's and the tool's own cells, and sensor speckle), which the decoder must clear; 1 = unweighted.
-    Raise it when ``robot_tool_false_positive_rate`` is too high."""
+    """Weight of the occupancy BCE on the cells within half a cell diagonal of the robot body or the
+    tool box, where their own points fall: there robot and obstacle points mix, and the decoder must
+    clear the one (``robot_tool_false_positive_rate``) and keep the other (an obstacle touching the
+    arm); 1 = unweighted."""
     critic_only: bool = False
     """Train only the critic head (encoder, decoder and memory frozen). The latent does not change, so a
     policy trained on it stays valid: a critic's value scale (e.g. another ``gamma``) can be retrained

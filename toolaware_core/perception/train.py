@@ -44,6 +44,7 @@ from toolaware_core.perception.critic import (
 from toolaware_core.perception.data import BODY, TOOL, NominalRollouts, RolloutBatch
 from toolaware_core.perception.model import PerceptionModel
 from toolaware_core.workcell import Workcell, workcell_hash
+from toolaware_core.world.world import occupancy_radius
 
 CHECKPOINT_NAME = "checkpoint.pt"
 BUNDLE_NAME = "bundle.pt"
@@ -103,8 +104,12 @@ def losses(
     idx: torch.Tensor,
     cfg: PerceptionTrainConfig,
     pos_weight: float,
+    self_near_m: float = 0.0,
 ) -> dict[str, torch.Tensor]:
-    """The three loss terms on flat sample indices ``idx`` (into T x N) of ``batch``."""
+    """The three loss terms on flat sample indices ``idx`` (into T x N) of ``batch``.
+
+    ``self_near_m``: cells closer than this to the body or tool box get ``cfg.occ_self_weight``
+    (half the cell diagonal, :func:`~toolaware_core.world.world.occupancy_radius`; 0 = none)."""
     N = batch.num_envs
     t, n = idx // N, idx % N
     vox = batch.voxels[t, n].float()
@@ -113,8 +118,12 @@ def losses(
     out = model(vox, mem, pro)
     lab_occ = batch.occupancy[t, n]
     self_cells = None
-    if cfg.occ_self_weight != 1.0:  # cells with the robot's / tool's own points (no obstacle there)
-        self_cells = 1.0 + (cfg.occ_self_weight - 1.0) * ((vox > 0.5) & ~lab_occ).float()
+    if cfg.occ_self_weight != 1.0 and self_near_m > 0 and model.self_distance is not None:
+        # cells the robot's / tool's own points can fall into (within half a cell diagonal of them):
+        # there robot and obstacle points mix, and the decoder must keep the one and clear the other
+        with torch.no_grad():
+            close = (model.self_distance(pro) < self_near_m).reshape(lab_occ.shape)
+        self_cells = 1.0 + (cfg.occ_self_weight - 1.0) * close.float()
     l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pos_weight, cell_weight=self_cells)
     with torch.no_grad():
         nxt = target(batch.voxels[t + 1, n].float(), batch.memory[t + 1, n].float(), batch.proprio[t + 1, n])
@@ -275,6 +284,7 @@ def train_perception(
     except Exception:  # noqa: BLE001 - TensorBoard is optional
         writer = None
 
+    self_near = occupancy_radius(workcell.workspace.resolution)
     budget_s = cfg.budget_minutes * 60.0
     t0 = time.monotonic()
     last_ck = t0
@@ -304,7 +314,7 @@ def train_perception(
             n_up < cfg.max_updates_per_iter and time.monotonic() - tu < cfg.update_time_ratio * t_collect
         ):
             idx = torch.randint(0, total, (mb,), generator=gen).to(dev)
-            terms = losses(model, target, batch, idx, cfg, pw)
+            terms = losses(model, target, batch, idx, cfg, pw, self_near)
             opt.zero_grad(set_to_none=True)
             terms["loss"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
