@@ -161,6 +161,17 @@ def test_frozen_latent_training_keeps_the_latent_and_the_policy(
     )
     b = ModelBundle.load(out / "bundle.pt", tiny_workcell)
     assert b.policy == {"marker": [1, 2, 3]}
+    train_perception(  # a resumed chunk keeps carrying the policy
+        tiny_workcell,
+        out,
+        dataclasses.replace(cfg, gamma=0.99, **{mode: True}),
+        device="cpu",
+        resume=True,
+        world_factory=_factory(tiny_world),
+        progress=False,
+        evaluate_at_end=False,
+    )
+    assert ModelBundle.load(out / "bundle.pt", tiny_workcell).policy == {"marker": [1, 2, 3]}
     before, after = src.perception.state_dict(), b.perception.state_dict()
     changed = {k for k in before if not torch.equal(before[k], after[k])}
     assert changed and all(k.startswith(trained) for k in changed)

@@ -258,6 +258,7 @@ def train_perception(
         model.load_state_dict(ck["model"])
         target.load_state_dict(ck["target"])
         opt.load_state_dict(ck["optim"])
+        keep_policy = ck.get("policy")  # a frozen-latent run carries its source's policy across chunks
     elif init_from is not None:
         src_bundle = ModelBundle.load(init_from, workcell)
         src = src_bundle.perception
@@ -294,6 +295,8 @@ def train_perception(
         "model_config": model.config.to_dict(),
         "train_config": cfg.to_dict(),
     }
+    if keep_policy is not None and frozen_latent:
+        extra["policy"] = keep_policy
     bar = tqdm(
         total=int(budget_s), unit="s", desc="perception", file=sys.stderr, disable=not progress, leave=False
     )
