@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--occ-self-weight",
         type=float,
         default=None,
-        help="weight of the occupancy loss on cells holding robot / tool points (default 1)",
+        help="weight of the occupancy loss on cells within half a cell diagonal of body or tool box (default 1)",
     )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")

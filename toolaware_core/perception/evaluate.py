@@ -21,7 +21,6 @@ ticks and environments):
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +34,7 @@ from toolaware_core.perception.metrics import auroc, calibration_bins, violation
 from toolaware_core.perception.model import PerceptionModel
 from toolaware_core.perception.self_geometry import SelfDistance
 from toolaware_core.workcell import Workcell
+from toolaware_core.world.world import occupancy_radius
 
 HORIZON_TICKS = 25
 """0.5 s at 50 Hz: the horizon of the critic's evaluation label."""
@@ -123,7 +123,7 @@ def evaluate_model(
     sd = model.self_distance
     if sd is None:
         sd = SelfDistance.from_workcell(workcell).to(device)
-    near = workcell.workspace.resolution * math.sqrt(3) / 2
+    near = occupancy_radius(workcell.workspace.resolution)  # the label's radius
     obs = world.reset()
     lab = world.labels
     n = obs.q.shape[0]
