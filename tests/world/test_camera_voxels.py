@@ -123,6 +123,29 @@ def test_esdf_grid_matches_direct_evaluation(tiny_world: BatchedWorld) -> None:
     torch.testing.assert_close(lab.occupancy, lab.esdf < w.res * math.sqrt(3) / 2)
 
 
+def test_every_cell_holding_a_scene_surface_return_is_labelled_occupied(tiny_world: BatchedWorld) -> None:
+    """The occupancy label against brute force: noise-free camera returns that lie on an obstacle or
+    the table, voxelized; each cell they fall into must be occupied (the old res / 2 label was not)."""
+    w = tiny_world
+    _obstacles_everywhere(w)
+    lab = w._compute_labels()
+    cam = w.cameras[0]
+    t = cam.cast(w._primitives(torch.arange(w.num_envs))).reshape(w.num_envs, -1)[:, cam.ray_index]
+    pts = cam.origin + t[..., None] * cam.dirs_valid  # (N, R, 3), inf where no hit
+    pts = torch.where(torch.isfinite(pts), pts, torch.zeros_like(pts))
+    on_scene = (scene_sdf(pts, w.obst, w.obst_on, w.fixtures).abs() < 1e-4) & torch.isfinite(t)
+    spec = VoxelGridSpec.from_workcell(w.workcell)
+    checked = old_missed = 0
+    for env in range(w.num_envs):
+        p = pts[env][on_scene[env]].double().numpy()
+        cells = voxelize_numpy(p, spec).astype(bool)
+        checked += int(cells.sum())
+        assert lab.occupancy[env].numpy()[cells].all()
+        old_missed += int((~(lab.esdf[env] < w.res / 2).numpy()[cells]).sum())
+    assert checked > 20
+    assert old_missed > 0  # the inscribed-sphere label (res / 2) misses cells the camera marks
+
+
 def test_visibility_matches_rays_through_voxel_centres(tiny_world: BatchedWorld) -> None:
     w = tiny_world
     cam = w.cameras[0]
