@@ -200,6 +200,8 @@ class PerceptionTrainConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise PerceptionConfigError(name, v, "a finite number > 0")
+        if self.critic_only and self.heads_only:
+            raise PerceptionConfigError("critic_only", True, "critic_only or heads_only, not both")
         if self.max_updates_per_iter < self.updates_per_iter:
             raise PerceptionConfigError(
                 "max_updates_per_iter",

@@ -220,8 +220,6 @@ def train_perception(
         torch.backends.cudnn.benchmark = True
 
     frozen_latent = cfg.critic_only or cfg.heads_only
-    if cfg.critic_only and cfg.heads_only:
-        raise PerceptionConfigError("critic_only", True, "critic_only or heads_only, not both")
     if frozen_latent and init_from is None and not (resume and ckpt_path.is_file()):
         field = "critic_only" if cfg.critic_only else "heads_only"
         raise PerceptionConfigError(
@@ -258,7 +256,8 @@ def train_perception(
         model.load_state_dict(ck["model"])
         target.load_state_dict(ck["target"])
         opt.load_state_dict(ck["optim"])
-        keep_policy = ck.get("policy")  # a frozen-latent run carries its source's policy across chunks
+        if frozen_latent:  # a frozen-latent run carries its source's policy across chunks
+            keep_policy = ck.get("policy")
     elif init_from is not None:
         src_bundle = ModelBundle.load(init_from, workcell)
         src = src_bundle.perception
@@ -295,7 +294,7 @@ def train_perception(
         "model_config": model.config.to_dict(),
         "train_config": cfg.to_dict(),
     }
-    if keep_policy is not None and frozen_latent:
+    if keep_policy is not None:
         extra["policy"] = keep_policy
     bar = tqdm(
         total=int(budget_s), unit="s", desc="perception", file=sys.stderr, disable=not progress, leave=False
