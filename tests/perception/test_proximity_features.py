@@ -167,3 +167,55 @@ def test_fixture_cells_are_left_out_of_the_measured_features() -> None:
     assert float(fixture_free_cells(replace(wc, fixtures=())).min()) == 1.0
     m = _model()
     torch.testing.assert_close(m.measured_mask, mask.reshape(-1))
+
+
+def test_clearance_features_match_brute_force() -> None:
+    """Per source (input voxels beyond measured_inner_m, predicted p > 0.5, memory > 0.5; fixture cells
+    left out): the smallest body (tool box) distance among its cells, clipped to clearance_clip_m and
+    divided by it; 1 when no cell counts."""
+    m = _model()
+    assert m.self_distance is not None and m.clearance
+    n, g = 4, m.grid_shape
+    gen = torch.Generator().manual_seed(5)
+    vox = (torch.rand(n, *g, generator=gen) < 0.01).float()
+    mem = torch.rand(n, *g, generator=gen) * 0.51  # ~2 % of the cells above 0.5
+    logits = torch.randn(n, *g, generator=gen) - 2.5
+    vox[3], mem[3], logits[3] = 0.0, 0.0, -5.0  # nothing anywhere: every feature reads 1
+    proprio = torch.randn(n, m.proprio_dim, generator=gen) * 0.5
+    d_body, d_tool = m.self_distance.parts(proprio)
+    got = m.clearance_features(vox, mem, logits, d_body, d_tool).numpy()
+    keep = m.measured_mask.numpy() > 0.5
+    db, dt = d_body.numpy().astype(np.float64), d_tool.numpy().astype(np.float64)
+    inner, clip = m.config.measured_inner_m, m.config.clearance_clip_m
+    v, p, r = vox.reshape(n, -1).numpy(), logits.reshape(n, -1).numpy(), mem.reshape(n, -1).numpy()
+    want = np.ones((n, 6))
+    for i in range(n):
+        for j in range(db.shape[1]):
+            if not keep[j]:
+                continue
+            hits = (v[i, j] > 0.5 and min(db[i, j], dt[i, j]) > inner, p[i, j] > 0.0, r[i, j] > 0.5)
+            for s, hit in enumerate(hits):
+                if hit:
+                    want[i, 2 * s] = min(want[i, 2 * s], max(db[i, j], 0.0) / clip)
+                    want[i, 2 * s + 1] = min(want[i, 2 * s + 1], max(dt[i, j], 0.0) / clip)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert (want[:3] < 1).any() and (want[3] == 1).all()
+
+
+def test_config_without_clearance_loads_with_it_off_and_warm_start_keeps_the_critic() -> None:
+    from toolaware_core.perception.train import warm_start
+
+    d = PerceptionConfig().to_dict()
+    del d["critic_clearance"]
+    assert PerceptionConfig.from_dict(d).critic_clearance is False
+    wc = load_workcell(DEFAULT_WORKCELL_PATH)
+    torch.manual_seed(6)
+    old = PerceptionModel.from_workcell(wc, PerceptionConfig(critic_clearance=False)).eval()
+    new = PerceptionModel.from_workcell(wc, PerceptionConfig()).eval()
+    assert new.clearance and not old.clearance
+    assert warm_start(new, old) == len(old.state_dict())
+    g = old.grid_shape
+    vox = (torch.rand(2, *g) < 0.1).float()
+    mem, pro = torch.rand(2, *g), torch.randn(2, old.proprio_dim) * 0.3
+    torch.testing.assert_close(old(vox, mem, pro).v_body_logit, new(vox, mem, pro).v_body_logit)
+    torch.testing.assert_close(old(vox, mem, pro).v_tool_logit, new(vox, mem, pro).v_tool_logit)
