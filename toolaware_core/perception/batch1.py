@@ -307,6 +307,6 @@ class Batch1Graph(nn.Module):
                     prev_occ.reshape(1, -1) > 0.5,
                 )
                 fc = [torch.where(s & self.c_keep, d2, self.c_clip).amin(-1) for s in sel]  # 3 x (2,)
-                c_in = torch.cat([c_in, torch.minimum(torch.cat(fc).clamp_min(0.0), self.c_clip) / self.c_clip])
+                c_in = torch.cat([c_in, torch.cat(fc).clamp(0.0, self.c_clip) / self.c_clip])
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
         return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]
