@@ -88,11 +88,10 @@ def load_chain_cached(m: PerceptionModel):  # noqa: ANN201
     [
         PerceptionConfig(),
         PerceptionConfig(critic_proximity=False),
-        PerceptionConfig(critic_clearance=False),
         PerceptionConfig(self_distance=False, critic_proximity=False),
         PerceptionConfig(enc_channels=(4, 8, 8), dec_channels=4, proximity_radii_m=(0.1,)),
     ],
-    ids=["default", "no_proximity", "no_clearance", "no_self_distance", "narrow"],
+    ids=["default", "no_proximity", "no_self_distance", "narrow"],
 )
 @pytest.mark.parametrize("cell", ["tiny_workcell", "workcell"])
 def test_batch1_graph_equals_eager_model(config: PerceptionConfig, cell: str, request) -> None:  # noqa: ANN001

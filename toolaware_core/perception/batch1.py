@@ -13,8 +13,7 @@ thread the model's cost is per-op overhead, not arithmetic:
 - the nearest upsamplings are one ``index_select`` each;
 - the self-distance channel uses the same point-segment formula as
   :class:`~toolaware_core.perception.self_geometry.SelfDistance` on (C, M) tensors;
-- the critic's proximity, measured and clearance features (``config.critic_proximity``,
-  ``critic_measured``, ``critic_clearance``) as the model's ``*_features`` methods.
+- the critic's proximity features (``config.critic_proximity``) as ``PerceptionModel.proximity_features``.
 
 :class:`~toolaware_core.perception.model.FrozenPerception` traces and freezes this graph when the
 model is one it supports (:func:`supports`), else the model's own forward.
@@ -43,8 +42,6 @@ def supports(model: PerceptionModel) -> bool:
     if getattr(model, "proximity", False) and not hasattr(model, "proximity_radii"):
         return False
     if getattr(model, "measured", False) and not hasattr(model, "measured_radii"):
-        return False
-    if getattr(model, "clearance", False) and not getattr(model, "measured", False):
         return False
     if len(model.mlp) != 3 or not isinstance(model.mlp[1], nn.ELU) or len(model.critic) != 3:
         return False
@@ -138,8 +135,6 @@ class Batch1Graph(nn.Module):
     T_joint_flange: torch.Tensor
     cells_t: torch.Tensor
     cells_sq: torch.Tensor
-    c_keep: torch.Tensor
-    c_clip: torch.Tensor
 
     def __init__(self, model: PerceptionModel) -> None:
         super().__init__()
@@ -204,10 +199,6 @@ class Batch1Graph(nn.Module):
             reg("m_radii", m.measured_radii.detach().reshape(-1, 1).clone())  # (R', 1) [m]
             reg("m_inner", torch.tensor(float(m.config.measured_inner_m)))
             reg("m_mask", m.measured_mask.detach().reshape(1, 1, -1).clone())
-        self.clearance = bool(getattr(m, "clearance", False))
-        if self.clearance:
-            reg("c_keep", m.measured_mask.detach().reshape(1, -1) > 0.5)  # (1, M) bool
-            reg("c_clip", torch.tensor(float(m.config.clearance_clip_m)))
         sd = m.self_distance
         self.has_self = sd is not None
         self.nq = int(sd.nq) if sd is not None else 0
@@ -299,14 +290,5 @@ class Batch1Graph(nn.Module):
                 shell = (d_min > self.m_inner) & (d2 < self.m_radii)  # (2, R', M)
                 fm = (voxels.reshape(1, 1, -1) * self.m_mask * shell).amax(-1).reshape(-1)
                 c_in = torch.cat([c_in, fm])
-            if self.clearance:  # nearest measured / predicted / remembered cell to body and tool box
-                d2 = torch.stack([d_body, d_tool])  # (2, M)
-                sel = (
-                    (voxels.reshape(1, -1) > 0.5) & (d_min > self.m_inner),
-                    occ > 0.0,
-                    prev_occ.reshape(1, -1) > 0.5,
-                )
-                fc = [torch.where(s & self.c_keep, d2, self.c_clip).amin(-1) for s in sel]  # 3 x (2,)
-                c_in = torch.cat([c_in, torch.cat(fc).clamp(0.0, self.c_clip) / self.c_clip])
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
         return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]

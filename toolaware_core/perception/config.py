@@ -77,16 +77,6 @@ class PerceptionConfig:
     sensor noise; a cell whose centre is farther from the body holds none of the body's points."""
     measured_radii_m: tuple[float, ...] = (0.1, 0.2)
     """Outer radii of the measured-proximity features [m] (increasing, above ``measured_inner_m``)."""
-    critic_clearance: bool = True
-    """Also give the critic continuous clearances: the distance from the body and from the tool box to
-    the nearest counted cell of (1) the input voxels beyond ``measured_inner_m`` (the measured shell's
-    cells, unbounded outward), (2) this tick's predicted occupancy (p > 0.5) and (3) the memory
-    (``prev_occ`` > 0.5), each clipped to ``clearance_clip_m`` and scaled to [0, 1]; fixture cells left
-    out. (2) minus (3) is how far the predicted obstacles came toward the arm's current pose in one tick
-    (their closing rate). The binary shells of ``critic_measured`` say only whether something is within
-    10 or 20 cm. Needs ``critic_measured``. Bundles written before this field existed load with it off."""
-    clearance_clip_m: float = 0.3
-    """Clip of the clearance features [m] (a clearance beyond it reads as 1)."""
 
     def __post_init__(self) -> None:
         for name in ("latent_dim", "mlp_hidden", "dec_channels", "cell_hidden", "critic_hidden"):
@@ -104,8 +94,6 @@ class PerceptionConfig:
             raise PerceptionConfigError("proximity_radii_m", r, "increasing radii > 0 m (at least one)")
         if not (math.isfinite(self.measured_inner_m) and self.measured_inner_m >= 0):
             raise PerceptionConfigError("measured_inner_m", self.measured_inner_m, "a distance >= 0 m")
-        if not (math.isfinite(self.clearance_clip_m) and self.clearance_clip_m > 0):
-            raise PerceptionConfigError("clearance_clip_m", self.clearance_clip_m, "a distance > 0 m")
         m = self.measured_radii_m
         if not m or any(not (math.isfinite(x) and x > self.measured_inner_m) for x in m) or list(m) != sorted(m):
             raise PerceptionConfigError(
@@ -120,15 +108,12 @@ class PerceptionConfig:
     def from_dict(cls, d: dict[str, Any]) -> PerceptionConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error that names them.
 
-        A dict without ``critic_proximity``, ``critic_measured`` or ``critic_clearance`` (a bundle from
-        before the field)
+        A dict without ``critic_proximity`` or ``critic_measured`` (a bundle from before the field)
         gets it off, so its weights fit the model that is built."""
         if "critic_proximity" not in d:
             d = {**d, "critic_proximity": False}
         if "critic_measured" not in d:
             d = {**d, "critic_measured": False}
-        if "critic_clearance" not in d:
-            d = {**d, "critic_clearance": False}
         return _from_dict(cls, d)  # type: ignore[no-any-return]
 
 

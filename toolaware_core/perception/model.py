@@ -16,9 +16,7 @@ occupancy logits of obstacles and table (robot and tool removed, occluded space 
 to the logits of V_body and V_tool, the discounted probabilities of a future violation under the
 nominal controller; V = sigmoid(logit) in [0, 1]. With ``config.critic_proximity`` the critic also gets,
 per radius, the largest predicted occupancy among the cells near the body and near the tool box (the
-tool critic must relate the tool box to the obstacles; from the latent alone it hardly did), the
-measured shells (``critic_measured``) and the continuous clearances of body and tool box to the
-measured, predicted and remembered obstacles (``critic_clearance``).
+tool critic must relate the tool box to the obstacles; from the latent alone it hardly did).
 
 The optional self-distance channel (:class:`SelfDistance`) is each cell's distance to the robot's
 capsules and the tool box, computed from the joint positions and tool box inside the proprioception;
@@ -63,10 +61,6 @@ class PerceptionOutput:
     def occupancy(self) -> torch.Tensor:
         """(N, nx, ny, nz) occupancy probabilities (feed back as ``prev_occ``)."""
         return torch.sigmoid(self.occ_logits)
-
-
-N_CLEARANCE = 6
-"""Number of clearance features of the critic (:meth:`PerceptionModel.clearance_features`)."""
 
 
 def _down(n: int) -> int:
@@ -149,10 +143,8 @@ class PerceptionModel(nn.Module):
         if self.measured:  # 1 = the cell counts for the measured features (0: next to a fixture)
             m = torch.ones(math.prod(self.grid_shape)) if measured_mask is None else measured_mask.reshape(-1)
             self.register_buffer("measured_mask", m.float().clone())
-        self.clearance = self.measured and cfg.critic_clearance
         n_prox = 2 * len(cfg.proximity_radii_m) if self.proximity else 0
         n_prox += 2 * len(cfg.measured_radii_m) if self.measured else 0
-        n_prox += N_CLEARANCE if self.clearance else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
         self.critic = nn.Sequential(
             nn.Linear(cfg.latent_dim + n_prox, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 2)
@@ -228,8 +220,6 @@ class PerceptionModel(nn.Module):
             feats = [z, self.proximity_features(occ, parts[0], parts[1])]
             if self.measured:
                 feats.append(self.measured_features(voxels, parts[0], parts[1]))
-            if self.clearance:
-                feats.append(self.clearance_features(voxels, prev_occ, occ, parts[0], parts[1]))
             v = self.critic(torch.cat(feats, dim=-1))
         else:
             v = self.critic(z)
@@ -269,37 +259,6 @@ class PerceptionModel(nn.Module):
         fb = (x * (out & (d_body[:, None] < self.measured_radii))).amax(-1)
         ft = (x * (out & (d_tool[:, None] < self.measured_radii))).amax(-1)
         return torch.cat([fb, ft], dim=-1)
-
-    def clearance_features(
-        self,
-        voxels: torch.Tensor,
-        prev_occ: torch.Tensor,
-        occ_logits: torch.Tensor,
-        d_body: torch.Tensor,
-        d_tool: torch.Tensor,
-    ) -> torch.Tensor:
-        """(N, 6) critic features (``config.critic_clearance``): the distance [m] from the body and from
-        the tool box to the nearest counted cell of the input voxels beyond ``measured_inner_m`` from both
-        (columns 0, 1), of this tick's predicted occupancy p > 0.5 (2, 3) and of the memory
-        ``prev_occ`` > 0.5 (4, 5), fixture cells left out (``measured_mask``); each clipped to
-        ``clearance_clip_m`` and divided by it (1 = nothing within the clip). Inputs are detached.
-
-        Args:
-            voxels, prev_occ, occ_logits: (N, nx, ny, nz) input voxels, memory, predicted logits.
-            d_body, d_tool: (N, M) cell distances to the body capsules and to the tool box [m].
-        """
-        n = voxels.shape[0]
-        clip = self.config.clearance_clip_m
-        keep = (self.measured_mask > 0.5)[None, None]  # (1, 1, M)
-        d2 = torch.stack([d_body, d_tool], dim=1)  # (N, 2, M)
-        beyond = (torch.minimum(d_body, d_tool) > self.config.measured_inner_m)[:, None]
-        sel = (
-            (voxels.detach().reshape(n, 1, -1) > 0.5) & beyond,
-            occ_logits.detach().reshape(n, 1, -1) > 0.0,
-            prev_occ.detach().reshape(n, 1, -1) > 0.5,
-        )
-        out = [torch.where(s & keep, d2, clip).amin(-1) for s in sel]  # each (N, 2)
-        return torch.cat(out, dim=-1).clamp(0.0, clip) / clip
 
 
 def fixture_free_cells(wc: Workcell) -> torch.Tensor:
