@@ -20,6 +20,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="evaluation device")
     p.add_argument("--max-envs", type=int, default=4096, help="parallel environments per chunk")
     p.add_argument("--random", action="store_true", help="also evaluate uniformly random residuals")
+    p.add_argument(
+        "--gt-switch",
+        action="store_true",
+        help="also evaluate ours with a ground-truth switch (the policy acts within 5 cm of an obstacle "
+        "or 0.5 s of contact): the outcome a perfect critic of that kind would give with this policy",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -40,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     bundle = ModelBundle.load(
         Path(args.bundle) if args.bundle else Path("models") / f"{wc_path.stem}.pt", wc, device
     )
-    ctrls = CONTROLLERS + (("random",) if args.random else ())
+    ctrls = CONTROLLERS + (("gt_switch",) if args.gt_switch else ()) + (("random",) if args.random else ())
     res = evaluate_bundle(wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs)
     print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

@@ -83,6 +83,12 @@ class ReachWorld:
             proprio=build_proprio(self.q_hist, T_ee, self.T_target, size, off, self.mode),
         )
 
+    def clearances(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ground-truth body and tool clearances [m]: ``self.clearance`` for every env (no obstacles
+        here; tests set it to put the ground-truth switch in or out of danger)."""
+        c = torch.full((self.num_envs,), float(getattr(self, "clearance", 1.0)))
+        return c, c.clone()
+
     def nominal_action(self) -> torch.Tensor:
         T, J = self.kin.jacobian(self.q)
         err = torch.cat([self.T_target[:, :3, 3] - T[:, :3, 3], torch.zeros(self.num_envs, 3)], -1) * 5.0

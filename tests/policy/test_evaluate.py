@@ -70,3 +70,42 @@ def test_eval_policy_keys_and_switch(short_cell: Workcell) -> None:
     assert res["protective"]["success"] == pytest.approx(100.0)
     # the untrained policy alone (near-zero residuals) does not correct the start offset
     assert res["rl_only"]["protective"]["success"] < 100.0
+
+
+def test_gt_danger_by_hand() -> None:
+    from toolaware_core.policy.evaluate import gt_danger
+
+    clear = torch.tensor([0.04, 0.20, 0.20, 0.20, 0.20])
+    prev = torch.tensor([0.04, 0.20, 0.30, 0.22, 0.10])
+    # closing speeds at dt = 0.02 s: 0, 0, 5 m/s, 1 m/s, -5 m/s (receding)
+    # time to contact: -, -, 0.04 s, 0.2 s, -  -> within 0.5 s: env 2 and env 3; env 0 is within 5 cm
+    got = gt_danger(clear, prev, 0.02, 0.05, 0.5)
+    assert got.tolist() == [True, False, True, True, False]
+    assert gt_danger(clear, prev, 0.02, 0.05, 0.1).tolist() == [True, False, True, False, False]
+
+
+@pytest.mark.parametrize("clearance, ik_share", [(1.0, 100.0), (0.0, 0.0)])
+def test_gt_switch_takes_the_ik_branch_only_when_clear(short_cell: Workcell, clearance: float, ik_share: float) -> None:
+    cfg = EvalConfig(episodes=4, max_envs=8, hold_s=0.3)
+    torch.manual_seed(0)
+    model = TinyPerception(proprio_dim(6))
+    with torch.no_grad():
+        model.net.bias[-2:] = 20.0  # the learned critic says "danger" everywhere: gt_switch must ignore it
+
+    def make(n: int, seed: int, mode: float | None) -> ReachWorld:
+        w = _factory(short_cell, 0.0)(n, seed, mode)
+        w.clearance = clearance
+        return w
+
+    world = make(1, 0, None)
+    pcfg = P3OConfig(num_envs=4, num_steps=2, num_minibatches=1, actor_hidden=(16,), critic_hidden=(16,))
+    policy = make_policy(short_cell, world.chain, model.latent_dim, proprio_dim(6), pcfg)
+    res = evaluate(
+        make, short_cell, cfg, policy=policy, controllers=("gt_switch", "ours"),
+        make_perception=lambda n: PerceptionMemory(model, n, short_cell.grid_shape, "cpu"), show_progress=False,
+    )  # fmt: skip
+    for mode in ("protective", "engage"):
+        assert res[mode]["ik_branch"] == pytest.approx(ik_share)
+        assert res["ours"][mode]["ik_branch"] == 0.0  # the learned critic (V ~ 1) never takes the IK branch
+    if clearance == 1.0:
+        assert res["protective"]["success"] == pytest.approx(100.0)

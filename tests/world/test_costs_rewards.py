@@ -112,3 +112,27 @@ def test_obstacle_at_the_tool_is_a_violation_only_in_protective_mode(tiny_world:
     out = w.step(w.q.clone())
     assert out.costs[:, 1].tolist() == [1.0, 0.0, 1.0, 0.0]
     assert bool((out.info["tool_clearance"] < w.res / 2).all())
+
+
+def test_clearances_against_sampling(tiny_world: BatchedWorld) -> None:
+    """world.clearances(): body capsules to the obstacles only (sampled segments, fixtures left out) and
+    the tool box corners to obstacles and fixtures (the corner SDF)."""
+    w = tiny_world
+    N = w.num_envs
+    a, b, T_we = w._capsules(w.q)
+    mid = (a[:, 2] + b[:, 2]) / 2
+    box = _prism([mid[:, 0:1] + 0.12, mid[:, 1:2]] + [torch.full((N, 1), v) for v in (0.3, 0.04, 0.04, 0.0, 0.4, 0.5)])
+    w.obst = torch.cat([box, torch.zeros(N, w.K - 1, 9)], 1)
+    w.obst_on = torch.zeros(N, w.K, dtype=torch.bool)
+    w.obst_on[:, 0] = True
+    body, tool = w.clearances()
+    t = torch.linspace(0, 1, 4001)
+    pts = a[:, :, None] + t[None, None, :, None] * (b - a)[:, :, None]
+    ref = C.scene_sdf(pts.reshape(N, -1, 3), w.obst, w.obst_on, w.fixtures[:0]).reshape(pts.shape[:3])
+    ref = (ref.amin(-1) - w.cap_r).amin(-1)
+    near = ref < 0.1
+    assert bool(near.any())
+    torch.testing.assert_close(body[near], ref[near], atol=2e-4, rtol=0)
+    corners = (T_we[:, None, :3, :3] @ w.tool.corners()[..., None]).squeeze(-1) + T_we[:, None, :3, 3]
+    ref_t = C.scene_sdf(corners, w.obst, w.obst_on, w.fixtures).amin(-1)
+    torch.testing.assert_close(tool, ref_t, atol=1e-5, rtol=0)

@@ -36,6 +36,11 @@ from toolaware_core.workcell.schema import Workcell
 
 CONTROLLERS = ("ours", "rl_only", "ik_only")
 """Controllers evaluated by default, in report order."""
+DIAGNOSTIC_CONTROLLERS = ("gt_switch", "random")
+"""Controllers evaluated on request: ``gt_switch`` is ours with the critic replaced by ground truth
+(the RL branch while the body, or in Protective mode the tool box, is within ``gt_switch_clearance_m``
+of an obstacle or closing in on it faster than ``gt_switch_ttc_s`` would allow): what a perfect critic
+of that kind would give with this policy. ``random``: uniformly random residuals."""
 MODES = {"protective": MODE_PROTECTIVE, "engage": MODE_ENGAGE}
 """Mode names and their feature values."""
 
@@ -65,6 +70,20 @@ class EvalConfig:
     """Critic value below which ``ours`` takes the IK branch."""
     ik_iterations: int = 3
     """Gauss-Newton iterations of the IK branch per tick."""
+    gt_switch_clearance_m: float = 0.05
+    """``gt_switch``: ground-truth clearance below which the policy acts [m] (the tool box's counts from
+    the tool constraint's half-voxel margin)."""
+    gt_switch_ttc_s: float = 0.5
+    """``gt_switch``: time to contact (clearance over its closing speed) below which the policy acts [s]."""
+
+
+def gt_danger(
+    clear: torch.Tensor, clear_prev: torch.Tensor, dt: float, clearance_m: float, ttc_s: float
+) -> torch.Tensor:
+    """(N,) bool: clearance below ``clearance_m``, or closing so fast that it reaches 0 within ``ttc_s``
+    (clearance < ttc_s * closing speed, closing speed = (clear_prev - clear) / dt > 0)."""
+    closing = (clear_prev - clear) / dt
+    return (clear < clearance_m) | ((closing > 0) & (clear < ttc_s * closing))
 
 
 def _mode_metrics(
@@ -109,7 +128,7 @@ def run_episodes(
     dq_max = torch.as_tensor(chain.dq_max, dtype=obs.q.dtype, device=device)
     max_joint_step = workcell.limits.joint_speed_fraction * dq_max * dt
     max_ee_step = workcell.limits.ee_speed * dt
-    needs_policy = controller in ("ours", "rl_only")
+    needs_policy = controller in ("ours", "rl_only", "gt_switch")
     if needs_policy and (policy is None or perception is None):
         raise ValueError(f"controller {controller!r} needs a policy and a perception model")
     gen = torch.Generator(device=device).manual_seed(seed + 7)
@@ -124,6 +143,10 @@ def run_episodes(
     first_reach = torch.full((N,), -1, dtype=torch.long, device=device)
     mode0 = obs.mode.clone()
     ik_ticks = torch.zeros(N, device=device)
+    if controller == "gt_switch":
+        margin = 0.5 * float(workcell.workspace.resolution)  # the tool constraint flags corner ESDF < res / 2
+        body_c, tool_c = world.clearances()
+        body_p, tool_p = body_c.clone(), tool_c.clone()
     rot_tol = math.radians(cfg.rot_tol_deg)
     for t in tqdm(range(steps), desc=f"eval {controller}", disable=not show_progress, leave=False):
         # tolerance check on the current state (before this tick's action)
@@ -144,7 +167,14 @@ def run_episodes(
             if controller == "rl_only":
                 q_des = torch.minimum(torch.maximum(obs.q + a, q_lower), q_upper)
             else:
-                v = critic_value(feat.v_body, feat.v_tool, obs.mode)
+                if controller == "gt_switch":
+                    danger = gt_danger(body_c, body_p, dt, cfg.gt_switch_clearance_m, cfg.gt_switch_ttc_s)
+                    danger |= (obs.mode == MODE_PROTECTIVE) & gt_danger(
+                        tool_c - margin, tool_p - margin, dt, cfg.gt_switch_clearance_m, cfg.gt_switch_ttc_s
+                    )
+                    v = danger.to(obs.q.dtype)  # 1 = the policy acts (any threshold in (0, 1) splits it)
+                else:
+                    v = critic_value(feat.v_body, feat.v_tool, obs.mode)
                 q_des, use_ik = switch_command(
                     world.kin, obs.q, a, obs.T_base_target, v, cfg.switch_threshold, q_lower, q_upper,
                     max_joint_step, max_ee_step, cfg.ik_iterations,
@@ -156,6 +186,12 @@ def run_episodes(
         tool |= alive & (costs[:, 1] > 0)
         alive &= ~out.dones.bool() | (torch.as_tensor(t == steps - 1, device=device))
         obs = out.obs
+        if controller == "gt_switch":
+            body_p, tool_p = body_c, tool_c
+            body_c, tool_c = world.clearances()
+            reset = out.dones.bool()  # a new episode has no closing speed yet
+            body_p = torch.where(reset, body_c, body_p)
+            tool_p = torch.where(reset, tool_c, tool_p)
         if perception is not None and needs_policy:
             perception.reset(out.dones.bool())
             feat = perception.observe(obs.voxels, obs.proprio)
@@ -211,7 +247,7 @@ def evaluate(
             if chunk not in worlds:
                 worlds[chunk] = make_world(n, seed, None)
             world = worlds[chunk]
-            uses_policy = ctrl in ("ours", "rl_only")
+            uses_policy = ctrl in ("ours", "rl_only", "gt_switch")
             perception = make_perception(n) if (make_perception is not None and uses_policy) else None
             r = run_episodes(
                 world, ctrl, workcell, cfg, policy=policy, perception=perception, seed=seed,

@@ -530,6 +530,22 @@ class BatchedWorld:
             proprio=proprio,
         )
 
+    def clearances(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ground-truth clearances at the current joint positions, (N,) each [m]: the body capsules to
+        the obstacles (fixtures left out: the arm always stands next to the table), and the tool box's
+        corners to obstacles and fixtures (their signed distance; the tool constraint flags < res / 2).
+        Exact below 0.1 m, a lower bound above (:func:`~toolaware_core.world.costs.capsule_clearance`).
+        For diagnostics and the ground-truth switch of the evaluation; the policy never sees them."""
+        T_keep = self._last_T_be
+        a, b, T_we = self._capsules(self.q)
+        self._last_T_be = T_keep
+        body = C.capsule_clearance(
+            a, b, self.cap_r, self.obst, self.obst_on, self.fixtures, torch.zeros_like(self.fixture_mask)
+        ).amin(-1)
+        corners = _tf(T_we, self.tool.corners())
+        tool = C.scene_sdf(corners, self.obst, self.obst_on, self.fixtures).amin(-1)
+        return body, tool
+
     @property
     def labels(self) -> WorldLabels:
         """Labels of the latest observation."""
