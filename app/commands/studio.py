@@ -28,6 +28,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=15.0,
         help="scene update rate (robot, target, obstacles; each redraws the browser's 3D view) [Hz]",
     )
+    p.add_argument(
+        "--pixel-ratio",
+        type=float,
+        default=None,
+        help="fixed canvas pixel ratio of the 3D view, in the printed URL (default: viser's adaptive one); "
+        "0.5 keeps a browser without a GPU responsive",
+    )
     p.add_argument("--no-live", action="store_true", help="without the Live panel")
     p.add_argument("--no-train", action="store_true", help="without the Train panel")
     p.add_argument(
@@ -123,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
             port=port,
             geometry_hz=args.geometry_hz,
             scene_hz=args.scene_hz,
+            pixel_ratio=args.pixel_ratio,
             real=real,
             live=not args.no_live,
             train=not args.no_train,

@@ -48,8 +48,9 @@ def bench_studio(
 ) -> dict[str, Any]:
     """Run the studio live with a headless browser and measure it; returns the JSON-able result.
 
-    ``browser_dpr``: a fixed canvas pixel ratio for the page (viser's ``?fixedDpr=`` setting; None:
-    viser's adaptive ratio, 0.75 to 1 of the device's, the default a user gets); ``viewport``: the
+    ``browser_dpr``: a fixed canvas pixel ratio for the page (``StudioConfig.pixel_ratio``, i.e.
+    ``toolaware studio --pixel-ratio``; None: viser's adaptive ratio, 0.75 to 1 of the device's, the
+    default a user gets); ``viewport``: the
     browser window (width, height) [px]."""
     runs_tmp = Path(tempfile.mkdtemp(prefix="toolaware-bench-runs-"))
     studio = Studio(
@@ -59,6 +60,7 @@ def bench_studio(
             render_hz=render_hz,
             geometry_hz=geometry_hz,
             scene_hz=scene_hz,
+            pixel_ratio=browser_dpr,
             train=screenshots is not None,
             runs_dir=runs_tmp,
             extra={"scenario": scenario},
@@ -85,8 +87,7 @@ def bench_studio(
         control_hz_alone = (_tick(live) - tick_a) / (time.monotonic() - wall_a)
         # B: a browser connected, streaming the Live tab
         t_load = time.monotonic()
-        url = studio.url if browser_dpr is None else f"{studio.url}/?fixedDpr={browser_dpr:g}"
-        with StudioBrowser(url, width=viewport[0], height=viewport[1]) as br:
+        with StudioBrowser(studio.url, width=viewport[0], height=viewport[1]) as br:
             load_s = time.monotonic() - t_load
             br.click_tab("Live")
             deadline = time.monotonic() + first_frame_timeout_s

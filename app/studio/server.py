@@ -7,6 +7,7 @@ snapshot into the scene at a fixed rate. Training runs as a child process under 
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from app.studio.configure_panel import ConfigurePanel
 from app.studio.editor import WorkcellEditor
 from app.studio.scene import WorkcellScene
 from app.studio.status import StatusBar
+from toolaware_core.errors import ToolawareError
 from toolaware_core.workcell import load_workcell
 from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
 
@@ -58,16 +60,40 @@ class StudioConfig:
     (0: a free port; None: no API). It shares the studio's job manager."""
     api_token: str | None = None
     """Bearer token of the API (required when ``host`` is not loopback)."""
+    pixel_ratio: float | None = None
+    """Fixed canvas pixel ratio of the 3D view, put in the printed URL (viser's ``?fixedDpr=``); None:
+    viser's adaptive one (0.75-1 x the screen's). A browser without a GPU draws the view in software,
+    and a lower ratio (0.5: a quarter of the pixels) keeps it responsive (docs/studio.md)."""
     real: RealSessionOptions | None = None
     """Drive a REAL robot in the Live panel (``toolaware studio --robot indy ...``) instead of the
     MuJoCo simulation: ``app.studio.real_source.RealSource`` over the service's real-loop session
     (dry run by default). None: the simulation."""
 
 
+PIXEL_RATIO_RANGE = (0.1, 4.0)
+"""Allowed fixed canvas pixel ratios."""
+
+
+def studio_url(host: str, port: int, pixel_ratio: float | None = None) -> str:
+    """The studio's address; with ``pixel_ratio``, the viser client's fixed canvas pixel ratio in it.
+
+    Raises:
+        ToolawareError: a pixel ratio outside ``PIXEL_RATIO_RANGE`` or not finite.
+    """
+    base = f"http://{host}:{port}"
+    if pixel_ratio is None:
+        return base
+    lo, hi = PIXEL_RATIO_RANGE
+    if not (math.isfinite(pixel_ratio) and lo <= pixel_ratio <= hi):
+        raise ToolawareError(f"pixel_ratio: got {pixel_ratio}; allowed: a number in [{lo:g}, {hi:g}] or none")
+    return f"{base}/?fixedDpr={pixel_ratio:g}"
+
+
 class Studio:
     """The running studio. ``close()`` stops the live loop, the jobs and the server."""
 
     def __init__(self, config: StudioConfig) -> None:
+        studio_url(config.host, config.port, config.pixel_ratio)  # refuses a bad pixel ratio before any start
         self.config = config
         workcell = load_workcell(config.workcell)  # a bad file fails before anything is started
         self.server = viser.ViserServer(
@@ -155,8 +181,8 @@ class Studio:
 
     @property
     def url(self) -> str:
-        """Address to open in a browser."""
-        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+        """Address to open in a browser (with the fixed pixel ratio when ``config.pixel_ratio`` is set)."""
+        return studio_url(self.server.get_host(), self.server.get_port(), self.config.pixel_ratio)
 
     def wait(self, max_seconds: float | None = None) -> None:
         """Block the calling thread until :meth:`close` or ``max_seconds`` [s] (None: forever)."""

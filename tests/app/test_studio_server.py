@@ -40,6 +40,20 @@ def test_bad_workcell_fails_before_binding(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def test_pixel_ratio_goes_into_the_url_and_a_bad_one_is_refused_before_binding() -> None:
+    from app.studio.server import studio_url
+    from toolaware_core.errors import ToolawareError
+
+    assert studio_url("127.0.0.1", 8080) == "http://127.0.0.1:8080"
+    assert studio_url("127.0.0.1", 8080, 0.5) == "http://127.0.0.1:8080/?fixedDpr=0.5"
+    port = free_port()
+    for bad in (0.0, -1.0, float("nan"), 10.0):
+        with pytest.raises(ToolawareError, match="pixel_ratio"):
+            Studio(StudioConfig(port=port, pixel_ratio=bad))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))  # still free: nothing was started
+
+
 def test_studio_command_is_bounded() -> None:
     out = subprocess.run(
         [
