@@ -50,6 +50,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="weight of the occupancy loss on cells within half a cell diagonal of body or tool box (default 1)",
     )
+    p.add_argument(
+        "--occ-occluded-weight",
+        type=float,
+        default=None,
+        help="weight of the occupancy loss on cells seen earlier in the episode but not now (default 1)",
+    )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
@@ -84,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
             ("minibatch", args.minibatch),
             ("lr", args.lr),
             ("occ_self_weight", args.occ_self_weight),
+            ("occ_occluded_weight", args.occ_occluded_weight),
             ("critic_only", True if args.critic_only else None),
             ("heads_only", True if args.heads_only else None),
         )

@@ -97,6 +97,42 @@ def test_self_weight_scales_the_occupancy_loss_on_cells_near_the_robot(tiny_work
     torch.testing.assert_close(plain, weighted_bce_with_logits(x, y, 2.0))
 
 
+def test_rollout_occluded_seen_is_seen_before_in_the_episode_and_not_now(tiny_rollout):
+    _, batch = tiny_rollout
+    T, N = batch.num_ticks, batch.num_envs
+    vis, done = batch.visible.bool(), batch.done.bool()
+    for n in range(N):
+        seen = torch.zeros_like(vis[0, n])
+        for t in range(T):
+            torch.testing.assert_close(batch.occluded_seen[t, n], seen & ~vis[t, n])
+            seen = (seen | vis[t, n]) & ~done[t, n]
+    assert bool(batch.occluded_seen[1:].any())  # the camera's view changes as the arm moves
+
+
+def test_occluded_weight_scales_the_occupancy_loss_on_remembered_cells(tiny_workcell, tiny_rollout):
+    from toolaware_core.world.world import occupancy_radius
+
+    _, batch = tiny_rollout
+    torch.manual_seed(4)
+    model = PerceptionModel.from_workcell(tiny_workcell).eval()
+    idx = torch.arange(5 * 4)
+    near = occupancy_radius(tiny_workcell.workspace.resolution)
+    cfg = dataclasses.replace(PerceptionTrainConfig.smoke(), occ_occluded_weight=3.0, occ_self_weight=5.0)
+    got = losses(model, model, batch, idx, cfg, 2.0, near)["loss_occ"]
+    N = batch.num_envs
+    t, n = idx // N, idx % N
+    with torch.no_grad():
+        out = model(batch.voxels[t, n].float(), batch.memory[t, n].float(), batch.proprio[t, n])
+        d = model.self_distance(batch.proprio[t, n]).reshape(out.occ_logits.shape)
+    occl = batch.occluded_seen[t, n]
+    assert occl.any() and (~occl).any()
+    y = batch.occupancy[t, n].float()
+    x = out.occ_logits
+    per_cell = 2.0 * y * torch.nn.functional.softplus(-x) + (1 - y) * torch.nn.functional.softplus(x)
+    ref = (per_cell * torch.where(d < near, 5.0, 1.0) * torch.where(occl, 3.0, 1.0)).mean()
+    torch.testing.assert_close(got, ref)
+
+
 def test_smoke_training_writes_bundle_and_resumes(tiny_workcell, tiny_world, tmp_path):
     cfg = PerceptionTrainConfig.smoke(
         num_envs=4,

@@ -154,6 +154,10 @@ class PerceptionTrainConfig:
     tool box, where their own points fall: there robot and obstacle points mix, and the decoder must
     clear the one (``robot_tool_false_positive_rate``) and keep the other (an obstacle touching the
     arm); 1 = unweighted."""
+    occ_occluded_weight: float = 1.0
+    """Weight of the occupancy BCE on the cells seen earlier in the episode but not in the current frame
+    (only the memory can know them; ``iou_occluded_seen``); it multiplies ``occ_self_weight`` where
+    both apply; 1 = unweighted."""
     critic_only: bool = False
     """Train only the critic head (encoder, decoder and memory frozen). The latent does not change, so a
     policy trained on it stays valid: a critic's value scale (e.g. another ``gamma``) can be retrained
@@ -196,7 +200,11 @@ class PerceptionTrainConfig:
             raise PerceptionConfigError("gamma", self.gamma, "a discount in (0, 1)")
         if not 0.0 < self.target_tau <= 1.0:
             raise PerceptionConfigError("target_tau", self.target_tau, "a rate in (0, 1]")
-        for name in ("lr", "budget_minutes", "checkpoint_every_s", "occ_pos_weight_max", "occ_self_weight"):
+        positive = (
+            "lr", "budget_minutes", "checkpoint_every_s", "occ_pos_weight_max", "occ_self_weight",
+            "occ_occluded_weight",
+        )  # fmt: skip
+        for name in positive:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise PerceptionConfigError(name, v, "a finite number > 0")

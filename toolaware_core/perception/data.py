@@ -48,6 +48,9 @@ class RolloutBatch:
     """(T, N) bool: the step from tick t ended the episode."""
     mode: torch.Tensor
     """(T, N) float interaction mode of tick t (MODE_ENGAGE / MODE_PROTECTIVE)."""
+    occluded_seen: torch.Tensor
+    """(T, N, nx, ny, nz) bool cells seen earlier in the episode but not in the current frame (what
+    only the memory can know; ``iou_occluded_seen`` is measured on them)."""
 
     @property
     def num_ticks(self) -> int:
@@ -78,6 +81,7 @@ class NominalRollouts:
         n = self.obs.q.shape[0]
         self.memory = torch.zeros_like(self.obs.voxels)
         self.state_cost = torch.zeros(n, 2, device=self.obs.voxels.device)
+        self.seen = torch.zeros_like(self.obs.voxels, dtype=torch.bool)  # seen in this episode so far
         self.episodes_started = n
         self.device = self.obs.voxels.device
 
@@ -107,11 +111,15 @@ class NominalRollouts:
         c = torch.empty((T, n, 2), dtype=torch.float32, device=dev)
         dn = torch.empty((T, n), dtype=torch.bool, device=dev)
         md = torch.empty((T, n), dtype=torch.float32, device=dev)
+        osn = torch.empty((T, n, *g), dtype=torch.bool, device=dev)
         for t in range(T):
             o = self.obs
             m_in = self._drop(self.memory)
             vox[t], mem[t], pro[t] = o.voxels > 0.5, m_in, o.proprio
             occ[t], vis[t] = self.labels.occupancy, self.labels.visible
+            vis_t = self.labels.visible.bool()
+            osn[t] = self.seen & ~vis_t
+            self.seen |= vis_t
             k[t], md[t] = self.state_cost, o.mode.float()
             pred = model(o.voxels, m_in, o.proprio).occupancy()
             out = self.world.step(self.world.nominal_action())
@@ -120,8 +128,9 @@ class NominalRollouts:
             d = out.dones[:, None]
             self.state_cost = torch.where(d, 0.0, cost)
             self.memory = torch.where(d.view(n, 1, 1, 1), 0.0, pred)
+            self.seen &= ~d.view(n, 1, 1, 1)
             self.obs, self.labels = out.obs, out.labels
             self.episodes_started += int(out.dones.sum())
         vox[T], mem[T], pro[T] = self.obs.voxels > 0.5, self.memory, self.obs.proprio
         model.train(was_training)
-        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md)
+        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md, osn)

@@ -109,7 +109,8 @@ def losses(
     """The three loss terms on flat sample indices ``idx`` (into T x N) of ``batch``.
 
     ``self_near_m``: cells closer than this to the body or tool box get ``cfg.occ_self_weight``
-    (half the cell diagonal, :func:`~toolaware_core.world.world.occupancy_radius`; 0 = none)."""
+    (half the cell diagonal, :func:`~toolaware_core.world.world.occupancy_radius`; 0 = none); cells
+    seen earlier in the episode but not now get ``cfg.occ_occluded_weight`` (the weights multiply)."""
     N = batch.num_envs
     t, n = idx // N, idx % N
     vox = batch.voxels[t, n].float()
@@ -124,6 +125,9 @@ def losses(
         with torch.no_grad():
             close = (model.self_distance(pro) < self_near_m).reshape(lab_occ.shape)
         self_cells = 1.0 + (cfg.occ_self_weight - 1.0) * close.float()
+    if cfg.occ_occluded_weight != 1.0:
+        occl = 1.0 + (cfg.occ_occluded_weight - 1.0) * batch.occluded_seen[t, n].float()
+        self_cells = occl if self_cells is None else self_cells * occl
     l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pos_weight, cell_weight=self_cells)
     with torch.no_grad():
         nxt = target(batch.voxels[t + 1, n].float(), batch.memory[t + 1, n].float(), batch.proprio[t + 1, n])
