@@ -228,3 +228,43 @@ def test_frozen_latent_without_a_trained_start_is_refused(tiny_workcell, tiny_wo
     cfg = PerceptionTrainConfig.smoke(num_envs=4, max_iters=1, **{mode: True})
     with pytest.raises(PerceptionConfigError, match=mode):
         train_perception(tiny_workcell, tmp_path, cfg, device="cpu", world_factory=_factory(tiny_world))
+
+
+def test_last_seen_reference_iou_matches_a_brute_force_replay(tiny_workcell):
+    """iou_occluded_seen_last_seen: replay the same world (same seed, same nominal controller) and keep,
+    per env and cell, the label of the last frame that saw it; IoU with the current label over the
+    cells seen before in the episode but not now."""
+    from toolaware_core.perception.evaluate import evaluate_model
+
+    def make(wc, n, dev, seed):  # noqa: ANN001, ANN202
+        return BatchedWorld(wc, n, dev, seed=seed, config=WorldConfig(target_pool=16))
+
+    torch.manual_seed(6)
+    model = PerceptionModel.from_workcell(tiny_workcell)
+    T = 12
+    got = evaluate_model(model, tiny_workcell, 3, T, seed=77, world_factory=make, measure_speed=False)
+    w = make(tiny_workcell, 3, "cpu", 77)
+    w.reset()
+    labels = [w.labels]
+    dones = []
+    for _ in range(T):
+        out = w.step(w.nominal_action())
+        labels.append(out.labels)
+        dones.append(out.dones)
+    inter = union = 0
+    for n in range(3):
+        seen: dict[int, bool] = {}  # cell -> its label when last seen (this episode)
+        for t in range(T):
+            y = labels[t].occupancy[n].reshape(-1).tolist()
+            vis = labels[t].visible[n].reshape(-1).tolist()
+            for j, (yj, vj) in enumerate(zip(y, vis)):
+                if not vj and j in seen:
+                    inter += int(seen[j] and yj)
+                    union += int(seen[j] or yj)
+            for j, vj in enumerate(vis):
+                if vj:
+                    seen[j] = bool(y[j])
+            if bool(dones[t][n]):
+                seen = {}
+    assert union > 0
+    assert got.metrics["iou_occluded_seen_last_seen"] == pytest.approx(inter / union)

@@ -7,6 +7,10 @@ ticks and environments):
     iou_visible               IoU of (sigmoid(occ_logits) > 0.5) and the obstacle + table label over the
                               cells seen in the current frame;
     iou_occluded_seen         the same over cells not seen now but seen earlier in the episode (memory);
+    iou_occluded_seen_last_seen
+                              the same IoU for a reference memory that keeps each cell's label from the
+                              last frame that saw it: what remembering alone can reach (obstacles move
+                              while unseen), a ceiling for ``iou_occluded_seen`` up to prediction;
     robot_tool_false_positive_rate
                               share of the cells the camera reports occupied because of the robot or its
                               tool (occupied in the input grid, within half a voxel diagonal of the
@@ -129,10 +133,11 @@ def evaluate_model(
     n = obs.q.shape[0]
     mem = torch.zeros_like(obs.voxels)
     seen = torch.zeros_like(obs.voxels, dtype=torch.bool)
+    last_seen = torch.zeros_like(seen)  # each cell's label from the last frame that saw it
     k = torch.zeros(n, 2, device=obs.voxels.device)
     cnt = {
         key: torch.zeros((), dtype=torch.float64, device=device)
-        for key in ("vi", "vu", "oi", "ou", "rt", "rtfp")
+        for key in ("vi", "vu", "oi", "ou", "li", "lu", "rt", "rtfp")
     }
     occ_hist = torch.zeros(OCC_BINS, dtype=torch.float64, device=device)
     occ_pos = torch.zeros(OCC_BINS, dtype=torch.float64, device=device)
@@ -156,6 +161,9 @@ def evaluate_model(
         occl_seen = seen & ~vis
         cnt["oi"] += (pred & y & occl_seen).sum()
         cnt["ou"] += ((pred | y) & occl_seen).sum()
+        cnt["li"] += (last_seen & y & occl_seen).sum()
+        cnt["lu"] += ((last_seen | y) & occl_seen).sum()
+        last_seen = torch.where(vis, y, last_seen)
         rt = (obs.voxels > 0.5) & (sd(obs.proprio) < near) & ~y
         cnt["rt"] += rt.sum()
         cnt["rtfp"] += (rt & pred).sum()
@@ -173,6 +181,7 @@ def evaluate_model(
         k = torch.where(d[:, None], 0.0, cost)
         mem = torch.where(d.view(n, 1, 1, 1), 0.0, prob)
         seen = seen & ~d.view(n, 1, 1, 1)
+        last_seen = last_seen & ~d.view(n, 1, 1, 1)
         obs, lab = step.obs, step.labels
         episodes += int(d.sum())
     lb, valid_b = violation_within(kc[..., 0], sc[..., 0], dn, HORIZON_TICKS)
@@ -186,6 +195,7 @@ def evaluate_model(
     metrics: dict[str, float] = {
         "iou_visible": ratio("vi", "vu"),
         "iou_occluded_seen": ratio("oi", "ou"),
+        "iou_occluded_seen_last_seen": ratio("li", "lu"),
         "robot_tool_false_positive_rate": ratio("rtfp", "rt"),
         "critic_auroc_body": auroc(vb[valid_b], lb[valid_b]),
         "critic_auroc_tool": auroc(vt[valid_t], lt[valid_t]),
