@@ -50,8 +50,7 @@ def bench_studio(
 
     ``browser_dpr``: a fixed canvas pixel ratio for the page (``StudioConfig.pixel_ratio``, i.e.
     ``toolaware studio --pixel-ratio``; None: viser's adaptive ratio, 0.75 to 1 of the device's, the
-    default a user gets); ``viewport``: the
-    browser window (width, height) [px]."""
+    default a user gets); ``viewport``: the browser window (width, height) [px]."""
     runs_tmp = Path(tempfile.mkdtemp(prefix="toolaware-bench-runs-"))
     studio = Studio(
         StudioConfig(
