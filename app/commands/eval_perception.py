@@ -13,7 +13,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
     p.add_argument("--bundle", default=None, help="model bundle (default: the shipped models/<stem>.pt)")
-    p.add_argument("--envs", type=int, default=32, help="parallel held-out environments")
+    p.add_argument(
+        "--envs", type=int, default=256, help="parallel held-out environments (256: about 350 episodes)"
+    )
     p.add_argument("--steps", type=int, default=300, help="control ticks per environment (50 Hz)")
     p.add_argument("--seed", type=int, default=100_003, help="world seed (training never uses it)")
     p.add_argument("--device", default="cpu", choices=("auto", "cpu", "cuda"), help="device of the rollouts")
