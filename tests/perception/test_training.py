@@ -70,29 +70,42 @@ def test_gradient_steps_decrease_the_loss(tiny_workcell, tiny_rollout):
     assert last < 0.7 * first
 
 
-def test_self_weight_scales_the_occupancy_loss_on_cells_near_the_robot(tiny_workcell, tiny_rollout):
-    from toolaware_core.perception.critic import weighted_bce_with_logits
+def _weighted_loss(wc, batch, seed, **weights):  # noqa: ANN001, ANN003, ANN202
+    """An untrained model, all 20 samples of the tiny rollout, the self radius, and the model's
+    ``loss_occ`` with these ``PerceptionTrainConfig`` weights (positive weight 2)."""
     from toolaware_core.world.world import occupancy_radius
 
-    _, batch = tiny_rollout
-    torch.manual_seed(3)
-    model = PerceptionModel.from_workcell(tiny_workcell).eval()
+    torch.manual_seed(seed)
+    model = PerceptionModel.from_workcell(wc).eval()
     idx = torch.arange(5 * 4)
-    near = occupancy_radius(tiny_workcell.workspace.resolution)
-    cfg = dataclasses.replace(PerceptionTrainConfig.smoke(), occ_self_weight=5.0)
-    got = losses(model, model, batch, idx, cfg, 2.0, near)["loss_occ"]
+    near = occupancy_radius(wc.workspace.resolution)
+    cfg = dataclasses.replace(PerceptionTrainConfig.smoke(), **weights)
+    return model, idx, near, losses(model, model, batch, idx, cfg, 2.0, near)["loss_occ"]
+
+
+def _hand_bce_terms(model, batch, idx):  # noqa: ANN001, ANN202
+    """Per-cell BCE of the model on samples ``idx`` with positive weight 2 (by hand), the logits, the
+    labels, and each cell's distance to body and tool box: the pieces of the weighted losses below."""
     N = batch.num_envs
     t, n = idx // N, idx % N
     with torch.no_grad():
         out = model(batch.voxels[t, n].float(), batch.memory[t, n].float(), batch.proprio[t, n])
         d = model.self_distance(batch.proprio[t, n]).reshape(out.occ_logits.shape)
-    close = d < near
-    assert close.any() and (~close).any()
     y = batch.occupancy[t, n].float()
     x = out.occ_logits
     per_cell = 2.0 * y * torch.nn.functional.softplus(-x) + (1 - y) * torch.nn.functional.softplus(x)
-    ref = (per_cell * torch.where(close, 5.0, 1.0)).mean()
-    torch.testing.assert_close(got, ref)
+    return per_cell, x, y, d, (t, n)
+
+
+def test_self_weight_scales_the_occupancy_loss_on_cells_near_the_robot(tiny_workcell, tiny_rollout):
+    from toolaware_core.perception.critic import weighted_bce_with_logits
+
+    _, batch = tiny_rollout
+    model, idx, near, got = _weighted_loss(tiny_workcell, batch, 3, occ_self_weight=5.0)
+    per_cell, x, y, d, _ = _hand_bce_terms(model, batch, idx)
+    close = d < near
+    assert close.any() and (~close).any()
+    torch.testing.assert_close(got, (per_cell * torch.where(close, 5.0, 1.0)).mean())
     plain = losses(model, model, batch, idx, PerceptionTrainConfig.smoke(), 2.0, near)["loss_occ"]
     torch.testing.assert_close(plain, weighted_bce_with_logits(x, y, 2.0))
 
@@ -110,25 +123,11 @@ def test_rollout_occluded_seen_is_seen_before_in_the_episode_and_not_now(tiny_ro
 
 
 def test_occluded_weight_scales_the_occupancy_loss_on_remembered_cells(tiny_workcell, tiny_rollout):
-    from toolaware_core.world.world import occupancy_radius
-
     _, batch = tiny_rollout
-    torch.manual_seed(4)
-    model = PerceptionModel.from_workcell(tiny_workcell).eval()
-    idx = torch.arange(5 * 4)
-    near = occupancy_radius(tiny_workcell.workspace.resolution)
-    cfg = dataclasses.replace(PerceptionTrainConfig.smoke(), occ_occluded_weight=3.0, occ_self_weight=5.0)
-    got = losses(model, model, batch, idx, cfg, 2.0, near)["loss_occ"]
-    N = batch.num_envs
-    t, n = idx // N, idx % N
-    with torch.no_grad():
-        out = model(batch.voxels[t, n].float(), batch.memory[t, n].float(), batch.proprio[t, n])
-        d = model.self_distance(batch.proprio[t, n]).reshape(out.occ_logits.shape)
+    model, idx, near, got = _weighted_loss(tiny_workcell, batch, 4, occ_occluded_weight=3.0, occ_self_weight=5.0)
+    per_cell, _, _, d, (t, n) = _hand_bce_terms(model, batch, idx)
     occl = batch.occluded_seen[t, n]
     assert occl.any() and (~occl).any()
-    y = batch.occupancy[t, n].float()
-    x = out.occ_logits
-    per_cell = 2.0 * y * torch.nn.functional.softplus(-x) + (1 - y) * torch.nn.functional.softplus(x)
     ref = (per_cell * torch.where(d < near, 5.0, 1.0) * torch.where(occl, 3.0, 1.0)).mean()
     torch.testing.assert_close(got, ref)
 
