@@ -109,3 +109,8 @@ def test_gt_switch_takes_the_ik_branch_only_when_clear(short_cell: Workcell, cle
         assert res["ours"][mode]["ik_branch"] == 0.0  # the learned critic (V ~ 1) never takes the IK branch
     if clearance == 1.0:
         assert res["protective"]["success"] == pytest.approx(100.0)
+
+
+def test_unknown_controller_is_refused(short_cell: Workcell) -> None:
+    with pytest.raises(ValueError, match="allowed"):
+        evaluate(_factory(short_cell, 0.0), short_cell, EvalConfig(episodes=1), controllers=("oracle",))

@@ -228,6 +228,9 @@ def evaluate(
         "ik_only": {...}, ...}``: the first controller's metrics at the top level (``ours`` by default),
         the others under their names; rates in percent, ``reach_time_s`` in seconds, ``episodes`` per mode.
     """
+    unknown = [c for c in controllers if c not in CONTROLLERS + DIAGNOSTIC_CONTROLLERS]
+    if unknown:
+        raise ValueError(f"controllers: got {unknown}; allowed: {list(CONTROLLERS + DIAGNOSTIC_CONTROLLERS)}")
     total = 2 * cfg.episodes
     results: dict[str, Any] = {"episodes": total}
     worlds: dict[int, Any] = {}  # one world per chunk, reset with the chunk's seed for every controller
