@@ -176,8 +176,9 @@ class PerceptionTrainConfig:
     """Seconds between checkpoints."""
     log_every: int = 5
     """Iterations between TensorBoard / progress logs."""
-    eval_envs: int = 32
-    """Environments of the held-out evaluation after training."""
+    eval_envs: int = 256
+    """Environments of the held-out evaluation after training (as ``toolaware eval perception``: about
+    350 episodes; with 32, about 38, the AUROCs rest on about ten collision episodes)."""
     eval_steps: int = 300
     """Ticks of the held-out evaluation (6 s at 50 Hz)."""
     seed: int = 0
