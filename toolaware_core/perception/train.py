@@ -118,17 +118,17 @@ def losses(
     pro = batch.proprio[t, n]
     out = model(vox, mem, pro)
     lab_occ = batch.occupancy[t, n]
-    self_cells = None
+    cell_weight = None
     if cfg.occ_self_weight != 1.0 and self_near_m > 0 and model.self_distance is not None:
         # cells the robot's / tool's own points can fall into (within half a cell diagonal of them):
         # there robot and obstacle points mix, and the decoder must keep the one and clear the other
         with torch.no_grad():
             close = (model.self_distance(pro) < self_near_m).reshape(lab_occ.shape)
-        self_cells = 1.0 + (cfg.occ_self_weight - 1.0) * close.float()
+        cell_weight = 1.0 + (cfg.occ_self_weight - 1.0) * close.float()
     if cfg.occ_occluded_weight != 1.0:
         occl = 1.0 + (cfg.occ_occluded_weight - 1.0) * batch.occluded_seen[t, n].float()
-        self_cells = occl if self_cells is None else self_cells * occl
-    l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pos_weight, cell_weight=self_cells)
+        cell_weight = occl if cell_weight is None else cell_weight * occl
+    l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pos_weight, cell_weight=cell_weight)
     with torch.no_grad():
         nxt = target(batch.voxels[t + 1, n].float(), batch.memory[t + 1, n].float(), batch.proprio[t + 1, n])
         k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]

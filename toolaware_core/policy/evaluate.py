@@ -41,6 +41,8 @@ DIAGNOSTIC_CONTROLLERS = ("gt_switch", "random")
 (the RL branch while the body, or in Protective mode the tool box, is within ``gt_switch_clearance_m``
 of an obstacle or closing in on it faster than ``gt_switch_ttc_s`` would allow): what a perfect critic
 of that kind would give with this policy. ``random``: uniformly random residuals."""
+POLICY_CONTROLLERS = ("ours", "rl_only", "gt_switch")
+"""Controllers that run the policy on the perception latent (they need both)."""
 MODES = {"protective": MODE_PROTECTIVE, "engage": MODE_ENGAGE}
 """Mode names and their feature values."""
 
@@ -128,7 +130,7 @@ def run_episodes(
     dq_max = torch.as_tensor(chain.dq_max, dtype=obs.q.dtype, device=device)
     max_joint_step = workcell.limits.joint_speed_fraction * dq_max * dt
     max_ee_step = workcell.limits.ee_speed * dt
-    needs_policy = controller in ("ours", "rl_only", "gt_switch")
+    needs_policy = controller in POLICY_CONTROLLERS
     if needs_policy and (policy is None or perception is None):
         raise ValueError(f"controller {controller!r} needs a policy and a perception model")
     gen = torch.Generator(device=device).manual_seed(seed + 7)
@@ -250,7 +252,7 @@ def evaluate(
             if chunk not in worlds:
                 worlds[chunk] = make_world(n, seed, None)
             world = worlds[chunk]
-            uses_policy = ctrl in ("ours", "rl_only", "gt_switch")
+            uses_policy = ctrl in POLICY_CONTROLLERS
             perception = make_perception(n) if (make_perception is not None and uses_policy) else None
             r = run_episodes(
                 world, ctrl, workcell, cfg, policy=policy, perception=perception, seed=seed,
