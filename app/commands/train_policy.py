@@ -37,6 +37,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fine-tune the policy of this bundle (same workcell and latent) when no checkpoint is resumed",
     )
     p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument(
+        "--cost-limits",
+        default=None,
+        metavar="C,T,E,J",
+        help="allowed cost rate per tick of collision, tool violation, EE speed, joint speed (default: preset)",
+    )
+
+
+def parse_cost_limits(text: str | None) -> tuple[float, float, float, float] | None:
+    """``"C,T,E,J"`` -> four per-tick rates (None: the preset's); a clear error otherwise."""
+    from toolaware_core.policy.config import COST_NAMES, PolicyConfigError
+
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != len(COST_NAMES) or any(not 0.0 <= v < float("inf") for v in vals):
+        raise PolicyConfigError(
+            "--cost-limits", text, f"{len(COST_NAMES)} finite rates >= 0, comma-separated, for {', '.join(COST_NAMES)}"
+        )
+    return (vals[0], vals[1], vals[2], vals[3])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     bundle = ModelBundle.load(bundle_path, wc, device=device)
     run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"policy-{wc_path.stem}"
     budget = args.budget_minutes if args.budget_minutes is not None else (4.0 if args.smoke else 8.0)
-    cfg = policy_config(args.smoke, budget, args.envs, args.seed)
+    cfg = policy_config(args.smoke, budget, args.envs, args.seed, parse_cost_limits(args.cost_limits))
     init = None
     if args.init_from:
         init = ModelBundle.load(Path(args.init_from), wc).policy

@@ -34,3 +34,18 @@ def test_eval_policy_errors(workcell: Workcell, tmp_path: Path, capsys: pytest.C
     assert "no trained policy" in capsys.readouterr().err
     assert main(["train", "policy", "--bundle", str(tmp_path / "missing.pt"), "--device", "cpu"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_cost_limits_parsed_and_checked() -> None:
+    from app.commands.train_policy import parse_cost_limits
+    from toolaware_core.jobs.train_pipeline import policy_config
+    from toolaware_core.policy.config import P3OConfig, PolicyConfigError
+
+    assert parse_cost_limits(None) is None
+    assert parse_cost_limits("8e-6,2.6e-5,0.01,0.02") == (8e-6, 2.6e-5, 0.01, 0.02)
+    cfg = policy_config(False, 1.0, None, 0, parse_cost_limits("0,0,0.01,0.01"))
+    assert cfg.cost_limits == (0.0, 0.0, 0.01, 0.01)
+    assert policy_config(False, 1.0).cost_limits == P3OConfig().cost_limits
+    for bad in ("0.1,0.1,0.1", "a,b,c,d", "-1,0,0,0", "nan,0,0,0", "inf,0,0,0"):
+        with pytest.raises(PolicyConfigError, match="cost-limits.*collision, tool_violation"):
+            parse_cost_limits(bad)

@@ -125,13 +125,20 @@ def make_world(
 
 
 def policy_config(
-    smoke: bool, budget_minutes: float, num_envs: int | None = None, seed: int = 0
+    smoke: bool,
+    budget_minutes: float,
+    num_envs: int | None = None,
+    seed: int = 0,
+    cost_limits: tuple[float, float, float, float] | None = None,
 ) -> P3OConfig:
-    """The P3O preset (smoke or full) with the given budget."""
+    """The P3O preset (smoke or full) with the given budget (``cost_limits``: per-tick rates in
+    ``COST_NAMES`` order, default the preset's)."""
     cfg = (
         P3OConfig.smoke(budget_minutes=budget_minutes) if smoke else P3OConfig(budget_minutes=budget_minutes)
     )
     changes: dict[str, Any] = {"seed": seed}
+    if cost_limits is not None:
+        changes["cost_limits"] = tuple(float(c) for c in cost_limits)
     if num_envs is not None:
         # keep num_steps * num_envs divisible by the minibatch count
         changes["num_envs"] = int(num_envs)
