@@ -57,7 +57,9 @@ def parse_cost_limits(text: str | None) -> tuple[float, float, float, float] | N
         vals = ()
     if len(vals) != len(COST_NAMES) or any(not 0.0 <= v < float("inf") for v in vals):
         raise PolicyConfigError(
-            "--cost-limits", text, f"{len(COST_NAMES)} finite rates >= 0, comma-separated, for {', '.join(COST_NAMES)}"
+            "--cost-limits",
+            text,
+            f"{len(COST_NAMES)} finite rates >= 0, comma-separated, for {', '.join(COST_NAMES)}",
         )
     return (vals[0], vals[1], vals[2], vals[3])
 
@@ -84,7 +86,9 @@ def run(args: argparse.Namespace) -> int:
     if args.init_from:
         init = ModelBundle.load(Path(args.init_from), wc).policy
         if not init:
-            raise ToolawareError(f"--init-from: {args.init_from} has no policy; allowed: a bundle with a trained policy")
+            raise ToolawareError(
+                f"--init-from: {args.init_from} has no policy; allowed: a bundle with a trained policy"
+            )
     res = train_policy_phase(
         wc, bundle, cfg, run_dir, device, resume=not args.no_resume, max_iterations=args.max_iterations,
         init_section=init,
