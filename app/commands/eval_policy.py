@@ -21,6 +21,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-envs", type=int, default=4096, help="parallel environments per chunk")
     p.add_argument("--random", action="store_true", help="also evaluate uniformly random residuals")
     p.add_argument(
+        "--teacher",
+        action="store_true",
+        help="also evaluate the privileged sampling teacher of policy training (ground truth)",
+    )
+    p.add_argument(
         "--gt-switch",
         action="store_true",
         help="also evaluate ours with a ground-truth switch (the policy acts within 5 cm of an obstacle "
@@ -46,7 +51,12 @@ def run(args: argparse.Namespace) -> int:
     bundle = ModelBundle.load(
         Path(args.bundle) if args.bundle else Path("models") / f"{wc_path.stem}.pt", wc, device
     )
-    ctrls = CONTROLLERS + (("gt_switch",) if args.gt_switch else ()) + (("random",) if args.random else ())
+    ctrls = (
+        CONTROLLERS
+        + (("gt_switch",) if args.gt_switch else ())
+        + (("teacher",) if args.teacher else ())
+        + (("random",) if args.random else ())
+    )
     res = evaluate_bundle(wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs)
     print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

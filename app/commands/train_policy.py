@@ -43,6 +43,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="C,T,E,J",
         help="allowed cost rate per tick of collision, tool violation, EE speed, joint speed (default: preset)",
     )
+    p.add_argument(
+        "--imitation",
+        default=None,
+        choices=("nominal", "teacher"),
+        help="imitation target: the nominal IK, or the privileged sampling teacher (default: preset, nominal)",
+    )
+    p.add_argument(
+        "--imitation-coef", type=float, default=None, help="weight of the imitation term (default: preset)"
+    )
+    p.add_argument(
+        "--distill",
+        action="store_true",
+        help="pure distillation: the P3O policy terms off, the imitation weight held (use with --imitation teacher)",
+    )
 
 
 def parse_cost_limits(text: str | None) -> tuple[float, float, float, float] | None:
@@ -81,7 +95,16 @@ def run(args: argparse.Namespace) -> int:
     bundle = ModelBundle.load(bundle_path, wc, device=device)
     run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"policy-{wc_path.stem}"
     budget = args.budget_minutes if args.budget_minutes is not None else (4.0 if args.smoke else 8.0)
-    cfg = policy_config(args.smoke, budget, args.envs, args.seed, parse_cost_limits(args.cost_limits))
+    cfg = policy_config(
+        args.smoke,
+        budget,
+        args.envs,
+        args.seed,
+        parse_cost_limits(args.cost_limits),
+        imitation_target=args.imitation,
+        imitation_coef=args.imitation_coef,
+        rl_loss_weight=0.0 if args.distill else None,
+    )
     init = None
     if args.init_from:
         init = ModelBundle.load(Path(args.init_from), wc).policy

@@ -89,6 +89,13 @@ class ReachWorld:
         c = torch.full((self.num_envs,), float(getattr(self, "clearance", 1.0)))
         return c, c.clone()
 
+    def clearances_at(
+        self, q: torch.Tensor, ahead_s: float = 0.0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The teacher's view (BatchedWorld.clearances_at): no obstacles, so every capsule is 1 m clear."""
+        N, M, _ = q.shape
+        return torch.ones(N, M, 2), torch.ones(N, M), torch.zeros(N, M, dtype=torch.bool)
+
     def nominal_action(self) -> torch.Tensor:
         T, J = self.kin.jacobian(self.q)
         err = torch.cat([self.T_target[:, :3, 3] - T[:, :3, 3], torch.zeros(self.num_envs, 3)], -1) * 5.0

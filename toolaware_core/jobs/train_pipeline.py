@@ -130,13 +130,15 @@ def policy_config(
     num_envs: int | None = None,
     seed: int = 0,
     cost_limits: tuple[float, float, float, float] | None = None,
+    **overrides: Any,
 ) -> P3OConfig:
     """The P3O preset (smoke or full) with the given budget (``cost_limits``: per-tick rates in
-    ``COST_NAMES`` order, default the preset's)."""
+    ``COST_NAMES`` order, default the preset's; ``overrides``: other P3OConfig fields, None = preset)."""
     cfg = (
         P3OConfig.smoke(budget_minutes=budget_minutes) if smoke else P3OConfig(budget_minutes=budget_minutes)
     )
     changes: dict[str, Any] = {"seed": seed}
+    changes.update({k: v for k, v in overrides.items() if v is not None})
     if cost_limits is not None:
         changes["cost_limits"] = tuple(float(c) for c in cost_limits)
     if num_envs is not None:

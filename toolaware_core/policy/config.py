@@ -10,6 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from toolaware_core.errors import ToolawareError
+from toolaware_core.policy.teacher import TeacherConfig
 from toolaware_core.world.costs import COST_NAMES  # the world's cost columns, one definition
 
 __all__ = ["COST_NAMES", "P3OConfig", "PolicyConfigError"]
@@ -68,6 +69,16 @@ class P3OConfig:
     decayed linearly to 0 over ``imitation_iterations`` (0 disables it; pure P3O after the warm start)."""
     imitation_iterations: int = 40
     """Iterations over which the imitation weight decays to 0."""
+    imitation_target: str = "nominal"
+    """What the imitation term pulls toward: ``"nominal"`` (the nominal differential-IK residual) or
+    ``"teacher"`` (the privileged sampling teacher's action, :mod:`toolaware_core.policy.teacher`: the IK
+    step unless it closes in on an obstacle), labelled on the student's own rollouts (DAgger)."""
+    rl_loss_weight: float = 1.0
+    """Weight of the P3O policy terms (surrogates, cost penalties, entropy bonus). 0 = pure distillation:
+    the imitation weight then stays at ``imitation_coef`` (no decay) and the value critics keep training,
+    so a later P3O run (``--init-from``) starts from the distilled policy."""
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    """Constants of the teacher (``imitation_target = "teacher"``)."""
 
     # --- optimisation --------------------------------------------------------------------------
     learning_rate: float = 3e-4
@@ -133,6 +144,10 @@ class P3OConfig:
                 raise PolicyConfigError(name, v, "a value in (0, 1)")
         if not 0.0 < self.clip < 1.0:
             raise PolicyConfigError("clip", self.clip, "a value in (0, 1)")
+        if self.imitation_target not in ("nominal", "teacher"):
+            raise PolicyConfigError("imitation_target", self.imitation_target, '"nominal" or "teacher"')
+        if not self.rl_loss_weight >= 0:
+            raise PolicyConfigError("rl_loss_weight", self.rl_loss_weight, ">= 0")
         if len(self.cost_limits) != len(COST_NAMES) or any(d < 0 for d in self.cost_limits):
             raise PolicyConfigError("cost_limits", self.cost_limits, f"{len(COST_NAMES)} rates >= 0")
         if self.kappa_init <= 0 or self.kappa_max < self.kappa_init:
@@ -198,4 +213,7 @@ class P3OConfig:
         if unknown:
             raise PolicyConfigError(str(unknown), "unknown", f"fields of P3OConfig: {sorted(names)}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        if isinstance(kw.get("teacher"), dict):
+            t = kw["teacher"]
+            kw["teacher"] = TeacherConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in t.items()})
         return cls(**kw)  # type: ignore[arg-type]

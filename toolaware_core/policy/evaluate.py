@@ -8,7 +8,8 @@ world's sampler). The same episodes (same world seed) are run by each controller
   ``V < threshold``, the policy output otherwise);
 * ``rl_only``: the policy output ``q + a`` always (no switch);
 * ``ik_only``: the nominal differential IK of the world;
-* ``random`` (optional): uniformly random residuals within the policy's bounds, a floor to compare to.
+* ``random`` (optional): uniformly random residuals within the policy's bounds, a floor to compare to;
+* ``gt_switch``, ``teacher`` (optional diagnostics): see ``DIAGNOSTIC_CONTROLLERS``.
 
 Only each env's first episode counts. Metrics, in percent of episodes:
 ``success`` = no body collision and the flange within 1 cm and 5 deg of the target during the whole
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -30,17 +31,21 @@ from tqdm import tqdm
 
 from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE
 from toolaware_core.policy.actor_critic import Policy
+from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.switch import critic_value, so3_log, switch_command
+from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig
 from toolaware_core.workcell.schema import Workcell
 
 CONTROLLERS = ("ours", "rl_only", "ik_only")
 """Controllers evaluated by default, in report order."""
-DIAGNOSTIC_CONTROLLERS = ("gt_switch", "random")
+DIAGNOSTIC_CONTROLLERS = ("gt_switch", "teacher", "random")
 """Controllers evaluated on request: ``gt_switch`` is ours with the critic replaced by ground truth
 (the RL branch while the body, or in Protective mode the tool box, is within ``gt_switch_clearance_m``
 of an obstacle or closing in on it faster than ``gt_switch_ttc_s`` would allow): what a perfect critic
-of that kind would give with this policy. ``random``: uniformly random residuals."""
+of that kind would give with this policy. ``teacher``: the privileged sampling teacher of policy training
+(:mod:`toolaware_core.policy.teacher`, ground truth), a reference of what evasion in these scenes can
+reach. ``random``: uniformly random residuals."""
 POLICY_CONTROLLERS = ("ours", "rl_only", "gt_switch")
 """Controllers that run the policy on the perception latent (they need both)."""
 MODES = {"protective": MODE_PROTECTIVE, "engage": MODE_ENGAGE}
@@ -77,6 +82,8 @@ class EvalConfig:
     the tool constraint's half-voxel margin)."""
     gt_switch_ttc_s: float = 0.5
     """``gt_switch``: time to contact (clearance over its closing speed) below which the policy acts [s]."""
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    """``teacher``: the privileged teacher's constants."""
 
 
 def gt_danger(
@@ -145,6 +152,8 @@ def run_episodes(
     first_reach = torch.full((N,), -1, dtype=torch.long, device=device)
     mode0 = obs.mode.clone()
     ik_ticks = torch.zeros(N, device=device)
+    if controller == "teacher":  # the bound of a default-configured policy's actions
+        teacher = SamplingTeacher(world, P3OConfig().action_scale * max_joint_step, cfg.teacher)
     if controller == "gt_switch":
         margin = 0.5 * float(workcell.workspace.resolution)  # the tool constraint flags corner ESDF < res / 2
         body_c, tool_c = world.clearances()
@@ -159,6 +168,8 @@ def run_episodes(
         first_reach = torch.where(within & (first_reach < 0), torch.full_like(first_reach, t), first_reach)
         if controller == "ik_only":
             q_des = world.nominal_action()
+        elif controller == "teacher":
+            q_des = teacher.act(obs.q, obs.mode)
         elif controller == "random":
             scale = workcell.limits.joint_speed_fraction * dq_max * dt
             u = torch.rand(N, nq, generator=gen, device=device) * 2.0 - 1.0

@@ -28,6 +28,7 @@ from toolaware_core.policy.config import COST_NAMES, P3OConfig
 from toolaware_core.policy.observer import Perceived, PerceptionMemory
 from toolaware_core.policy.p3o import gaussian_kl, kappa_schedule, log_prob, p3o_policy_loss
 from toolaware_core.policy.storage import RolloutStorage
+from toolaware_core.policy.teacher import SamplingTeacher
 from toolaware_core.workcell.schema import Workcell
 
 CHECKPOINT_NAME = "policy_ckpt.pt"
@@ -79,6 +80,14 @@ class TrainResult:
     """Seconds spent in this call."""
     metrics: dict[str, float] = field(default_factory=dict)
     """Last iteration's logged scalars."""
+
+
+def imitation_weight(iteration: int, cfg: P3OConfig) -> float:
+    """Weight of the imitation term at an iteration: ``imitation_coef`` decayed linearly to 0 over
+    ``imitation_iterations``, or held at ``imitation_coef`` in pure distillation (``rl_loss_weight == 0``)."""
+    if cfg.rl_loss_weight == 0:
+        return cfg.imitation_coef
+    return cfg.imitation_coef * max(0.0, 1.0 - iteration / max(1, cfg.imitation_iterations))
 
 
 def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
@@ -150,6 +159,7 @@ def train_policy(
         for g in optimizer.param_groups:
             g["lr"] = lr
     elif init_section is not None:
+
         def plain(d: dict[str, Any]) -> dict[str, Any]:
             return {k: list(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()}
 
@@ -164,6 +174,11 @@ def train_policy(
         start_iter, env_steps = int(train.get("iterations", 0)), int(train.get("env_steps", 0))
     q_lower = torch.as_tensor(world.chain.q_lower, dtype=torch.float32, device=device)
     q_upper = torch.as_tensor(world.chain.q_upper, dtype=torch.float32, device=device)
+    teacher = (
+        SamplingTeacher(world, policy.action_scale, cfg.teacher)
+        if cfg.imitation_target == "teacher"
+        else None
+    )
     storage = RolloutStorage(cfg.num_steps, N, policy.obs_dim, nq, len(COST_NAMES), device)
     cost_limits_j = torch.tensor(cfg.cost_limits, device=device) / (
         1.0 - cfg.gamma
@@ -188,7 +203,7 @@ def train_policy(
     while it < total_iters:
         t_iter = time.perf_counter()
         kappa = kappa_schedule(it, cfg).to(device)
-        w_imitation = cfg.imitation_coef * max(0.0, 1.0 - it / max(1, cfg.imitation_iterations))
+        w_imitation = imitation_weight(it, cfg)
         sums: dict[str, torch.Tensor] = {}
         fin = torch.zeros(3, device=device)  # finished episodes: sum of returns, sum of lengths, count
         # ---------------- rollout: buffers (num_steps, num_envs, ...) ----------------
@@ -201,7 +216,7 @@ def train_policy(
                 dist = policy.ac.distribution(o)
                 u = dist.sample()
                 value, cost_values = policy.ac.values(o)
-                q_nominal = world.nominal_action()
+                q_nominal = teacher.act(obs.q, obs.mode) if teacher is not None else world.nominal_action()
                 u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
                 q_des = torch.minimum(torch.maximum(obs.q + policy.to_residual(u), q_lower), q_upper)
                 out = world.step(q_des)
@@ -369,10 +384,9 @@ def _update(
         entropy = dist.entropy().sum(-1).mean()
         imitation = (dist.mean - mb.nominal).square().sum(-1).mean()
         loss = (
-            terms.total
+            cfg.rl_loss_weight * (terms.total - cfg.entropy_coef * entropy)
             + cfg.value_coef * value_loss
             + cfg.cost_value_coef * cost_value_loss
-            - cfg.entropy_coef * entropy
             + w_imitation * imitation
         )
         optimizer.zero_grad(set_to_none=True)
@@ -416,6 +430,7 @@ __all__ = [
     "TrainResult",
     "WorldLike",
     "action_scale_for",
+    "imitation_weight",
     "make_policy",
     "train_policy",
 ]

@@ -546,6 +546,37 @@ class BatchedWorld:
         tool = C.scene_sdf(corners, self.obst, self.obst_on, self.fixtures).amin(-1)
         return body, tool
 
+    def clearances_at(
+        self, q: torch.Tensor, ahead_s: float = 0.0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Ground-truth clearances of candidate configurations ``q`` (N, M, nq) [rad], with every obstacle
+        moved ``ahead_s`` [s] along its current velocity (a straight line: no bounce).
+
+        Returns:
+            body (N, M, C): each capsule's signed distance to the obstacles and fixtures, over the pairs
+                the collision cost counts (the base link on the table left out) [m];
+            tool (N, M): the tool box corners' smallest ESDF minus the tool constraint's half-voxel
+                margin (< 0: a tool violation in Protective mode) [m];
+            self_hit (N, M) bool: a self-collision pair overlaps.
+        For the privileged teacher of policy training (:mod:`toolaware_core.policy.teacher`); the policy
+        never sees them."""
+        N, M, nq = q.shape
+        if N != self.num_envs or nq != self.nq:
+            raise ToolawareError(f"q: got shape {tuple(q.shape)}; allowed: ({self.num_envs}, M, {self.nq})")
+        T_keep = self._last_T_be
+        a, b, T_we = self._capsules(q.reshape(N * M, nq))
+        self._last_T_be = T_keep  # the observation's pose stays the current one
+        obst = self.obst
+        if ahead_s and self.K:
+            obst = torch.cat([obst[..., :2] + self.obst_vel * ahead_s, obst[..., 2:]], -1)
+        obst_m = obst.repeat_interleave(M, 0)
+        on_m = self.obst_on.repeat_interleave(M, 0)
+        body = C.capsule_clearance(a, b, self.cap_r, obst_m, on_m, self.fixtures, self.fixture_mask)
+        self_hit = C.self_collision(a, b, self.cap_r, self.self_pairs)
+        corners = _tf(T_we, self.tool.corners().repeat_interleave(M, 0))
+        tool = C.scene_sdf(corners, obst_m, on_m, self.fixtures).amin(-1) - self.res / 2
+        return body.view(N, M, -1), tool.view(N, M), self_hit.view(N, M)
+
     @property
     def labels(self) -> WorldLabels:
         """Labels of the latest observation."""

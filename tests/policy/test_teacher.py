@@ -1,0 +1,157 @@
+"""The privileged sampling teacher: its cost by hand, its choices on placed obstacles, distillation."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
+from toolaware_core.policy.config import P3OConfig
+from toolaware_core.policy.observer import PerceptionMemory
+from toolaware_core.policy.runner import imitation_weight, train_policy
+from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig, teacher_costs
+from toolaware_core.workcell import Workcell
+from toolaware_core.world import BatchedWorld, WorldConfig
+from toolaware_core.world.scene import pack_prism
+
+from .reach_world import ReachWorld, TinyPerception
+
+
+def test_costs_by_hand() -> None:
+    """1 env, 2 candidates, 2 capsules, 1 horizon; d0 = 0.05, weight 2."""
+    cfg = TeacherConfig(clearance_m=0.05, clearance_weight=2.0)
+    bound = torch.tensor([0.1, 0.2])
+    d_ik = torch.tensor([[0.1, 0.0]])
+    step = torch.tensor([[[0.1, 0.0], [0.0, 0.1]]])
+    body_now = torch.tensor([[0.03, 0.2]])  # capsule 0 within d0 (may not close in), capsule 1 far
+    tool_now = torch.tensor([0.01])
+    body = [torch.tensor([[[0.01, 0.04], [0.05, 0.2]]])]  # candidate 0: capsule 0 closes in by 2 cm
+    tool = [torch.tensor([[0.0, 0.02]])]
+    hits = [torch.tensor([[False, True]])]  # candidate 1 self-collides: every capsule at -d0
+    for protective, tool_pen in ((True, (0.01**2, 0.0)), (False, (0.0, 0.0))):
+        c = teacher_costs(
+            step, d_ik, bound, body_now, tool_now, body, tool, hits, torch.tensor([protective]), cfg
+        )
+        # candidate 0: tracking 0; capsule 0 ReLU(0.03 - 0.01)^2, capsule 1 ReLU(0.05 - 0.04)^2
+        c0 = 2.0 / 0.05**2 * (0.02**2 + 0.01**2 + tool_pen[0])
+        # candidate 1: tracking (0.1/0.1)^2 + (0.1/0.2)^2; both capsules at -0.05: (0.03+0.05)^2, (0.05+0.05)^2
+        c1 = 1.0 + 0.25 + 2.0 / 0.05**2 * (0.08**2 + 0.1**2 + tool_pen[1])
+        torch.testing.assert_close(c, torch.tensor([[c0, c1]]))
+
+
+def test_config_is_checked() -> None:
+    for kw in ({"candidates": 1}, {"horizons_s": ()}, {"horizons_s": (0.1, -1.0)}, {"clearance_m": 0.0},
+               {"noise": -1.0}, {"robot_horizon_s": float("nan")}):  # fmt: skip
+        with pytest.raises(ToolawareError, match="teacher"):
+            TeacherConfig(**kw)  # type: ignore[arg-type]
+    with pytest.raises(ToolawareError, match="imitation_target"):
+        P3OConfig(imitation_target="expert")
+    cfg = P3OConfig(imitation_target="teacher", teacher=TeacherConfig(candidates=8, horizons_s=(0.1, 0.2)))
+    assert P3OConfig.from_dict(cfg.to_dict()) == cfg  # the nested teacher survives a checkpoint
+
+
+def _world(wc: Workcell) -> BatchedWorld:
+    w = BatchedWorld(wc, 3, seed=1, config=WorldConfig(target_pool=64))
+    w.reset(seed=1)
+    return w
+
+
+def _box_at(w: BatchedWorld, xy: torch.Tensor) -> None:
+    """One 8 cm box obstacle per env centred at xy (N, 2), 1 m tall; the others off."""
+    N = w.num_envs
+    one = torch.ones(N, 1)
+    box = pack_prism(xy[:, :1], xy[:, 1:], 0 * one, 0.04 * one, 0.04 * one, 0 * one, 0.5 * one, 0.5 * one)
+    w.obst = torch.cat([box, torch.zeros(N, w.K - 1, box.shape[-1])], 1)
+    w.obst_on = torch.zeros(N, w.K, dtype=torch.bool)
+    w.obst_on[:, 0] = True
+    w.obst_vel = torch.zeros(N, w.K, 2)
+
+
+def test_clearances_at_against_the_current_pose(tiny_workcell: Workcell) -> None:
+    """At the current pose and ahead_s = 0 the body clearance's minimum without fixtures is
+    world.clearances(); ahead_s moves the obstacles along their velocity (a shifted box gives the same
+    numbers as the moving one ahead)."""
+    w = _world(tiny_workcell)
+    a, b, _ = w._capsules(w.q)
+    mid = (a[:, 3] + b[:, 3]) / 2
+    _box_at(w, mid[:, :2] + torch.tensor([0.15, 0.0]))
+    body, tool, hit = w.clearances_at(w.q[:, None])
+    assert body.shape == (3, 1, w.cap_r.shape[0]) and tool.shape == (3, 1) and hit.shape == (3, 1)
+    ref_body, ref_tool = w.clearances()
+    obst_only = w.fixture_mask.clone()
+    w.fixture_mask = torch.zeros_like(obst_only)
+    body_o, tool_o, _ = w.clearances_at(w.q[:, None])
+    w.fixture_mask = obst_only
+    torch.testing.assert_close(body_o[:, 0].amin(-1), ref_body)
+    torch.testing.assert_close(tool_o[:, 0], ref_tool - w.res / 2)
+    assert bool((body <= body_o + 1e-6).all())  # the fixtures only add pairs
+    w.obst_vel[:, 0] = torch.tensor([-0.2, 0.0])
+    moving, _, _ = w.clearances_at(w.q[:, None], ahead_s=0.5)
+    _box_at(w, mid[:, :2] + torch.tensor([0.05, 0.0]))
+    shifted, _, _ = w.clearances_at(w.q[:, None])
+    torch.testing.assert_close(moving, shifted)
+
+
+def test_teacher_keeps_the_nominal_step_when_nothing_is_near(tiny_workcell: Workcell) -> None:
+    w = _world(tiny_workcell)
+    w.obst_on = torch.zeros_like(w.obst_on)
+    bound = 0.95 * 0.8 * torch.as_tensor(w.chain.dq_max).float() * w.dt
+    t = SamplingTeacher(w, bound, TeacherConfig(candidates=16))
+    w.mode = torch.full((3,), float(MODE_ENGAGE))
+    q_ik = w.nominal_action()
+    d_ik = torch.maximum(torch.minimum(q_ik - w.q, bound), -bound)
+    torch.testing.assert_close(t.act(w.q, w.mode), w.q + d_ik)
+
+
+def test_teacher_backs_off_from_an_approaching_obstacle(tiny_workcell: Workcell) -> None:
+    """A box 10 cm from the forearm moving toward it at 0.2 m/s: the teacher's step leaves the
+    forearm at least as clear 0.16 s ahead as the nominal step does, and clearer where the nominal step
+    closes in."""
+    w = _world(tiny_workcell)
+    a, b, _ = w._capsules(w.q)
+    mid = (a[:, 3] + b[:, 3]) / 2
+    _box_at(w, mid[:, :2] + torch.tensor([0.0, 0.10 + 0.04]))
+    w.obst_vel[:, 0] = torch.tensor([0.0, -0.2])
+    w.mode = torch.full((3,), float(MODE_PROTECTIVE))
+    bound = 0.95 * 0.8 * torch.as_tensor(w.chain.dq_max).float() * w.dt
+    t = SamplingTeacher(w, bound, TeacherConfig())
+    q_ik = w.q + torch.maximum(torch.minimum(w.nominal_action() - w.q, bound), -bound)
+    q_t = t.act(w.q, w.mode)
+    ticks = 0.1 / w.dt  # the teacher's robot horizon
+
+    def clear_ahead(q_next: torch.Tensor) -> torch.Tensor:
+        q_far = w.q + (q_next - w.q) * ticks
+        body, _, _ = w.clearances_at(q_far[:, None], ahead_s=0.16)
+        return body[:, 0, 3]  # the forearm
+
+    c_t, c_ik = clear_ahead(q_t), clear_ahead(q_ik)
+    assert bool((c_t >= c_ik - 1e-4).all()) and bool((c_t > c_ik + 0.005).any()), (c_t, c_ik)
+    assert bool(((q_t - w.q).abs() <= bound + 1e-6).all())  # within the action bound
+
+
+def test_imitation_weight_schedule() -> None:
+    cfg = P3OConfig(imitation_coef=2.0, imitation_iterations=10)
+    assert [imitation_weight(i, cfg) for i in (0, 5, 10, 400)] == [2.0, 1.0, 0.0, 0.0]
+    pure = P3OConfig(imitation_coef=2.0, imitation_iterations=10, rl_loss_weight=0.0)
+    assert imitation_weight(400, pure) == 2.0  # distillation holds the weight (also after --init-from)
+
+
+def test_distillation_imitates_the_teacher(tiny_workcell: Workcell, tmp_path: Path) -> None:
+    """Pure distillation (rl_loss_weight 0) toward the teacher on a world with nothing near, where the
+    teacher's action is the nominal IK step: the imitation error falls well below its start."""
+    torch.manual_seed(0)
+    world = ReachWorld(tiny_workcell, 32, episode_steps=40)
+    perc = PerceptionMemory(TinyPerception(proprio_dim(6)), 32, tiny_workcell.grid_shape, "cpu")
+    cfg = P3OConfig(
+        num_envs=32, num_steps=16, num_minibatches=2, num_epochs=4, actor_hidden=(32, 32), critic_hidden=(32, 32),
+        save_interval=100, budget_minutes=5.0, imitation_target="teacher", rl_loss_weight=0.0,
+        teacher=TeacherConfig(candidates=4, horizons_s=(0.1,)), learning_rate=1e-3, desired_kl=0.0,
+    )  # fmt: skip
+    hist: list[float] = []
+    train_policy(world, perc, tiny_workcell, cfg, tmp_path, max_iterations=12, show_progress=False,
+                 on_iteration=lambda it, s: hist.append(s["train/imitation"]))  # fmt: skip
+    assert math.isfinite(hist[-1]) and hist[-1] < 0.5 * hist[0], hist

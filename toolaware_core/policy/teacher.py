@@ -1,0 +1,165 @@
+"""A privileged sampling teacher for the evasion policy (ground truth, batched world only).
+
+The policy sees only the perception latent and proprioception. The teacher sees the world's ground truth
+(obstacle prisms and their velocities, the robot's capsules, the tool box) and picks, every tick and for
+every env, the joint step that stays closest to the nominal differential-IK step while not closing in
+on any obstacle:
+
+1. Candidates (N, K, nq): the nominal IK step ``d_ik`` itself, holding still, and ``alpha_k d_ik + noise``
+   with ``alpha_k`` from 1 down to -0.5 (slowing down, backing off) and Gaussian noise of one step's size
+   (sideways evasion); every candidate is clipped to the policy's action bound (the joint-speed
+   constraint).
+2. Each candidate is checked at the horizons ``horizons_s``: the robot at ``q + step * ticks``
+   (extrapolated at most ``robot_horizon_s``), the obstacles moved along their current velocities
+   (:meth:`BatchedWorld.clearances_at`).
+3. Cost = sum_j ((step_j - d_ik_j) / bound_j)^2 (tracking) + weight / d0^2 * sum over horizons of
+   sum_capsules ReLU(min(d0, c_now) - c)^2 (+ the same for the tool box in Protective mode, and a
+   self-collision counted as c = -d0 on every capsule): a capsule may not come closer than it is now
+   while it is within ``d0 = clearance_m`` of an obstacle, and is free farther out. Measured per capsule
+   against its own current clearance, a pair that never changes (a link resting next to a fixture) costs
+   nothing.
+4. The cheapest candidate wins; ties (nothing near) pick the nominal IK step exactly.
+
+Training uses it as the imitation target of :func:`~toolaware_core.policy.runner.train_policy`
+(``P3OConfig.imitation_target = "teacher"``): on the student's own rollouts, so the student learns the
+teacher's action in the states it visits (DAgger). The evaluation can run it as the diagnostic controller
+``teacher``, a privileged reference of what evasion in these scenes can reach.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.features import MODE_PROTECTIVE
+
+
+@dataclass(frozen=True)
+class TeacherConfig:
+    """Constants of :class:`SamplingTeacher`."""
+
+    candidates: int = 64
+    """Candidate joint steps K per env and tick (the nominal step and holding still among them)."""
+    horizons_s: tuple[float, ...] = (0.06, 0.16, 0.3, 0.5)
+    """Look-ahead times at which every candidate is checked [s]."""
+    robot_horizon_s: float = 0.1
+    """The candidate step is extrapolated at most this long [s] (the robot re-plans every tick; the
+    obstacles are extrapolated over the whole horizon)."""
+    clearance_m: float = 0.05
+    """d0: within this clearance a capsule (or the tool box) may not close in [m]."""
+    clearance_weight: float = 100.0
+    """Weight of the clearance term against the tracking term."""
+    noise: float = 1.0
+    """Standard deviation of the candidates' noise, in action bounds."""
+    seed: int = 0
+    """Seed of the candidates' noise."""
+
+    def __post_init__(self) -> None:
+        if self.candidates < 2:
+            raise ToolawareError(f"teacher candidates: got {self.candidates}; allowed: >= 2")
+        if not self.horizons_s or any(not h > 0 for h in self.horizons_s):
+            raise ToolawareError(
+                f"teacher horizons_s: got {self.horizons_s}; allowed: one or more times > 0 [s]"
+            )
+        for name in ("robot_horizon_s", "clearance_m", "clearance_weight"):
+            v = getattr(self, name)
+            if not v > 0:
+                raise ToolawareError(f"teacher {name}: got {v}; allowed: > 0")
+        if not self.noise >= 0:
+            raise ToolawareError(f"teacher noise: got {self.noise}; allowed: >= 0")
+
+
+def teacher_costs(
+    step: torch.Tensor,
+    d_ik: torch.Tensor,
+    bound: torch.Tensor,
+    body_now: torch.Tensor,
+    tool_now: torch.Tensor,
+    body: list[torch.Tensor],
+    tool: list[torch.Tensor],
+    self_hit: list[torch.Tensor],
+    protective: torch.Tensor,
+    cfg: TeacherConfig,
+) -> torch.Tensor:
+    """Cost (N, K) of candidate steps (N, K, nq) (module docstring, step 3).
+
+    Args:
+        step: candidates; d_ik: (N, nq) nominal IK step; bound: (nq,) action bound [rad].
+        body_now: (N, C) capsule clearances now; tool_now: (N,) tool margin now [m].
+        body, tool, self_hit: per horizon, (N, K, C), (N, K), (N, K) (:meth:`BatchedWorld.clearances_at`).
+        protective: (N,) bool, the tool box counts.
+    """
+    d0 = cfg.clearance_m
+    track = ((step - d_ik[:, None]) / bound).square().sum(-1)
+    ref_b = body_now.clamp(max=d0)[:, None]  # (N, 1, C)
+    ref_t = tool_now.clamp(max=d0)[:, None]  # (N, 1)
+    pen = torch.zeros_like(track)
+    for b, t, s in zip(body, tool, self_hit, strict=True):
+        b = torch.where(s[..., None], torch.full_like(b, -d0), b)
+        pen = pen + torch.relu(ref_b - b).square().sum(-1)
+        pen = pen + torch.where(protective[:, None], torch.relu(ref_t - t).square(), torch.zeros_like(t))
+    return track + cfg.clearance_weight / d0**2 * pen
+
+
+class SamplingTeacher:
+    """The privileged teacher of one batched world (module docstring).
+
+    Args:
+        world: a :class:`~toolaware_core.world.BatchedWorld` (``nominal_action``, ``clearances_at``,
+            ``chain``, ``dt``).
+        bound: (nq,) the policy's action bound [rad per tick]; candidates stay within it.
+        cfg: constants.
+    """
+
+    def __init__(self, world: Any, bound: torch.Tensor, cfg: TeacherConfig | None = None) -> None:
+        self.world = world
+        self.cfg = cfg if cfg is not None else TeacherConfig()
+        self.bound = bound.detach().float()
+        dev = self.bound.device
+        self.q_lower = torch.as_tensor(world.chain.q_lower, dtype=torch.float32, device=dev)
+        self.q_upper = torch.as_tensor(world.chain.q_upper, dtype=torch.float32, device=dev)
+        self.gen = torch.Generator(device=dev).manual_seed(self.cfg.seed)
+        K = self.cfg.candidates
+        alpha = torch.linspace(1.0, -0.5, K, device=dev)
+        alpha[1] = 0.0  # candidate 1: hold still
+        self.alpha = alpha[None, :, None]
+        noisy = torch.ones(K, device=dev)
+        noisy[:2] = 0.0  # candidates 0 (the nominal step) and 1 (hold) are exact
+        self.noisy = noisy[None, :, None]
+
+    def candidates(self, d_ik: torch.Tensor) -> torch.Tensor:
+        """(N, K, nq) candidate steps around the nominal IK step d_ik (N, nq), within the bound."""
+        N, nq = d_ik.shape
+        noise = torch.randn(N, self.cfg.candidates, nq, generator=self.gen, device=d_ik.device)
+        step = self.alpha * d_ik[:, None] + self.noisy * self.cfg.noise * noise * self.bound
+        return torch.maximum(torch.minimum(step, self.bound), -self.bound)
+
+    @torch.no_grad()
+    def act(self, q: torch.Tensor, mode: torch.Tensor) -> torch.Tensor:
+        """q_des (N, nq) [rad] for the world's current state (q (N, nq), mode (N,))."""
+        w = self.world
+        dt = float(w.dt)
+        d_ik = torch.maximum(torch.minimum(w.nominal_action() - q, self.bound), -self.bound)
+        step = self.candidates(d_ik)
+        body_now, tool_now, _ = w.clearances_at(q[:, None])
+        bodies, tools, hits = [], [], []
+        for h in self.cfg.horizons_s:
+            reach = min(h, self.cfg.robot_horizon_s) / dt
+            qc = torch.minimum(torch.maximum(q[:, None] + step * reach, self.q_lower), self.q_upper)
+            b, t, s = w.clearances_at(qc, ahead_s=h)
+            bodies.append(b)
+            tools.append(t)
+            hits.append(s)
+        cost = teacher_costs(
+            step, d_ik, self.bound, body_now[:, 0], tool_now[:, 0], bodies, tools, hits,
+            mode == MODE_PROTECTIVE, self.cfg,
+        )  # fmt: skip
+        best = cost.argmin(1)
+        chosen = step[torch.arange(q.shape[0], device=q.device), best]
+        return torch.minimum(torch.maximum(q + chosen, self.q_lower), self.q_upper)
+
+
+__all__ = ["SamplingTeacher", "TeacherConfig", "teacher_costs"]
