@@ -55,7 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--distill",
         action="store_true",
-        help="pure distillation: the P3O policy terms off, the imitation weight held (use with --imitation teacher)",
+        help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
+        "(use with --imitation teacher)",
     )
 
 
@@ -104,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         imitation_target=args.imitation,
         imitation_coef=args.imitation_coef,
         rl_loss_weight=0.0 if args.distill else None,
+        desired_kl=0.0 if args.distill else None,  # a fixed learning rate: the KL rule is P3O's trust region
     )
     init = None
     if args.init_from:
