@@ -49,3 +49,13 @@ def test_cost_limits_parsed_and_checked() -> None:
     for bad in ("0.1,0.1,0.1", "a,b,c,d", "-1,0,0,0", "nan,0,0,0", "inf,0,0,0"):
         with pytest.raises(PolicyConfigError, match="cost-limits.*collision, tool_violation"):
             parse_cost_limits(bad)
+
+
+def test_policy_config_overrides() -> None:
+    """Named P3OConfig fields override the preset; None keeps the preset's value."""
+    from toolaware_core.jobs.train_pipeline import policy_config
+    from toolaware_core.policy.config import P3OConfig
+
+    cfg = policy_config(True, 2.0, imitation_target="teacher", rl_loss_weight=0.0, desired_kl=None)
+    assert (cfg.imitation_target, cfg.rl_loss_weight) == ("teacher", 0.0)
+    assert cfg.desired_kl == P3OConfig.smoke().desired_kl and cfg.budget_minutes == 2.0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 from toolaware_core.errors import ToolawareError
 from toolaware_core.policy.teacher import TeacherConfig
@@ -213,7 +214,8 @@ class P3OConfig:
         if unknown:
             raise PolicyConfigError(str(unknown), "unknown", f"fields of P3OConfig: {sorted(names)}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        if isinstance(kw.get("teacher"), dict):
-            t = kw["teacher"]
-            kw["teacher"] = TeacherConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in t.items()})
+        t = kw.get("teacher")
+        if isinstance(t, dict):
+            tk: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in t.items()}
+            kw["teacher"] = TeacherConfig(**tk)
         return cls(**kw)  # type: ignore[arg-type]
