@@ -31,6 +31,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="also evaluate ours with a ground-truth switch (the policy acts within 5 cm of an obstacle "
         "or 0.5 s of contact): the outcome a perfect critic of that kind would give with this policy",
     )
+    p.add_argument(
+        "--switch-threshold",
+        type=float,
+        default=None,
+        help="critic threshold of ours, in (0, 1] (default: the workcell's control.critic_threshold)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -43,6 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from toolaware_core.policy.evaluate import CONTROLLERS
     from toolaware_core.workcell import load_workcell
 
+    thr = args.switch_threshold
+    if thr is not None and not 0.0 < thr <= 1.0:
+        raise ToolawareError(f"--switch-threshold: got {thr}; allowed: a value in (0, 1]")
     if args.episodes < 1:
         raise ToolawareError(f"--episodes: got {args.episodes}; allowed: an integer >= 1")
     wc_path = Path(args.workcell)
@@ -57,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
         + (("teacher",) if args.teacher else ())
         + (("random",) if args.random else ())
     )
-    res = evaluate_bundle(wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs)
+    res = evaluate_bundle(
+        wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr
+    )
     print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

@@ -26,6 +26,9 @@ def test_commands_are_registered() -> None:
 def test_eval_policy_errors(workcell: Workcell, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["eval", "policy", "--episodes", "0", "--device", "cpu"]) == 2
     assert "--episodes" in capsys.readouterr().err
+    for bad in ("0", "1.5", "nan"):
+        assert main(["eval", "policy", "--switch-threshold", bad, "--device", "cpu"]) == 2
+        assert "--switch-threshold" in capsys.readouterr().err
     b = ModelBundle.untrained(workcell).save(tmp_path / "no_policy.pt")
     rc = main(
         ["eval", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--bundle", str(b), "--device", "cpu"]

@@ -178,8 +178,10 @@ def evaluate_bundle(
     controllers: tuple[str, ...] = CONTROLLERS,
     max_envs: int = 4096,
     show_progress: bool = True,
+    switch_threshold: float | None = None,
 ) -> dict[str, Any]:
-    """Table II metrics of a bundle with a policy (see :func:`toolaware_core.policy.evaluate.evaluate`)."""
+    """Table II metrics of a bundle with a policy (see :func:`toolaware_core.policy.evaluate.evaluate`);
+    ``switch_threshold``: the critic threshold of ``ours`` (default the workcell's)."""
     policy = load_policy(bundle, device)
     model = bundle.perception.to(device)
     sec = bundle.policy or {}
@@ -187,7 +189,9 @@ def evaluate_bundle(
     cfg = EvalConfig(
         episodes=episodes,
         max_envs=max_envs,
-        switch_threshold=float(workcell.control.critic_threshold),
+        switch_threshold=float(
+            workcell.control.critic_threshold if switch_threshold is None else switch_threshold
+        ),
         ik_iterations=int(p3o.get("ik_iterations", 3)),
     )
     t0 = time.perf_counter()
@@ -199,6 +203,7 @@ def evaluate_bundle(
     )  # fmt: skip
     res["eval_wall_s"] = time.perf_counter() - t0
     res["device"] = device
+    res["switch_threshold"] = cfg.switch_threshold
     return res
 
 
