@@ -85,7 +85,9 @@ def test_gt_danger_by_hand() -> None:
 
 
 @pytest.mark.parametrize("clearance, ik_share", [(1.0, 100.0), (0.0, 0.0)])
-def test_gt_switch_takes_the_ik_branch_only_when_clear(short_cell: Workcell, clearance: float, ik_share: float) -> None:
+def test_gt_switch_takes_the_ik_branch_only_when_clear(
+    short_cell: Workcell, clearance: float, ik_share: float
+) -> None:
     cfg = EvalConfig(episodes=4, max_envs=8, hold_s=0.3)
     torch.manual_seed(0)
     model = TinyPerception(proprio_dim(6))
@@ -114,3 +116,14 @@ def test_gt_switch_takes_the_ik_branch_only_when_clear(short_cell: Workcell, cle
 def test_unknown_controller_is_refused(short_cell: Workcell) -> None:
     with pytest.raises(ValueError, match="allowed"):
         evaluate(_factory(short_cell, 0.0), short_cell, EvalConfig(episodes=1), controllers=("oracle",))
+
+
+def test_teacher_with_nothing_near_is_the_nominal_ik(short_cell: Workcell) -> None:
+    """The reaching world has no obstacles (every capsule 1 m clear), where the teacher's step is the
+    nominal IK step: the same episodes give the same outcomes as ik_only."""
+    cfg = EvalConfig(episodes=6, max_envs=6, hold_s=0.3)
+    res = evaluate(
+        _factory(short_cell, 0.3), short_cell, cfg, controllers=("ik_only", "teacher"), show_progress=False
+    )
+    for mode in ("protective", "engage"):
+        assert res["teacher"][mode] == pytest.approx(res[mode], nan_ok=True)
