@@ -70,7 +70,8 @@ class Minibatch:
     cost_returns: torch.Tensor
     """(B, C) cost value targets."""
     nominal: torch.Tensor
-    """(B, nq) nominal controller's action in normalized units (imitation warm start)."""
+    """(B, nq) the imitation target's action in normalized units (the nominal IK or the teacher:
+    ``P3OConfig.imitation_target``)."""
 
 
 class RolloutStorage:
