@@ -36,6 +36,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid-points", type=int, default=None, help="at most this many grid targets")
     p.add_argument("--grid-mppi-samples", type=int, default=None, help="MPPI samples in the grid")
     p.add_argument("--table2-episodes", type=int, default=0, help="Table II episodes per mode (0 skips)")
+    p.add_argument(
+        "--table2-teacher",
+        action="store_true",
+        help="add the privileged teacher (ground truth) to Table II as a reference row",
+    )
     p.add_argument("--no-compute", action="store_true", help="skip the latency / memory measurements")
     p.add_argument("--compute-ticks", type=int, default=30, help="ticks per method for latency / memory")
     p.add_argument("--seed", type=int, default=0, help="first scenario seed")
@@ -48,7 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="MPPI's device (auto: cuda when available); the other methods run on the CPU",
     )  # fmt: skip
     p.add_argument(
-        "--gpu-workers", type=int, default=4, help="with cuda: MPPI trials in flight at most while CPU trials remain"
+        "--gpu-workers",
+        type=int,
+        default=4,
+        help="with cuda: MPPI trials in flight at most while CPU trials remain",
     )
     p.add_argument(
         "--compact", action="store_true",
@@ -107,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         grid_points=args.grid_points,
         grid_mppi_samples=args.grid_mppi_samples,
         table2_episodes=args.table2_episodes,
+        table2_teacher=args.table2_teacher,
         compute=not args.no_compute,
         compute_ticks=args.compute_ticks,
         seed0=args.seed,

@@ -48,6 +48,8 @@ class PaperBenchConfig:
     """MPPI samples in the grid (None: ``mppi_samples``)."""
     table2_episodes: int = 0
     """Table II episodes per mode (0 skips Table II)."""
+    table2_teacher: bool = False
+    """Add the privileged teacher's row to Table II (ground truth: a reference, not a method)."""
     compute: bool = True
     """Run the compute measurements."""
     compute_ticks: int = 30
@@ -117,7 +119,11 @@ def run_paper_bench(
     bundle, lsdf = _paths(workcell_path, cfg)
     opts = {m: _options(m, cfg, bundle, lsdf, cfg.mppi_samples, device) for m in cfg.methods}
     gpu = torch.cuda.get_device_name() if device == "cuda" else None
-    par = {"workers": cfg.workers, "gpu_workers": cfg.gpu_workers if device == "cuda" else 0, "device": device}
+    par = {
+        "workers": cfg.workers,
+        "gpu_workers": cfg.gpu_workers if device == "cuda" else 0,
+        "device": device,
+    }
     result: dict[str, Any] = {
         "command": command,
         "workcell": str(workcell_path),
@@ -177,7 +183,7 @@ def run_paper_bench(
     if cfg.table2_episodes > 0:
         from toolaware_core.eval.table2 import run_table2
 
-        result["table2"] = run_table2(workcell, bundle, cfg.table2_episodes)
+        result["table2"] = run_table2(workcell, bundle, cfg.table2_episodes, teacher=cfg.table2_teacher)
     else:
         result["table2"] = {"available": False, "reason": "skipped (--table2-episodes 0)"}
     if cfg.grid:
@@ -222,7 +228,9 @@ def run_paper_bench(
         )  # fmt: skip
         result["compute"]["mppi_step_cpu_4000"] = mppi_step_latency(workcell, 4000, ticks=3)
         if device == "cuda":
-            result["compute"]["mppi_step_cuda_4000"] = mppi_step_latency(workcell, 4000, ticks=20, device="cuda")
+            result["compute"]["mppi_step_cuda_4000"] = mppi_step_latency(
+                workcell, 4000, ticks=20, device="cuda"
+            )
         result["wall_s"]["compute"] = round(time.perf_counter() - t0, 1)
     (out / "paper_bench.json").write_text(json.dumps(result, indent=2, default=str))
     write_report(result, out, compact=cfg.compact)

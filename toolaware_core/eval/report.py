@@ -56,7 +56,8 @@ def table2_markdown(table2: dict[str, Any]) -> str:
     if not table2.get("available"):
         return f"Not measured: {table2.get('reason', 'unavailable')}."
     names = {"end_to_end": "End-to-End", "autoencoder": "Autoencoder (AE)", "mapping_ae": "Mapping + AE",
-             "ours": "Ours", "rl_only": "RL only", "ik_only": "IK only"}  # fmt: skip
+             "ours": "Ours", "rl_only": "RL only", "ik_only": "IK only",
+             "teacher": "Teacher (ground truth; reference, not a method)"}  # fmt: skip
     keys = (
         "protective_success",
         "protective_collision",
@@ -310,7 +311,9 @@ def write_report(result: dict[str, Any], out: Path, compact: bool = False) -> Pa
     ]
     md += [f"![{p.stem}]({p.name})" for p in plots]
     if no_plots:
-        md.append("No plots: matplotlib is not installed here (`toolaware bench paper --replot DIR` draws them).")
+        md.append(
+            "No plots: matplotlib is not installed here (`toolaware bench paper --replot DIR` draws them)."
+        )
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
     return path

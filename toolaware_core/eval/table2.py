@@ -38,9 +38,16 @@ def _row(per_mode: dict[str, Any]) -> dict[str, float]:
 
 
 def run_table2(
-    workcell: Workcell, bundle_path: Path, episodes: int, device: str = "cpu", max_envs: int = 4096
+    workcell: Workcell,
+    bundle_path: Path,
+    episodes: int,
+    device: str = "cpu",
+    max_envs: int = 4096,
+    teacher: bool = False,
 ) -> dict[str, Any]:
-    """Rows keyed like PAPER_TABLE2 (plus ``rl_only``, ``ik_only``); ``available: false`` without a bundle."""
+    """Rows keyed like PAPER_TABLE2 (plus ``rl_only``, ``ik_only``, and with ``teacher`` the privileged
+    teacher of policy training: a ground-truth reference, marked ``privileged``, not a method);
+    ``available: false`` without a bundle."""
     if not bundle_path.is_file():
         return {
             "available": False,
@@ -51,11 +58,16 @@ def run_table2(
     from toolaware_core.perception.bundle import ModelBundle
 
     bundle = ModelBundle.load(bundle_path, workcell, device)
-    res = evaluate_bundle(workcell, bundle, episodes, device, max_envs=max_envs)
+    from toolaware_core.policy.evaluate import CONTROLLERS
+
+    ctrls = CONTROLLERS + (("teacher",) if teacher else ())
+    res = evaluate_bundle(workcell, bundle, episodes, device, max_envs=max_envs, controllers=ctrls)
     rows: dict[str, Any] = {"ours": {**_row(res), "trained": True}}
     for k in ("rl_only", "ik_only"):
         if k in res:
             rows[k] = {**_row(res[k]), "trained": True}
+    if "teacher" in res:
+        rows["teacher"] = {**_row(res["teacher"]), "trained": True, "privileged": True}
     for k in ("end_to_end", "autoencoder", "mapping_ae"):
         rows[k] = {"trained": False, "reason": "needs its own P3O policy; not trained in this run"}
     return {
