@@ -33,6 +33,7 @@ from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE
 from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.observer import PerceptionMemory
+from toolaware_core.policy.runner import action_scale_for
 from toolaware_core.policy.switch import critic_value, so3_log, switch_command
 from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig
 from toolaware_core.workcell.schema import Workcell
@@ -153,7 +154,7 @@ def run_episodes(
     mode0 = obs.mode.clone()
     ik_ticks = torch.zeros(N, device=device)
     if controller == "teacher":  # the bound of a default-configured policy's actions
-        teacher = SamplingTeacher(world, P3OConfig().action_scale * max_joint_step, cfg.teacher)
+        teacher = SamplingTeacher(world, action_scale_for(workcell, dq_max, P3OConfig()), cfg.teacher)
     if controller == "gt_switch":
         margin = 0.5 * float(workcell.workspace.resolution)  # the tool constraint flags corner ESDF < res / 2
         body_c, tool_c = world.clearances()

@@ -530,15 +530,21 @@ class BatchedWorld:
             proprio=proprio,
         )
 
+    def _capsules_keeping_obs(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`_capsules` at other joint positions (M, nq), leaving the cached observation pose
+        (``_last_T_be``, the current state's) as it is."""
+        T_keep = self._last_T_be
+        out = self._capsules(q)
+        self._last_T_be = T_keep
+        return out
+
     def clearances(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Ground-truth clearances at the current joint positions, (N,) each [m]: the body capsules to
         the obstacles (fixtures left out: the arm always stands next to the table), and the tool box's
         corners to obstacles and fixtures (their signed distance; the tool constraint flags < res / 2).
         Exact below 0.1 m, a lower bound above (:func:`~toolaware_core.world.costs.capsule_clearance`).
         For diagnostics and the ground-truth switch of the evaluation; the policy never sees them."""
-        T_keep = self._last_T_be
-        a, b, T_we = self._capsules(self.q)
-        self._last_T_be = T_keep
+        a, b, T_we = self._capsules_keeping_obs(self.q)
         body = C.capsule_clearance(
             a, b, self.cap_r, self.obst, self.obst_on, self.fixtures, torch.zeros_like(self.fixture_mask)
         ).amin(-1)
@@ -563,9 +569,7 @@ class BatchedWorld:
         N, M, nq = q.shape
         if N != self.num_envs or nq != self.nq:
             raise ToolawareError(f"q: got shape {tuple(q.shape)}; allowed: ({self.num_envs}, M, {self.nq})")
-        T_keep = self._last_T_be
-        a, b, T_we = self._capsules(q.reshape(N * M, nq))
-        self._last_T_be = T_keep  # the observation's pose stays the current one
+        a, b, T_we = self._capsules_keeping_obs(q.reshape(N * M, nq))
         obst = self.obst
         if ahead_s and self.K:
             obst = torch.cat([obst[..., :2] + self.obst_vel * ahead_s, obst[..., 2:]], -1)
