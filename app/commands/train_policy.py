@@ -53,6 +53,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--imitation-coef", type=float, default=None, help="weight of the imitation term (default: preset)"
     )
     p.add_argument(
+        "--evasion-weight",
+        type=float,
+        default=None,
+        help="with --imitation teacher: extra imitation weight on the ticks where the teacher leaves the IK "
+        "step (default: preset, 0)",
+    )
+    p.add_argument(
         "--distill",
         action="store_true",
         help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
@@ -104,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
         parse_cost_limits(args.cost_limits),
         imitation_target=args.imitation,
         imitation_coef=args.imitation_coef,
+        imitation_evasion_weight=args.evasion_weight,
         rl_loss_weight=0.0 if args.distill else None,
         desired_kl=0.0 if args.distill else None,  # a fixed learning rate: the KL rule is P3O's trust region
     )

@@ -9,7 +9,13 @@ import torch
 from torch.distributions import Normal, kl_divergence
 
 from toolaware_core.policy.config import P3OConfig, PolicyConfigError
-from toolaware_core.policy.p3o import gaussian_kl, kappa_schedule, p3o_policy_loss
+from toolaware_core.policy.p3o import (
+    gaussian_kl,
+    imitation_loss,
+    kappa_schedule,
+    p3o_policy_loss,
+    teacher_departure,
+)
 
 
 def _batch() -> dict[str, torch.Tensor]:
@@ -80,5 +86,22 @@ def test_config_errors_name_the_field() -> None:
         P3OConfig(gamma=1.5)
     with pytest.raises(PolicyConfigError, match="num_minibatches"):
         P3OConfig(num_envs=3, num_steps=1, num_minibatches=2)
+    with pytest.raises(PolicyConfigError, match="imitation_evasion_weight"):
+        P3OConfig(imitation_evasion_weight=float("nan"))
     cfg = P3OConfig.smoke()
     assert P3OConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_imitation_loss_weighted_by_hand() -> None:
+    mean = torch.tensor([[1.0, 0.0], [0.0, 0.0], [0.5, 0.5]])
+    target = torch.tensor([[0.0, 0.0], [0.0, 2.0], [0.5, 0.5]])
+    # squared errors summed over the action: 1, 4, 0
+    assert float(imitation_loss(mean, target, torch.ones(3))) == pytest.approx(5.0 / 3.0)
+    # weights 1, 11, 1: (1 + 44 + 0) / 13
+    assert float(imitation_loss(mean, target, torch.tensor([1.0, 11.0, 1.0]))) == pytest.approx(45.0 / 13.0)
+
+
+def test_teacher_departure_flags_changed_steps_only() -> None:
+    u_ik = torch.tensor([[0.2, -0.1], [0.2, -0.1], [1.0, 1.0]])
+    u_t = torch.tensor([[0.2, -0.1], [0.2, 0.3], [1.0, 1.0 - 5e-5]])
+    assert teacher_departure(u_t, u_ik).tolist() == [False, True, False]

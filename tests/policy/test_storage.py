@@ -47,6 +47,7 @@ def test_storage_minibatches_cover_batch() -> None:
             values=torch.zeros(N),
             cost_values=torch.zeros(N, C),
             nominal=torch.zeros(N, A),
+            imitation_weight=None if t < 2 else torch.full((N,), 3.0),
         )
     with pytest.raises(IndexError):
         st.add(
@@ -69,3 +70,6 @@ def test_storage_minibatches_cover_batch() -> None:
     assert len(mbs) == 2 and mbs[0].obs.shape == (6, D)
     seen = torch.cat([m.obs[:, 0] for m in mbs]).sort().values
     assert seen.tolist() == sorted([float(t) for t in range(T) for _ in range(N)])
+    # each sample keeps its weight: 1 (the default) for ticks 0-1, 3 for ticks 2-3
+    for m in mbs:
+        assert torch.equal(m.imitation_weight, torch.where(m.obs[:, 0] < 2, 1.0, 3.0))

@@ -142,7 +142,8 @@ def test_imitation_weight_schedule() -> None:
 
 def test_distillation_imitates_the_teacher(tiny_workcell: Workcell, tmp_path: Path) -> None:
     """Pure distillation (rl_loss_weight 0) toward the teacher on a world with nothing near, where the
-    teacher's action is the nominal IK step: the imitation error falls well below its start."""
+    teacher's action is the nominal IK step: the imitation error falls well below its start, and no tick
+    counts as a departure from the IK step (so the evasion weight changes nothing here)."""
     torch.manual_seed(0)
     world = ReachWorld(tiny_workcell, 32, episode_steps=40)
     perc = PerceptionMemory(TinyPerception(proprio_dim(6)), 32, tiny_workcell.grid_shape, "cpu")
@@ -150,8 +151,16 @@ def test_distillation_imitates_the_teacher(tiny_workcell: Workcell, tmp_path: Pa
         num_envs=32, num_steps=16, num_minibatches=2, num_epochs=4, actor_hidden=(32, 32), critic_hidden=(32, 32),
         save_interval=100, budget_minutes=5.0, imitation_target="teacher", rl_loss_weight=0.0,
         teacher=TeacherConfig(candidates=4, horizons_s=(0.1,)), learning_rate=1e-3, desired_kl=0.0,
+        imitation_evasion_weight=10.0,
     )  # fmt: skip
     hist: list[float] = []
+    departed: list[float] = []
+
+    def record(it: int, s: dict[str, float]) -> None:
+        hist.append(s["train/imitation"])
+        departed.append(s["train/teacher_departure_share"])
+
     train_policy(world, perc, tiny_workcell, cfg, tmp_path, max_iterations=12, show_progress=False,
-                 on_iteration=lambda it, s: hist.append(s["train/imitation"]))  # fmt: skip
+                 on_iteration=record)  # fmt: skip
     assert math.isfinite(hist[-1]) and hist[-1] < 0.5 * hist[0], hist
+    assert departed == [0.0] * 12

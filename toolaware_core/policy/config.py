@@ -78,6 +78,11 @@ class P3OConfig:
     """Weight of the P3O policy terms (surrogates, cost penalties, entropy bonus). 0 = pure distillation:
     the imitation weight then stays at ``imitation_coef`` (no decay) and the value critics keep training,
     so a later P3O run (``--init-from``) starts from the distilled policy."""
+    imitation_evasion_weight: float = 0.0
+    """Teacher target only: extra weight of the imitation error on the ticks where the teacher's step
+    departs from the nominal IK step (it evades); each sample weighs ``1 + imitation_evasion_weight``
+    there and 1 elsewhere, and the loss is the weighted mean. 0 = the plain mean (the evasive ticks are a
+    small share, so the plain mean is dominated by tracking)."""
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     """Constants of the teacher (``imitation_target = "teacher"``)."""
 
@@ -168,9 +173,12 @@ class P3OConfig:
             v = getattr(self, name)
             if not v > 0:
                 raise PolicyConfigError(name, v, "> 0")
-        for name in ("value_coef", "cost_value_coef", "entropy_coef", "imitation_coef", "desired_kl"):
+        for name in (
+            "value_coef", "cost_value_coef", "entropy_coef", "imitation_coef", "imitation_evasion_weight",
+            "desired_kl",
+        ):  # fmt: skip
             v = getattr(self, name)
-            if v < 0:
+            if not v >= 0:  # NaN refused too
                 raise PolicyConfigError(name, v, ">= 0")
         if not 0.0 < self.switch_threshold < 1.0:
             raise PolicyConfigError("switch_threshold", self.switch_threshold, "a value in (0, 1)")

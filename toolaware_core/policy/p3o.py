@@ -89,6 +89,19 @@ def p3o_policy_loss(
     return P3OLossTerms(total, reward_surrogate, cost_surrogates, cost_penalties, clip_fraction)
 
 
+def imitation_loss(mean: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Weighted mean over the batch of the squared error summed over the action: sum_b w_b ||mu_b -
+    target_b||^2 / sum_b w_b (mean (B, nq), target (B, nq), weight (B,) >= 0, not all 0)."""
+    err = (mean - target).square().sum(-1)
+    return (weight * err).sum() / weight.sum()
+
+
+def teacher_departure(u_teacher: torch.Tensor, u_nominal: torch.Tensor, tol: float = 1e-4) -> torch.Tensor:
+    """(N,) bool: the teacher's normalized action differs from the nominal IK's (it evades) by more than
+    ``tol`` in some joint."""
+    return (u_teacher - u_nominal).abs().amax(-1) > tol
+
+
 def gaussian_kl(mu0: torch.Tensor, std0: torch.Tensor, mu1: torch.Tensor, std1: torch.Tensor) -> torch.Tensor:
     """Mean KL(N0 || N1) over the batch of diagonal Gaussians (B, A) -> scalar."""
     kl = torch.log(std1 / std0) + (std0.square() + (mu0 - mu1).square()) / (2.0 * std1.square()) - 0.5

@@ -26,7 +26,14 @@ from toolaware_core.jobs.progress import emit_progress
 from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import COST_NAMES, P3OConfig
 from toolaware_core.policy.observer import Perceived, PerceptionMemory
-from toolaware_core.policy.p3o import gaussian_kl, kappa_schedule, log_prob, p3o_policy_loss
+from toolaware_core.policy.p3o import (
+    gaussian_kl,
+    imitation_loss,
+    kappa_schedule,
+    log_prob,
+    p3o_policy_loss,
+    teacher_departure,
+)
 from toolaware_core.policy.storage import RolloutStorage
 from toolaware_core.policy.teacher import SamplingTeacher
 from toolaware_core.workcell.schema import Workcell
@@ -206,6 +213,7 @@ def train_policy(
         w_imitation = imitation_weight(it, cfg)
         sums: dict[str, torch.Tensor] = {}
         fin = torch.zeros(3, device=device)  # finished episodes: sum of returns, sum of lengths, count
+        departures = torch.zeros((), device=device)  # ticks where the teacher left the IK step
         # ---------------- rollout: buffers (num_steps, num_envs, ...) ----------------
         storage.clear()
         with torch.no_grad():
@@ -216,8 +224,15 @@ def train_policy(
                 dist = policy.ac.distribution(o)
                 u = dist.sample()
                 value, cost_values = policy.ac.values(o)
-                q_nominal = teacher.act(obs.q, obs.mode) if teacher is not None else world.nominal_action()
+                q_ik = world.nominal_action()
+                q_nominal = teacher.act(obs.q, obs.mode) if teacher is not None else q_ik
                 u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
+                imitation_w = None
+                if teacher is not None:
+                    u_ik = ((q_ik - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
+                    departed = teacher_departure(u_nominal, u_ik)
+                    departures += departed.sum()
+                    imitation_w = 1.0 + cfg.imitation_evasion_weight * departed.float()
                 q_des = torch.minimum(torch.maximum(obs.q + policy.to_residual(u), q_lower), q_upper)
                 out = world.step(q_des)
                 reward = out.reward.float()
@@ -228,7 +243,7 @@ def train_policy(
                 costs_b = costs + cfg.gamma * cost_values * timeouts[:, None]
                 storage.add(
                     o, u, log_prob(dist, u), dist.mean, dist.stddev, reward_b, costs_b, out.dones,
-                    value, cost_values, u_nominal,
+                    value, cost_values, u_nominal, imitation_w,
                 )  # fmt: skip
                 _accumulate(sums, out, costs)
                 ep_return += reward
@@ -272,6 +287,8 @@ def train_policy(
         scalars.update({f"train/{k}": v for k, v in stats.items()})
         scalars["train/lr"] = lr
         scalars["train/imitation_weight"] = w_imitation
+        if teacher is not None:
+            scalars["train/teacher_departure_share"] = float(departures) / steps
         scalars["perf/steps_per_s"] = steps / dt_iter
         scalars["perf/collect_s"] = t_collect
         scalars["perf/update_s"] = dt_iter - t_collect
@@ -382,7 +399,7 @@ def _update(
         value_loss = (mb.returns - value).square().mean()
         cost_value_loss = (mb.cost_returns - cost_values).square().sum(-1).mean()
         entropy = dist.entropy().sum(-1).mean()
-        imitation = (dist.mean - mb.nominal).square().sum(-1).mean()
+        imitation = imitation_loss(dist.mean, mb.nominal, mb.imitation_weight)
         loss = (
             cfg.rl_loss_weight * (terms.total - cfg.entropy_coef * entropy)
             + cfg.value_coef * value_loss

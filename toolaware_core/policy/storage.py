@@ -72,6 +72,8 @@ class Minibatch:
     nominal: torch.Tensor
     """(B, nq) the imitation target's action in normalized units (the nominal IK or the teacher:
     ``P3OConfig.imitation_target``)."""
+    imitation_weight: torch.Tensor
+    """(B,) weight of each sample in the imitation loss (``P3OConfig.imitation_evasion_weight``)."""
 
 
 class RolloutStorage:
@@ -98,6 +100,7 @@ class RolloutStorage:
         self.values = z(T, N)
         self.cost_values = z(T, N, num_costs)
         self.nominal = z(T, N, nq)
+        self.imitation_weight = torch.ones(T, N, device=device)
         self.advantages = z(T, N)
         self.returns = z(T, N)
         self.cost_advantages = z(T, N, num_costs)
@@ -117,8 +120,9 @@ class RolloutStorage:
         values: torch.Tensor,
         cost_values: torch.Tensor,
         nominal: torch.Tensor,
+        imitation_weight: torch.Tensor | None = None,
     ) -> None:
-        """Store one tick of N transitions."""
+        """Store one tick of N transitions (``imitation_weight`` (N,): None = 1 for every env)."""
         t = self.step
         if t >= self.num_steps:
             raise IndexError(f"rollout storage is full ({self.num_steps} steps); call clear()")
@@ -133,6 +137,10 @@ class RolloutStorage:
         self.values[t] = values
         self.cost_values[t] = cost_values
         self.nominal[t] = nominal
+        if imitation_weight is None:
+            self.imitation_weight[t] = 1.0
+        else:
+            self.imitation_weight[t] = imitation_weight
         self.step += 1
 
     def clear(self) -> None:
@@ -165,6 +173,7 @@ class RolloutStorage:
         b_cadv = self.cost_advantages.reshape(B, -1)
         b_cret = self.cost_returns.reshape(B, -1)
         b_nom = self.nominal.reshape(B, -1)
+        b_imw = self.imitation_weight.reshape(B)
         mb_size = B // num_minibatches
         for _ in range(num_epochs):
             perm = torch.randperm(B, generator=generator, device="cpu").to(b_obs.device)
@@ -181,4 +190,5 @@ class RolloutStorage:
                     cost_advantages=b_cadv[idx],
                     cost_returns=b_cret[idx],
                     nominal=b_nom[idx],
+                    imitation_weight=b_imw[idx],
                 )
