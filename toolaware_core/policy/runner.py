@@ -311,13 +311,17 @@ def train_policy(
                 },
             )
         bar.update(min(round(elapsed), bar.total) - bar.n if by_time else 1)
-        bar.set_postfix(
-            it=it,
-            r=f"{scalars['reward/total']:.2f}",
-            coll=f"{scalars['cost_rate/collision']:.4f}",
-            kl=f"{stats['kl']:.4f}",
-            sps=f"{scalars['perf/steps_per_s']:.0f}",
-        )
+        postfix = {
+            "it": it,
+            "r": f"{scalars['reward/total']:.2f}",
+            "coll": f"{scalars['cost_rate/collision']:.4f}",
+            "kl": f"{stats['kl']:.4f}",
+            "sps": f"{scalars['perf/steps_per_s']:.0f}",
+        }
+        if teacher is not None:
+            postfix["imit"] = f"{stats['imitation']:.4f}"
+            postfix["evade"] = f"{scalars['train/teacher_departure_share']:.3f}"
+        bar.set_postfix(postfix)
         if it % cfg.log_interval == 0:
             lo, hi = progress_span
             frac = max((it - start_iter) / max(1, total_iters - start_iter), elapsed / budget_s)
