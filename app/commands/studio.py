@@ -13,6 +13,7 @@ HELP = "open the Toolaware Studio (viser web app) on loopback and print its URL"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from app.studio.client import RENDER_QUALITIES
     from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
 
     p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file to open")
@@ -34,6 +35,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="fixed canvas pixel ratio of the 3D view, in the printed URL (default: viser's adaptive one); "
         "0.5 keeps a browser without a GPU responsive",
+    )
+    p.add_argument(
+        "--render-quality",
+        choices=RENDER_QUALITIES,
+        default="auto",
+        help="how the browser draws the 3D view: auto (default) draws cheaper - no antialiasing, pixel "
+        "ratio 0.5 unless --pixel-ratio - when the browser's WebGL runs on a software renderer "
+        "(no GPU); software: always; full: viser's defaults",
     )
     p.add_argument("--no-live", action="store_true", help="without the Live panel")
     p.add_argument("--no-train", action="store_true", help="without the Train panel")
@@ -118,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
 
+    from app.studio.client import describe_render_quality
     from app.studio.server import Studio, StudioConfig
     from app.studio.util import free_port
 
@@ -131,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
             geometry_hz=args.geometry_hz,
             scene_hz=args.scene_hz,
             pixel_ratio=args.pixel_ratio,
+            render_quality=args.render_quality,
             real=real,
             live=not args.no_live,
             train=not args.no_train,
@@ -139,6 +150,10 @@ def run(args: argparse.Namespace) -> int:
         )
     )
     print(f"Toolaware Studio: {studio.url}", flush=True)
+    print(
+        f"Render quality:   {describe_render_quality(args.render_quality, studio.client_root is not None)}",
+        flush=True,
+    )
     if real is not None:
         mode = "DRY RUN (nothing is sent)" if args.dry_run else "STREAMING (the arm moves)"
         print(f"Live panel drives a REAL robot: {args.robot} at {args.robot_ip}, {mode}", flush=True)

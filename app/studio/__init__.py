@@ -3,5 +3,5 @@
 Modules: :mod:`history` (undo/redo), :mod:`editor` (the one place that changes the workcell),
 :mod:`scene` (draws a workcell), :mod:`configure_panel`, :mod:`live_panel` (its source: the
 simulation, or :mod:`real_source`, a real arm), :mod:`train_panel`,
-:mod:`server` (puts it together).
+:mod:`client` (the web client served, with its render quality), :mod:`server` (puts it together).
 """

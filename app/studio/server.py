@@ -7,6 +7,7 @@ snapshot into the scene at a fixed rate. Training runs as a child process under 
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -16,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import viser
 
+from app.studio.client import check_render_quality, prepare_client, served_root, serving_client_from
 from app.studio.configure_panel import ConfigurePanel
 from app.studio.editor import WorkcellEditor
 from app.studio.scene import WorkcellScene
@@ -26,6 +28,8 @@ from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
 
 if TYPE_CHECKING:
     from app.service.real_session import RealSessionOptions
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -68,6 +72,14 @@ class StudioConfig:
     """Drive a REAL robot in the Live panel (``toolaware studio --robot indy ...``) instead of the
     MuJoCo simulation: ``app.studio.real_source.RealSource`` over the service's real-loop session
     (dry run by default). None: the simulation."""
+    render_quality: str = "auto"
+    """How the browser draws the 3D view (``app.studio.client``, docs/studio.md "Render quality"):
+    ``auto`` draws cheaper (no antialiasing, canvas pixel ratio 0.5 unless ``pixel_ratio`` fixes one)
+    when the page's WebGL renderer is a software one (SwiftShader, llvmpipe, ...) and changes nothing
+    on a GPU; ``software`` draws cheaper on any renderer; ``full`` keeps viser's defaults."""
+
+    def __post_init__(self) -> None:
+        check_render_quality(self.render_quality)
 
 
 PIXEL_RATIO_RANGE = (0.1, 4.0)
@@ -96,9 +108,8 @@ class Studio:
         studio_url(config.host, config.port, config.pixel_ratio)  # refuses a bad pixel ratio before any start
         self.config = config
         workcell = load_workcell(config.workcell)  # a bad file fails before anything is started
-        self.server = viser.ViserServer(
-            host=config.host, port=config.port, label="Toolaware Studio", verbose=False
-        )
+        # the folder the web client is served from (None: viser's stock one, without render quality)
+        self.client_root = self._start_server(config)
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.editor = WorkcellEditor(workcell, path=config.workcell)
         self.live: Any = None
@@ -110,6 +121,29 @@ class Studio:
         except BaseException:
             self.close()  # never leave a half-built server (or its threads) running
             raise
+
+    def _start_server(self, config: StudioConfig) -> Path | None:
+        """Start the viser server, serving the studio's copy of the web client (with the
+        render-quality script) when it can be prepared and viser lets it; else viser's own."""
+        root = prepare_client(config.render_quality)
+        if root is None:
+            self.server = self._viser_server(config)
+            return None
+        with serving_client_from(root) as swapped:
+            self.server = self._viser_server(config)
+        if not swapped or served_root(self.server) != root:
+            log.warning(
+                "render quality %r not applied: this viser (%s) no longer takes the studio's web client; "
+                "serving viser's stock client",
+                config.render_quality,
+                getattr(viser, "__version__", "?"),
+            )
+            return None
+        return root
+
+    @staticmethod
+    def _viser_server(config: StudioConfig) -> viser.ViserServer:
+        return viser.ViserServer(host=config.host, port=config.port, label="Toolaware Studio", verbose=False)
 
     def _build(self, config: StudioConfig) -> None:
         self.scene = WorkcellScene(self.server)
