@@ -6,7 +6,9 @@ when the status line changed in the DOM), ``occupancy_stream_hz`` (point cloud +
 updates received per second), ``browser_fps`` (frames the page drew), ``control_hz`` (control ticks
 per wall-clock second while the browser is connected), ``gui_event_latency_ms`` (p50, p99: from typing
 a tool size in the browser to the page showing the workcell revision that follows the redrawn tool
-box, with the share of the server and of each direction of the trip beside it).
+box, with the share of the server and of each direction of the trip beside it), and how the page
+drew (``render_quality`` asked, ``browser_renderer``, ``browser_software_renderer``,
+``browser_antialias``, ``browser_pixel_ratio``).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ HELP = "studio with the live loop and a headless browser: stream_hz, control_hz,
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from app.studio.client import RENDER_QUALITIES
     from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
 
     p.add_argument("--workcell", default=str(DEFAULT_WORKCELL_PATH), help="workcell YAML file")
@@ -32,6 +35,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help="fixed canvas pixel ratio of the page (viser's fixedDpr; default: viser's adaptive one)",
+    )
+    p.add_argument(
+        "--render-quality",
+        choices=RENDER_QUALITIES,
+        default="auto",
+        help="the studio's --render-quality (auto: this SwiftShader browser draws without antialiasing "
+        "at pixel ratio 0.5; full: viser's defaults, the baseline)",
     )
     p.add_argument("--viewport", default="1400x900", help="browser window WIDTHxHEIGHT [px]")
     p.add_argument(
@@ -68,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
             geometry_hz=args.geometry_hz,
             scene_hz=args.scene_hz,
             browser_dpr=args.browser_dpr,
+            render_quality=args.render_quality,
             viewport=_viewport(args.viewport),
             screenshots=args.screenshots,
         )

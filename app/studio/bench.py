@@ -32,6 +32,15 @@ def _pct(xs: list[float], q: float) -> float | None:
     return round(float(np.percentile(xs, q)), 2) if xs else None
 
 
+def _dpr_source(render: dict[str, Any]) -> str:
+    """Where the page's canvas pixel ratio came from: the render quality, the URL, or viser's
+    adaptive one."""
+    script = render["script"] or {}
+    if render["fixed_dpr"] is None:
+        return "adaptive (viser)"
+    return "render quality" if script.get("pixelRatioSource") == "render quality" else "url (--browser-dpr)"
+
+
 def bench_studio(
     workcell: str | Path,
     *,
@@ -42,6 +51,7 @@ def bench_studio(
     geometry_hz: float = 15.0,
     scene_hz: float = 15.0,
     browser_dpr: float | None = None,
+    render_quality: str = "auto",
     viewport: tuple[int, int] = (1400, 900),
     screenshots: str | Path | None = None,
     first_frame_timeout_s: float = 90.0,
@@ -50,7 +60,10 @@ def bench_studio(
 
     ``browser_dpr``: a fixed canvas pixel ratio for the page (``StudioConfig.pixel_ratio``, i.e.
     ``toolaware studio --pixel-ratio``; None: viser's adaptive ratio, 0.75 to 1 of the device's, the
-    default a user gets); ``viewport``: the browser window (width, height) [px]."""
+    default a user gets); ``render_quality``: ``StudioConfig.render_quality`` (``auto``: on this
+    headless Chromium, whose WebGL runs on SwiftShader, the page draws without antialiasing at pixel
+    ratio 0.5 unless ``browser_dpr`` fixes one; ``full``: viser's defaults); ``viewport``: the browser
+    window (width, height) [px]."""
     runs_tmp = Path(tempfile.mkdtemp(prefix="toolaware-bench-runs-"))
     studio = Studio(
         StudioConfig(
@@ -60,6 +73,7 @@ def bench_studio(
             geometry_hz=geometry_hz,
             scene_hz=scene_hz,
             pixel_ratio=browser_dpr,
+            render_quality=render_quality,
             train=screenshots is not None,
             runs_dir=runs_tmp,
             extra={"scenario": scenario},
@@ -103,6 +117,7 @@ def bench_studio(
             for _ in tqdm(range(int(seconds * 10)), desc="streaming", unit="x0.1s", leave=False):
                 time.sleep(0.1)
             tick1, wall1, pushed1 = _tick(live), time.monotonic(), live.frames
+            render = br.render_info()  # after the stream: viser's adaptive pixel ratio has settled
             long_share = (br.long_task_ms() - long0) / 1e3 / (wall1 - wall0) if long0 >= 0 else -1.0
             geo1, sc1 = live.geometry_frames, live.scene_frames
             render_ms = list(live.render_ms)[-max(1, pushed1 - pushed0) :]
@@ -156,8 +171,10 @@ def bench_studio(
                 br.screenshot(shots / "studio_train.png")
             samples = br.critic_samples()
     finally:
+        studio_client = studio.client_root
         studio.close()
         shutil.rmtree(runs_tmp, ignore_errors=True)
+    script = render["script"]
     return {
         "stream_hz": round(stream_hz, 2),
         "occupancy_stream_hz": round(occupancy_hz, 2),
@@ -186,7 +203,14 @@ def bench_studio(
         "render_hz": render_hz,
         "geometry_hz": geometry_hz,
         "scene_hz": scene_hz,
-        "browser_dpr": browser_dpr if browser_dpr is not None else "adaptive (viser default)",
+        "browser_dpr": browser_dpr if browser_dpr is not None else "not fixed (adaptive, or render quality)",
+        "render_quality": render_quality,
+        "render_quality_served": studio_client is not None,
+        "browser_renderer": render["renderer"],
+        "browser_software_renderer": script.get("software") if script else None,
+        "browser_antialias": render["antialias"],
+        "browser_pixel_ratio": round(render["pixel_ratio"], 3) if render["pixel_ratio"] else None,
+        "browser_pixel_ratio_source": _dpr_source(render),
         "viewport": list(viewport),
         "stream_window_s": seconds,
         "frames_received": len(rx),

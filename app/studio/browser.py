@@ -137,6 +137,30 @@ _EDIT_JS = """
 """
 
 
+_RENDER_JS = """
+() => {
+  // the 3D view's canvas (three.js marks its own); getContext returns its existing context
+  const c = document.querySelector('canvas[data-engine]');
+  let gl = null;
+  if (c) { try { gl = c.getContext('webgl2') || c.getContext('webgl'); } catch (e) { gl = null; } }
+  let renderer = null;
+  if (gl) {
+    const ext = gl.getExtension('WEBGL_debug_renderer_info');
+    renderer = String(gl.getParameter(ext ? ext.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+  }
+  const w = c ? c.getBoundingClientRect().width : 0;
+  return {
+    script: window.__toolawareRender ?? null,
+    renderer,
+    antialias: gl ? gl.getContextAttributes().antialias : null,
+    pixel_ratio: c && w > 0 ? c.width / w : null,
+    fixed_dpr: new URLSearchParams(location.search).get('fixedDpr'),
+    badge: document.getElementById('toolaware-render-badge')?.innerText ?? null,
+  };
+}
+"""
+
+
 class StudioBrowser:
     """A headless Chromium page on the studio (context manager).
 
@@ -215,6 +239,13 @@ class StudioBrowser:
     def occupancy_frames(self) -> list[tuple[float, int]]:
         """(browser time [ms], occupancy frame number) for every cloud + occupancy update the page showed."""
         return [(float(t), int(n)) for t, n in self.page.evaluate("() => window.__ta.occ")]
+
+    def render_info(self) -> dict[str, Any]:
+        """How the page draws the 3D view: ``script`` (``window.__toolawareRender`` of the studio's
+        render-quality script, None without it), the WebGL ``renderer`` and ``antialias`` of the 3D
+        canvas' context, its effective ``pixel_ratio`` (drawing-buffer px per CSS px, now),
+        ``fixed_dpr`` (the URL's, None: adaptive) and the ``badge`` text (None: no badge)."""
+        return dict(self.page.evaluate(_RENDER_JS))
 
     def critic_samples(self) -> int:
         """The critic sample count the page shows (0 before the first frame)."""
