@@ -1,5 +1,6 @@
 """End to end: ``toolaware studio`` in a child process, headless Chromium through Playwright, the
-Live tab: the mode toggle, Start, the critic plot receiving data, a screenshot."""
+Live tab: the mode toggle, Start, the critic plot receiving data, a screenshot; the default render
+quality (auto) drawing cheaper on this browser's software WebGL (SwiftShader)."""
 
 from __future__ import annotations
 
@@ -72,6 +73,11 @@ def test_studio_in_headless_chromium(tmp_path: Path) -> None:
             # V_body (blue) or V_tool (orange) stroke pixels beyond the two legend squares (~40 px each)
             drawn = max(br.plot_has_curve(rgb=(31, 119, 180)), br.plot_has_curve(rgb=(255, 127, 14)))
             assert drawn > 150, f"no critic curve drawn in the plot ({drawn} px)"
+            # the default render quality (auto) on this browser's SwiftShader: no MSAA, pixel ratio 0.5
+            render = br.render_info()
+            assert render["script"] is not None, "the studio served viser's page without its script"
+            assert render["script"]["software"] is True and render["antialias"] is False, render
+            assert render["fixed_dpr"] == "0.5"
             out = Path(os.environ.get("TOOLAWARE_SCREENSHOT_DIR", tmp_path)) / "studio_e2e.png"
             br.screenshot(out)
             assert out.stat().st_size > 10_000
