@@ -14,6 +14,7 @@ import pinocchio as pin
 
 from toolaware_core.errors import KinematicsError
 from toolaware_core.robot.model import RobotModel
+from toolaware_core.robot.roll_unwind import unwind_roll_np
 
 
 @dataclass(frozen=True)
@@ -124,21 +125,24 @@ def diff_ik_step(
 ) -> np.ndarray:
     """One tick of damped-least-squares differential IK; returns the joint target q_des (nq,) [rad].
 
-    The twist toward the target is ``gain * err`` clipped to the EE speed caps; joint speeds are
+    The twist toward the target is ``gain * err`` clipped to the EE speed caps (the flange roll unwound
+    when the short way would pass the last joint's limit, :mod:`toolaware_core.robot.roll_unwind`); joint speeds are
     scaled uniformly to respect ``joint_speed_fraction`` of the limits; the target is clamped inside
     the position limits.
     """
     cfg = cfg or DiffIKConfig()
     err, oMf = pose_error(robot, q, T_base_target)
+    J = pin.computeFrameJacobian(robot.model, robot.data, q, robot.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
     # World-aligned twist: linear part of log6 in the local frame rotated to base axes.
     R = oMf.rotation
-    v = np.concatenate([R @ err[:3], R @ err[3:]]) * cfg.gain
+    # the flange roll the long way round when the short way would pass the last joint's limit
+    w = unwind_roll_np(R @ err[3:], J[3:, -1], q[-1], robot.q_lower[-1], robot.q_upper[-1], cfg.limit_margin)
+    v = np.concatenate([R @ err[:3], w]) * cfg.gain
     lin, ang = np.linalg.norm(v[:3]), np.linalg.norm(v[3:])
     if lin > cfg.ee_speed:
         v[:3] *= cfg.ee_speed / lin
     if ang > cfg.ee_ang_speed:
         v[3:] *= cfg.ee_ang_speed / ang
-    J = pin.computeFrameJacobian(robot.model, robot.data, q, robot.ee_frame_id, pin.LOCAL_WORLD_ALIGNED)
     dq = J.T @ np.linalg.solve(J @ J.T + cfg.damping**2 * np.eye(6), v)
     scale = np.max(np.abs(dq) / (cfg.joint_speed_fraction * robot.dq_max))
     if scale > 1.0:

@@ -18,6 +18,7 @@ import torch
 
 from toolaware_core.perception.features import MODE_PROTECTIVE
 from toolaware_core.robot.fk_torch import BatchedKinematics
+from toolaware_core.robot.roll_unwind import unwind_roll
 
 
 def quat_from_matrix(R: torch.Tensor) -> torch.Tensor:
@@ -99,13 +100,16 @@ def refine_ik(
     """Batched damped Gauss-Newton IK from seeds q_seed (N, nq) toward targets (N, 4, 4); returns q (N, nq).
 
     Each iteration: ``dq = J^T (J J^T + lambda I)^-1 [dp; dr]`` with J the base-frame (world-aligned)
-    Jacobian of the flange, lambda = damping + 1e-3 |err|^2, the step scaled to at most ``max_step`` rad.
+    Jacobian of the flange, lambda = damping + 1e-3 |err|^2, the step scaled to at most ``max_step`` rad;
+    the flange roll is unwound when the short way would pass the last joint's limit
+    (:mod:`toolaware_core.robot.roll_unwind`).
     """
     q = q_seed.clone()
     eye = torch.eye(6, dtype=q.dtype, device=q.device)
     for _ in range(iterations):
         T, J = kin.jacobian(q)
         dp, dr = pose_error(T, T_base_target)
+        dr = unwind_roll(dr, J[:, 3:, -1], q[:, -1], q_lower[-1], q_upper[-1])  # the long way round a limit
         err = torch.cat([dp, dr], -1)
         lam = damping + 1e-3 * err.square().sum(-1)
         A = J @ J.transpose(1, 2) + lam[:, None, None] * eye

@@ -3,8 +3,9 @@
 A pinocchio-free port of :func:`toolaware_core.control.ik.diff_ik_step` (the numpy reference;
 ``tests/world/test_nominal_ik.py`` checks they agree): the local pose error
 ``err = log6(T_base_ee^-1 T_base_target)`` is rotated to base axes, scaled by ``gain`` and clipped to
-the EE speed caps; joint speeds are scaled uniformly to stay under ``joint_speed_fraction`` of the
-limits; the target is clamped inside the position limits.
+the EE speed caps (the flange roll unwound when the short way would pass the last joint's limit,
+:mod:`toolaware_core.robot.roll_unwind`); joint speeds are scaled uniformly to stay under
+``joint_speed_fraction`` of the limits; the target is clamped inside the position limits.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from toolaware_core.robot.fk_torch import BatchedKinematics
+from toolaware_core.robot.roll_unwind import unwind_roll
 
 
 @dataclass(frozen=True)
@@ -126,7 +128,10 @@ def diff_ik_step_batched(
     err = pose_error_local(T, T_base_target)
     R = T[:, :3, :3]
     v_lin = (R @ err[:, :3, None]).squeeze(-1) * cfg.gain
-    v_ang = (R @ err[:, 3:, None]).squeeze(-1) * cfg.gain
+    w = (R @ err[:, 3:, None]).squeeze(-1)
+    # the flange roll the long way round when the short way would pass the last joint's limit
+    w = unwind_roll(w, J[:, 3:, -1], q[:, -1], q_lower[-1], q_upper[-1], cfg.limit_margin)
+    v_ang = w * cfg.gain
     lin = v_lin.norm(dim=-1, keepdim=True)
     ang = v_ang.norm(dim=-1, keepdim=True)
     v_lin = v_lin * torch.where(lin > cfg.ee_speed, cfg.ee_speed / lin.clamp(min=1e-12), torch.ones_like(lin))
