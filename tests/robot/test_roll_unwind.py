@@ -92,3 +92,17 @@ def test_refine_ik_turns_the_long_way_round_a_limit(workcell: Workcell) -> None:
     hi = torch.as_tensor(load_chain(workcell).q_upper)
     out = refine_ik(kin, q, T_target, lo, hi, iterations=40)
     assert float(out[0, -1]) == pytest.approx(q6_goal, abs=1e-4)
+
+
+def test_runtime_iks_turn_the_long_way_round_a_limit(workcell: Workcell) -> None:
+    """The runtime's iterative IKs (pinocchio's and the numpy chain's) from the blocked case."""
+    from toolaware_core.control.kin_backend import ChainKinematics
+
+    _, q, T_target, _, q6_goal = _blocked_case(workcell)
+    q_chain, ok, _ = ChainKinematics(load_chain(workcell)).ik(T_target.numpy()[0], q.numpy()[0])
+    assert ok and q_chain[-1] == pytest.approx(q6_goal, abs=1e-4)
+    ik = pytest.importorskip("toolaware_core.control.ik")
+    from toolaware_core.robot import load_robot
+
+    res = ik.solve_ik(load_robot(workcell), T_target.numpy()[0], q.numpy()[0], max_iters=60)
+    assert res.success and res.q[-1] == pytest.approx(q6_goal, abs=1e-4)

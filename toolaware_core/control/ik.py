@@ -86,7 +86,12 @@ def solve_ik(
         if it == max_iters:
             break
         J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
-        J = pin.Jlog6(oMf.actInv(target)) @ J
+        # the flange roll the long way round when the short way would pass the last joint's limit
+        w = unwind_roll_np(err[3:], J[3:, -1], q[-1], robot.q_lower[-1], robot.q_upper[-1])
+        if np.array_equal(w, err[3:]):
+            J = pin.Jlog6(oMf.actInv(target)) @ J
+        else:  # unwound: a plain Gauss-Newton step on the long-way error (log6's Jacobian is the short way's)
+            err = np.concatenate([err[:3], w])
         # Levenberg-Marquardt: damping grows with the error, so large errors take cautious steps
         # and the last steps are pure Gauss-Newton (quadratic convergence).
         lam = damping + 1e-3 * float(err @ err)

@@ -11,6 +11,7 @@ from typing import Protocol
 import numpy as np
 
 from toolaware_core.robot.chain import KinematicChain
+from toolaware_core.robot.roll_unwind import unwind_roll_np
 
 try:  # the runtime IK of the foundation needs pinocchio
     from toolaware_core.control.ik import IKResult, solve_ik
@@ -138,6 +139,8 @@ class ChainKinematics:
             if it == self.max_iters:
                 break
             J = self._jac(Tj, T)
+            # the flange roll the long way round when the short way would pass the last joint's limit
+            e[3:] = unwind_roll_np(e[3:], J[3:, -1], q[-1], lo[-1], hi[-1])
             lam = 1e-10 + 1e-3 * float(e @ e)
             dq = J.T @ np.linalg.solve(J @ J.T + lam * np.eye(6), e)
             step = float(np.abs(dq).max())
