@@ -23,7 +23,7 @@ from .reach_world import ReachWorld, TinyPerception
 
 def test_costs_by_hand() -> None:
     """1 env, 2 candidates, 2 capsules, 1 horizon; d0 = 0.05, weight 2."""
-    cfg = TeacherConfig(clearance_m=0.05, clearance_weight=2.0)
+    cfg = TeacherConfig(clearance_m=0.05, clearance_weight=2.0, tool_clearance_m=None)  # one d0 for all
     bound = torch.tensor([0.1, 0.2])
     d_ik = torch.tensor([[0.1, 0.0]])
     step = torch.tensor([[[0.1, 0.0], [0.0, 0.1]]])
@@ -41,11 +41,17 @@ def test_costs_by_hand() -> None:
         # candidate 1: tracking (0.1/0.1)^2 + (0.1/0.2)^2; both capsules at -0.05: (0.03+0.05)^2, (0.05+0.05)^2
         c1 = 1.0 + 0.25 + 2.0 / 0.05**2 * (0.08**2 + 0.1**2 + tool_pen[1])
         torch.testing.assert_close(c, torch.tensor([[c0, c1]]))
+    # the tool box with its own d0 (2 cm): ref min(0.02, 0.01) = 0.01; candidate 0 ReLU(0.01 - 0)^2 / 0.02^2
+    cfg_t = TeacherConfig(clearance_weight=2.0, tool_clearance_m=0.02)
+    c = teacher_costs(step, d_ik, bound, body_now, tool_now, body, tool, hits, torch.tensor([True]), cfg_t)
+    c0 = 2.0 * ((0.02**2 + 0.01**2) / 0.05**2 + 0.01**2 / 0.02**2)
+    c1 = 1.0 + 0.25 + 2.0 * (0.08**2 + 0.1**2) / 0.05**2
+    torch.testing.assert_close(c, torch.tensor([[c0, c1]]))
 
 
 def test_config_is_checked() -> None:
     for kw in ({"candidates": 1}, {"horizons_s": ()}, {"horizons_s": (0.1, -1.0)}, {"clearance_m": 0.0},
-               {"noise": -1.0}, {"robot_horizon_s": float("nan")}):  # fmt: skip
+               {"noise": -1.0}, {"robot_horizon_s": float("nan")}, {"tool_clearance_m": 0.0}):  # fmt: skip
         with pytest.raises(ToolawareError, match="teacher"):
             TeacherConfig(**kw)  # type: ignore[arg-type]
     with pytest.raises(ToolawareError, match="imitation_target"):

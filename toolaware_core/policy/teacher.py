@@ -13,8 +13,9 @@ on any obstacle:
    (extrapolated at most ``robot_horizon_s``), the obstacles moved along their current velocities
    (:meth:`BatchedWorld.clearances_at`).
 3. Cost = sum_j ((step_j - d_ik_j) / bound_j)^2 (tracking) + weight / d0^2 * sum over horizons of
-   sum_capsules ReLU(min(d0, c_now) - c)^2 (+ the same for the tool box in Protective mode, and a
-   self-collision counted as c = -d0 on every capsule): a capsule may not come closer than it is now
+   sum_capsules ReLU(min(d0, c_now) - c)^2 (+ the same for the tool box in Protective mode, with its own
+   ``d0 = tool_clearance_m``, and a self-collision counted as c = -d0 on every capsule): a capsule may
+   not come closer than it is now
    while it is within ``d0 = clearance_m`` of an obstacle, and is free farther out. Measured per capsule
    against its own current clearance, a pair that never changes (a link resting next to a fixture) costs
    nothing.
@@ -50,6 +51,11 @@ class TeacherConfig:
     obstacles are extrapolated over the whole horizon)."""
     clearance_m: float = 0.05
     """d0: within this clearance a capsule (or the tool box) may not close in [m]."""
+    tool_clearance_m: float | None = 0.02
+    """d0 of the tool box alone (Protective mode), measured from the tool constraint's threshold [m];
+    None: ``clearance_m``. The tool box hangs below the flange, often near the table at a low target,
+    so a smaller d0 lets the teacher reach such targets without a violation (50 CPU episodes per mode:
+    Protective success 54.3 % with 5 cm, 67.3 % with 2 cm; no collision either way; docs/policy.md)."""
     clearance_weight: float = 100.0
     """Weight of the clearance term against the tracking term."""
     noise: float = 1.0
@@ -68,6 +74,8 @@ class TeacherConfig:
             v = getattr(self, name)
             if not v > 0:
                 raise ToolawareError(f"teacher {name}: got {v}; allowed: > 0")
+        if self.tool_clearance_m is not None and not self.tool_clearance_m > 0:
+            raise ToolawareError(f"teacher tool_clearance_m: got {self.tool_clearance_m}; allowed: > 0 or none")
         if not self.noise >= 0:
             raise ToolawareError(f"teacher noise: got {self.noise}; allowed: >= 0")
 
@@ -93,15 +101,17 @@ def teacher_costs(
         protective: (N,) bool, the tool box counts.
     """
     d0 = cfg.clearance_m
+    d0_t = cfg.clearance_m if cfg.tool_clearance_m is None else cfg.tool_clearance_m
     track = ((step - d_ik[:, None]) / bound).square().sum(-1)
     ref_b = body_now.clamp(max=d0)[:, None]  # (N, 1, C)
-    ref_t = tool_now.clamp(max=d0)[:, None]  # (N, 1)
-    pen = torch.zeros_like(track)
+    ref_t = tool_now.clamp(max=d0_t)[:, None]  # (N, 1)
+    pen_b = torch.zeros_like(track)
+    pen_t = torch.zeros_like(track)
     for b, t, s in zip(body, tool, self_hit, strict=True):
         b = torch.where(s[..., None], torch.full_like(b, -d0), b)
-        pen = pen + torch.relu(ref_b - b).square().sum(-1)
-        pen = pen + torch.where(protective[:, None], torch.relu(ref_t - t).square(), torch.zeros_like(t))
-    return track + cfg.clearance_weight / d0**2 * pen
+        pen_b = pen_b + torch.relu(ref_b - b).square().sum(-1)
+        pen_t = pen_t + torch.where(protective[:, None], torch.relu(ref_t - t).square(), torch.zeros_like(t))
+    return track + cfg.clearance_weight * (pen_b / d0**2 + pen_t / d0_t**2)
 
 
 class SamplingTeacher:
