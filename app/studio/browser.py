@@ -10,7 +10,10 @@ the page, so the numbers are what the browser received, not what the server sent
 - a MutationObserver on the status line records when each of those numbers appeared in the DOM
   (applied and shown; React commits at most once per animation frame, so several received frames can
   collapse into one DOM change);
-- a wrapper of ``requestAnimationFrame`` and the WebGL draw calls counts the frames the page drew.
+- a wrapper of ``requestAnimationFrame`` and the WebGL draw calls counts the frames the page drew;
+- :meth:`StudioBrowser.render_info` reads how the page draws the 3D view: the decision of the studio's
+  render-quality script (``window.__toolawareRender``) and the 3D canvas' own WebGL renderer,
+  antialiasing and pixel ratio.
 """
 
 from __future__ import annotations
