@@ -18,6 +18,7 @@ the page, so the numbers are what the browser received, not what the server sent
 
 from __future__ import annotations
 
+import importlib
 import shutil
 from pathlib import Path
 from types import TracebackType
@@ -42,6 +43,17 @@ def find_chromium() -> str | None:
         p = shutil.which(name) if not name.startswith("/") else (name if Path(name).is_file() else None)
         if p:
             return p
+    return None
+
+
+def browser_unavailable_reason() -> str | None:
+    """Why the headless browser cannot run here (no Chromium, no Playwright), or None when it can."""
+    if find_chromium() is None:
+        return "chromium is not installed (apt-get install chromium)"
+    try:
+        importlib.import_module("playwright.sync_api")
+    except ImportError:
+        return "playwright is not installed"
     return None
 
 

@@ -13,19 +13,16 @@ from pathlib import Path
 
 import pytest
 
-from app.studio.browser import find_chromium
+from app.studio.browser import browser_unavailable_reason
 from app.studio.util import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def _skip_reason() -> str | None:
-    if find_chromium() is None:
-        return "chromium is not installed (apt-get install chromium)"
-    try:
-        importlib.import_module("playwright.sync_api")
-    except ImportError:
-        return "playwright is not installed"
+    reason = browser_unavailable_reason()
+    if reason is not None:
+        return reason
     try:
         sim = importlib.import_module("toolaware_core.sim")
     except ImportError:

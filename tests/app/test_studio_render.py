@@ -5,7 +5,6 @@ Chromium (WebGL on SwiftShader), what the page does in each mode."""
 from __future__ import annotations
 
 import contextlib
-import importlib
 import logging
 import time
 import urllib.request
@@ -16,7 +15,7 @@ from typing import Any
 import pytest
 
 from app.studio import client
-from app.studio.browser import find_chromium
+from app.studio.browser import browser_unavailable_reason
 from app.studio.client import (
     RENDER_QUALITY_SCRIPT,
     SCRIPT_MARKER,
@@ -177,14 +176,6 @@ def test_the_hook_is_undone_after_the_server_is_built() -> None:
         assert isinstance(studio.server._websock_server, stock_cls)
 
 
-def _browser_skip_reason() -> str | None:
-    if find_chromium() is None:
-        return "chromium is not installed (apt-get install chromium)"
-    try:
-        importlib.import_module("playwright.sync_api")
-    except ImportError:
-        return "playwright is not installed"
-    return None
 
 
 def _render_info(url: str) -> dict[str, Any]:
@@ -202,7 +193,7 @@ def _render_info(url: str) -> dict[str, Any]:
 
 @pytest.mark.slow
 @pytest.mark.browser
-@pytest.mark.skipif(_browser_skip_reason() is not None, reason=str(_browser_skip_reason()))
+@pytest.mark.skipif(browser_unavailable_reason() is not None, reason=str(browser_unavailable_reason()))
 def test_in_headless_chromium_auto_draws_cheaper_on_swiftshader_and_full_does_not() -> None:
     with _studio() as studio:  # auto
         info = _render_info(studio.url)
