@@ -54,9 +54,10 @@ class TeacherConfig:
     tool_clearance_m: float | None = 0.02
     """d0 of the tool box alone (Protective mode), measured from the tool constraint's threshold [m];
     None: ``clearance_m``. The tool box hangs below the flange, often near the table at a low target,
-    so a smaller d0 lets the teacher reach such targets. It trades tool violations for success: on the
-    1,000 H100 evaluation episodes, Protective success 51.26 -> 66.66 %, tool violations 1.47 -> 3.37 %
-    (5 cm -> 2 cm, docs/policy.md, session 7)."""
+    so a smaller d0 lets the teacher reach such targets: on 50 CPU episodes per mode, same IK, Protective
+    success 54.34 % with 5 cm, 67.39 % with 2 cm, tool violations 4.34 % both. On the 1,000 H100 episodes
+    (the IK's roll fix landed at the same time) the tool violations rose from 1.47 to 3.37 %
+    (docs/policy.md, session 7)."""
     clearance_weight: float = 100.0
     """Weight of the clearance term against the tracking term."""
     noise: float = 1.0
