@@ -225,7 +225,7 @@ def train_policy(
                 u = dist.sample()
                 value, cost_values = policy.ac.values(o)
                 q_ik = world.nominal_action()
-                q_nominal = teacher.act(obs.q, obs.mode) if teacher is not None else q_ik
+                q_nominal = teacher.act(obs.q, obs.mode, q_ik) if teacher is not None else q_ik
                 u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
                 imitation_w = None
                 if teacher is not None:

@@ -150,11 +150,13 @@ class SamplingTeacher:
         return torch.maximum(torch.minimum(step, self.bound), -self.bound)
 
     @torch.no_grad()
-    def act(self, q: torch.Tensor, mode: torch.Tensor) -> torch.Tensor:
-        """q_des (N, nq) [rad] for the world's current state (q (N, nq), mode (N,))."""
+    def act(self, q: torch.Tensor, mode: torch.Tensor, q_ik: torch.Tensor | None = None) -> torch.Tensor:
+        """q_des (N, nq) [rad] for the world's current state (q (N, nq), mode (N,)); ``q_ik``: the world's
+        ``nominal_action()`` of this state when the caller has it already (None: computed here)."""
         w = self.world
         dt = float(w.dt)
-        d_ik = torch.maximum(torch.minimum(w.nominal_action() - q, self.bound), -self.bound)
+        q_ik = w.nominal_action() if q_ik is None else q_ik
+        d_ik = torch.maximum(torch.minimum(q_ik - q, self.bound), -self.bound)
         step = self.candidates(d_ik)
         body_now, tool_now, _ = w.clearances_at(q[:, None])
         bodies, tools, hits = [], [], []
