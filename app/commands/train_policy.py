@@ -60,6 +60,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "step (default: preset, 0)",
     )
     p.add_argument(
+        "--policy-inputs",
+        default=None,
+        metavar="NAMES",
+        help="optional policy inputs, comma-separated from ik_step,clearance, or 'none' (default: those of "
+        "--init-from's policy, else ik_step,clearance)",
+    )
+    p.add_argument(
+        "--teacher-clearance",
+        type=float,
+        default=None,
+        metavar="M",
+        help="with --imitation teacher: the body clearance d0 within which the teacher does not close in [m] "
+        "(default: preset, 0.05)",
+    )
+    p.add_argument(
         "--distill",
         action="store_true",
         help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
@@ -86,7 +101,19 @@ def parse_cost_limits(text: str | None) -> tuple[float, float, float, float] | N
     return (vals[0], vals[1], vals[2], vals[3])
 
 
+def parse_policy_inputs(text: str | None) -> tuple[str, ...] | None:
+    """``"ik_step,clearance"`` / ``"none"`` -> input names (None: not given); a clear error otherwise."""
+    from toolaware_core.policy.inputs import check_inputs
+
+    if text is None:
+        return None
+    if text.strip().lower() == "none":
+        return ()
+    return check_inputs([n.strip() for n in text.split(",") if n.strip()])
+
+
 def run(args: argparse.Namespace) -> int:
+    import dataclasses
     from pathlib import Path
 
     from toolaware_core.errors import ToolawareError
@@ -122,6 +149,15 @@ def run(args: argparse.Namespace) -> int:
             raise ToolawareError(
                 f"--init-from: {args.init_from} has no policy; allowed: a bundle with a trained policy"
             )
+    inputs = parse_policy_inputs(args.policy_inputs)
+    if inputs is None and init is not None:
+        inputs = tuple(init.get("hparams", {}).get("inputs", ()))
+    changes: dict[str, object] = {}
+    if inputs is not None:
+        changes["policy_inputs"] = inputs
+    if args.teacher_clearance is not None:
+        changes["teacher"] = dataclasses.replace(cfg.teacher, clearance_m=float(args.teacher_clearance))
+    cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
     res = train_policy_phase(
         wc, bundle, cfg, run_dir, device, resume=not args.no_resume, max_iterations=args.max_iterations,
         init_section=init,

@@ -50,12 +50,22 @@ def test_frozen_policy_equals_act(tiny_workcell: Workcell) -> None:
             p.add_(torch.randn_like(p) * 0.3)  # away from the near-zero initial last layer
     fn = _frozen_policy(pol, 32, 43)
     assert fn is not None and _frozen_policy(object(), 32, 43) is None
+    # the same with the optional inputs (here 9 numbers)
+    pol_in = Policy(32, 43, torch.full((6,), 0.05), inputs=("ik_step", "clearance"), inputs_dim=9).eval()
+    with torch.no_grad():
+        for p in pol_in.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+    fn_in = _frozen_policy(pol_in, 32, 43)
     g = torch.Generator().manual_seed(1)
     for _ in range(5):
         z, pr = torch.randn(1, 32, generator=g), torch.randn(1, 43, generator=g)
         pr[:, 18:36] = torch.eye(3).T[:2].reshape(-1).repeat(3)[:18]
+        ex = torch.randn(1, 9, generator=g)
         with torch.no_grad():
-            torch.testing.assert_close(fn(z, pr), pol.act(z, pr, deterministic=True), atol=1e-7, rtol=1e-6)
+            torch.testing.assert_close(fn(z, pr, pr[:, :0]), pol.act(z, pr, deterministic=True), atol=1e-7, rtol=1e-6)
+            torch.testing.assert_close(
+                fn_in(z, pr, ex), pol_in.act(z, pr, deterministic=True, extra=ex), atol=1e-7, rtol=1e-6
+            )
 
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
@@ -86,3 +96,51 @@ def test_shipped_bundle_fast_path_gives_the_same_commands(workcell: Workcell) ->
         np.testing.assert_allclose(f[0], a[0], atol=1e-6)
         assert f[1] == pytest.approx(a[1], abs=1e-5) and f[2] == pytest.approx(a[2], abs=1e-5)
         np.testing.assert_allclose(f[3], a[3], atol=1e-5)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_policy_with_inputs_runs_frozen_and_eager_alike(workcell: Workcell) -> None:
+    """A policy that reads the nominal IK step and the perceived clearances: the controller computes them
+    between perception and policy (no fused graph); frozen and eager paths give the same commands, and the
+    IK-step input is the training world's nominal step for the controller's state."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.perception.features import proprio_dim
+    from toolaware_core.policy.bundle_io import policy_section
+    from toolaware_core.policy.config import P3OConfig
+    from toolaware_core.policy.inputs import NominalStep
+    from toolaware_core.policy.runner import make_policy
+    from toolaware_core.robot import load_chain
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    chain = load_chain(workcell)
+    cfg = P3OConfig()
+    torch.manual_seed(0)
+    pol = make_policy(workcell, chain, b.perception.latent_dim, proprio_dim(chain.nq), cfg)
+    with torch.no_grad():
+        for p in pol.ac.actor.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    b2 = b.with_policy(policy_section(pol, cfg))
+    depth = bench_frames(workcell, 1)[0][0]
+    runs = []
+    for freeze in (False, True):
+        c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=freeze, critic_threshold=0.0))
+        assert c._fused is None and (c._policy_fn is not None) == freeze
+        q = c.kin.chain.q_home.copy()
+        c.reset(q)
+        T = c.kin.fk(q)
+        T[1, 3] += 0.05
+        out = []
+        for k in range(3):
+            cmd = c.step(None, q, np.zeros(6), T, stamp=0.02 * k, now=0.02 * k, depth=depth)
+            q = cmd.q_des
+            out.append(cmd.q_des.copy())
+        runs.append(out)
+        vox = torch.zeros(1, *workcell.grid_shape)
+        extra = c._policy_extra(vox, c._prev_occ, c._proprio(c.kin.fk(q), T), q, T)
+        q_ik = NominalStep(workcell, chain)(torch.as_tensor(q, dtype=torch.float32)[None], torch.as_tensor(T)[None])
+        want = ((q_ik - torch.as_tensor(q, dtype=torch.float32)) / pol.action_scale).clamp(-1, 1)
+        torch.testing.assert_close(extra[:, : chain.nq], want)
+        assert extra.shape == (1, pol.inputs_dim)
+    for a, f in zip(*runs):
+        np.testing.assert_allclose(f, a, atol=1e-6)

@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from toolaware_core.perception.features import JOINT_HISTORY, build_proprio
+from toolaware_core.perception.self_geometry import SelfDistance
 from toolaware_core.robot import BatchedKinematics, load_chain
 from toolaware_core.workcell import Workcell
 
@@ -142,10 +143,12 @@ class ReachWorld:
 class TinyPerception(nn.Module):
     """A small model with the PerceptionModel interface (latent from proprio and voxel mean)."""
 
-    def __init__(self, proprio_dim: int, latent_dim: int = 8) -> None:
+    def __init__(self, proprio_dim: int, latent_dim: int = 8, workcell: Workcell | None = None) -> None:
         super().__init__()
         self.latent_dim = latent_dim
         self.net = nn.Linear(proprio_dim + 1, latent_dim + 2)
+        # the real model's voxel distances to capsules and tool box (perceived clearances need them)
+        self.self_distance = SelfDistance.from_workcell(workcell) if workcell is not None else None
 
     def forward(self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor) -> SimpleNamespace:
         h = self.net(torch.cat([proprio, voxels.flatten(1).mean(-1, keepdim=True)], -1))

@@ -32,9 +32,11 @@ def test_bundle_roundtrip_with_policy(tiny_workcell: Workcell, tmp_path: Path) -
     pol2 = load_policy(loaded)
     assert loaded.policy is not None and loaded.policy["train"]["iterations"] == 3
     assert P3OConfig.from_dict(loaded.policy["config"]) == cfg
+    assert pol2.inputs == pol.inputs == ("ik_step", "clearance") and pol2.inputs_dim == pol.inputs_dim
     lat = torch.zeros(2, pol.latent_dim)
     prop = torch.randn(2, proprio_dim(6))
-    torch.testing.assert_close(pol2.act(lat, prop), pol.act(lat, prop))
+    extra = torch.randn(2, pol.inputs_dim)
+    torch.testing.assert_close(pol2.act(lat, prop, extra=extra), pol.act(lat, prop, extra=extra))
     # a policy for another latent size does not fit this perception
     bad = dict(sec, hparams={**sec["hparams"], "latent_dim": 7})
     with pytest.raises(BundleError):

@@ -52,7 +52,7 @@ def test_eval_ik_holds_target_random_does_not(short_cell: Workcell) -> None:
 def test_eval_policy_keys_and_switch(short_cell: Workcell) -> None:
     cfg = EvalConfig(episodes=6, max_envs=6, hold_s=0.3)
     torch.manual_seed(0)
-    model = TinyPerception(proprio_dim(6))
+    model = TinyPerception(proprio_dim(6), workcell=short_cell)
     # critic bias: V ~ 0 -> the switch always takes the IK branch, which reaches the target
     with torch.no_grad():
         model.net.bias[-2:] = -20.0
@@ -90,7 +90,7 @@ def test_gt_switch_takes_the_ik_branch_only_when_clear(
 ) -> None:
     cfg = EvalConfig(episodes=4, max_envs=8, hold_s=0.3)
     torch.manual_seed(0)
-    model = TinyPerception(proprio_dim(6))
+    model = TinyPerception(proprio_dim(6), workcell=short_cell)
     with torch.no_grad():
         model.net.bias[-2:] = 20.0  # the learned critic says "danger" everywhere: gt_switch must ignore it
 

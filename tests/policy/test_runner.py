@@ -19,7 +19,7 @@ from .reach_world import ReachWorld, TinyPerception
 def _setup(wc: Workcell, n: int = 16) -> tuple[ReachWorld, PerceptionMemory]:
     torch.manual_seed(0)
     world = ReachWorld(wc, n, episode_steps=40)
-    perc = PerceptionMemory(TinyPerception(proprio_dim(6)), n, wc.grid_shape, "cpu")
+    perc = PerceptionMemory(TinyPerception(proprio_dim(6), workcell=wc), n, wc.grid_shape, "cpu")
     return world, perc
 
 

@@ -37,6 +37,7 @@ from toolaware_core.control.inputs import (
 from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinematics
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
+from toolaware_core.perception.clearance import perceived_clearances
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
 from toolaware_core.perception.voxelizer import (
     Backend,
@@ -45,6 +46,7 @@ from toolaware_core.perception.voxelizer import (
     auto_pixel_stride,
     voxelize_torch,
 )
+from toolaware_core.policy.inputs import NominalStep, policy_inputs
 from toolaware_core.workcell.io import workcell_hash
 from toolaware_core.workcell.schema import ToolBox, Workcell
 
@@ -117,20 +119,21 @@ def _frozen(perception: Any) -> Any:
 
 class _PolicyMean(torch.nn.Module):
     """The deterministic action of a ``Policy`` as one traceable function: ``act(latent, proprio,
-    deterministic=True)`` is ``to_residual(mean)`` of the actor's distribution, whose mean is the
-    actor MLP's output (no Normal object, no Python in the traced graph)."""
+    deterministic=True, extra=extra)`` is ``to_residual(mean)`` of the actor's distribution, whose mean is
+    the actor MLP's output (no Normal object, no Python in the traced graph). ``extra`` (1, E) holds the
+    policy's optional inputs; (1, 0) for a policy without them."""
 
     def __init__(self, policy: Any) -> None:
         super().__init__()
         self.policy = policy
 
-    def forward(self, latent: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+    def forward(self, latent: torch.Tensor, proprio: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
         p = self.policy
-        return p.to_residual(p.ac.actor(p.obs(latent, proprio)))  # type: ignore[no-any-return]
+        return p.to_residual(p.ac.actor(p.obs(latent, proprio, extra)))  # type: ignore[no-any-return]
 
 
 def _frozen_policy(policy: Any, latent_dim: int, proprio_dim: int) -> Any:
-    """A traced, frozen deterministic action ``fn(latent, proprio) -> a`` of a ``Policy``; None for
+    """A traced, frozen deterministic action ``fn(latent, proprio, extra) -> a`` of a ``Policy``; None for
     other policies (test fakes), which keep ``act``."""
     try:
         from toolaware_core.policy.actor_critic import Policy
@@ -142,7 +145,7 @@ def _frozen_policy(policy: Any, latent_dim: int, proprio_dim: int) -> Any:
     import warnings
 
     m = _PolicyMean(copy.deepcopy(policy).cpu().eval()).eval()
-    ex = (torch.zeros(1, latent_dim), torch.zeros(1, proprio_dim))
+    ex = (torch.zeros(1, latent_dim), torch.zeros(1, proprio_dim), torch.zeros(1, policy.inputs_dim))
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")
         return torch.jit.freeze(torch.jit.trace(m, ex, check_trace=False))
@@ -161,13 +164,14 @@ class _FusedStep(torch.nn.Module):
         self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         z, occ, vb, vt = self.graph(voxels, prev_occ, proprio)
-        a = self.policy_mean(z, proprio)
+        a = self.policy_mean(z, proprio, z[:, :0])
         return torch.sigmoid(occ), torch.sigmoid(torch.cat([vb, vt])), a
 
 
 def _fused_step(perception: Any, policy: Any) -> Any:
     """The frozen :class:`_FusedStep` of a PerceptionModel that the batch-1 graph supports and a
-    ``Policy``; None otherwise (then perception and policy are called separately)."""
+    ``Policy`` without optional inputs; None otherwise (then perception and policy are called
+    separately: the inputs are computed between them)."""
     try:
         from toolaware_core.perception.batch1 import Batch1Graph, supports
         from toolaware_core.perception.model import PerceptionModel
@@ -175,6 +179,8 @@ def _fused_step(perception: Any, policy: Any) -> Any:
     except ImportError:  # pragma: no cover
         return None
     if not (isinstance(perception, PerceptionModel) and supports(perception) and isinstance(policy, Policy)):
+        return None
+    if policy.inputs:
         return None
     import copy
     import warnings
@@ -242,6 +248,11 @@ class ToolAwareController:
             _load_bundle(bundle, workcell)
         self.perception = perception.to(self.device).eval() if hasattr(perception, "to") else perception
         self.policy = policy.to(self.device).eval() if hasattr(policy, "to") else policy
+        # the policy's optional inputs (docs/policy.md): the nominal IK step and the perceived clearances
+        self._inputs: tuple[str, ...] = tuple(getattr(self.policy, "inputs", ()))
+        self._self_distance = getattr(self.perception, "self_distance", None)
+        if "clearance" in self._inputs and self._self_distance is None:
+            raise ToolawareError("the policy reads perceived clearances; the perception model has no self-distance")
         self._fused: Any = None  # perception + policy in one frozen graph (CPU), else separate calls
         if self.cfg.freeze and self.device.type == "cpu":
             self._fused = _fused_step(self.perception, self.policy)
@@ -251,6 +262,7 @@ class ToolAwareController:
             robot = _load_runtime_robot(workcell)
         self.kin: RuntimeKinematics = runtime_kinematics(robot)
         chain = self.kin.chain
+        self._nominal = NominalStep(workcell, chain) if "ik_step" in self._inputs else None
         self.nq = chain.nq
         self.dt = workcell.dt
         self.threshold = (
@@ -386,7 +398,7 @@ class ToolAwareController:
                 v_body, v_tool = v2.tolist()
                 a = a_t.reshape(-1).numpy().astype(np.float64)
             else:
-                occ, v_body, v_tool, a = self._infer(vox, proprio)
+                occ, v_body, v_tool, a = self._infer(vox, proprio, q, inp.T_base_target)
             self._prev_occ = occ
             self._occ_np = occ[0].float().cpu().numpy()
         timings["inference_ms"] = (time.perf_counter() - t) * 1e3
@@ -437,20 +449,39 @@ class ToolAwareController:
 
     # ------------------------------------------------------------------ internals
     def _infer(
-        self, vox: torch.Tensor, proprio: torch.Tensor
+        self, vox: torch.Tensor, proprio: torch.Tensor, q: np.ndarray, T_base_target: np.ndarray
     ) -> tuple[torch.Tensor, float, float, np.ndarray]:
         """Perception and policy as separate calls: occupancy (1, nx, ny, nz), V_body, V_tool, a (nq,)."""
         out = self.perception(vox, self._prev_occ, proprio)
         occ = torch.sigmoid(out.occ_logits)
+        extra = self._policy_extra(vox, occ, proprio, q, T_base_target)
         if self._policy_fn is not None:
-            a_t = self._policy_fn(out.latent, proprio)
+            a_t = self._policy_fn(out.latent, proprio, extra)
         elif self.policy is not None:
-            a_t = self.policy.act(out.latent, proprio, deterministic=True)
+            a_t = self.policy.act(out.latent, proprio, deterministic=True, **({"extra": extra} if self._inputs else {}))
         else:
             a_t = None
         vals = torch.stack([out.v_body.reshape(-1)[0], out.v_tool.reshape(-1)[0]]).cpu().numpy()
         a = np.zeros(self.nq) if a_t is None else a_t.reshape(-1).cpu().numpy().astype(np.float64)
         return occ, float(vals[0]), float(vals[1]), a
+
+    def _policy_extra(
+        self, vox: torch.Tensor, occ: torch.Tensor, proprio: torch.Tensor, q: np.ndarray, T_base_target: np.ndarray
+    ) -> torch.Tensor:
+        """The policy's optional inputs (1, E) for this tick (before the memory is replaced by ``occ``)."""
+        if not self._inputs:
+            return proprio[:, :0]
+        q_t = torch.as_tensor(q, dtype=torch.float32, device=self.device)[None]
+        q_ik = None
+        if self._nominal is not None:
+            T = torch.as_tensor(T_base_target, dtype=torch.float32)[None]
+            q_ik = self._nominal(q_t.cpu(), T).to(self.device)
+        clr = None
+        if self._self_distance is not None and "clearance" in self._inputs:
+            clr = perceived_clearances(self._self_distance, vox.float(), self._prev_occ, occ, proprio)
+        out = policy_inputs(self._inputs, q=q_t, q_ik=q_ik, action_scale=self.policy.action_scale, clearance=clr)
+        assert out is not None
+        return out
 
     def _check(self, inp: ControlInput) -> tuple[FaultCode, str] | None:
         for name in ("q", "dq", "T_base_target"):

@@ -142,6 +142,12 @@ class SelfDistance(nn.Module):
         and d^2 = |p - a|^2 - t (2 s - t). Tensors are laid out (N, C, M) / (N, 3, M), the M cells
         contiguous and innermost (a short strided inner axis made each elementwise op ~10x slower).
         """
+        d_caps, d_tool = self.capsule_parts(proprio)
+        return d_caps.amin(dim=1), d_tool
+
+    def capsule_parts(self, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Signed distances [m] of the M voxel centres to each body capsule (N, C, M) and to the tool box
+        (N, M); :meth:`parts` takes the minimum over the capsules."""
         T_all = self.joint_frames(proprio[:, : self.nq])
         aw = T_all[:, self.cap_idx] @ self.cap_pts  # (N, C, 4, 2)
         a, w = aw[..., :3, 0], aw[..., :3, 1]  # (N, C, 3) segment start and unit axis, base frame
@@ -151,8 +157,7 @@ class SelfDistance(nn.Module):
         ap2 = self.cells_sq.t() - 2 * pa + (a * a).sum(-1)[..., None]
         s = pw - (a * w).sum(-1)[..., None]
         t = torch.minimum(s.clamp_min(0.0), self.cap_len[:, None])
-        d_caps = (ap2 - t * (2 * s - t)).clamp_min(0.0).sqrt() - self.cap_r[:, None]
-        d_body = d_caps.amin(dim=1)  # (N, M)
+        d_caps = (ap2 - t * (2 * s - t)).clamp_min(0.0).sqrt() - self.cap_r[:, None]  # (N, C, M)
         # Tool box in the flange frame: local = R^T (p - t) - offset.
         Tf = T_all[:, self.flange_joint + 1] @ self.T_joint_flange
         Rt = Tf[:, :3, :3].transpose(1, 2)
@@ -161,4 +166,4 @@ class SelfDistance(nn.Module):
         qd = local.abs() - proprio[:, self.size_slice, None] / 2
         out = qd.clamp_min(0)
         d_tool = (out * out).sum(1).sqrt() + qd.amax(dim=1).clamp_max(0)
-        return d_body, d_tool
+        return d_caps, d_tool

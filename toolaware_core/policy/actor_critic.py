@@ -1,6 +1,8 @@
 """The actor-critic of the evasion policy and its deployable wrapper :class:`Policy`.
 
-Observation: ``[latent (L), proprio (P), pose-error features (15)]`` normalized by running statistics.
+Observation: ``[latent (L), proprio (P), pose-error features (15), inputs (E)]`` normalized by running
+statistics; the optional inputs (``ik_step``, ``clearance``: :mod:`toolaware_core.policy.inputs`) are
+chosen per policy and recorded in its hparams (E = 0 for a policy without them).
 The pose-error features are computed from the proprio layout of
 :func:`toolaware_core.perception.features.build_proprio` (nothing new is observed, they only make
 tracking easy to learn): ``p_target - p_ee`` in base axes (3) and in flange axes (3), the relative
@@ -17,7 +19,9 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
+from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.features import JOINT_HISTORY
+from toolaware_core.policy.inputs import check_inputs
 
 POSE_FEATURES = 15
 """Number of derived pose-error features appended to the observation."""
@@ -159,6 +163,8 @@ class Policy(nn.Module):
         proprio_dim: proprio size P.
         action_scale: (nq,) residual bound per joint [rad per tick].
         actor_hidden, critic_hidden, init_std, num_costs: see :class:`ActorCritic`.
+        inputs: the optional observation inputs (names of :data:`~toolaware_core.policy.inputs.POLICY_INPUTS`).
+        inputs_dim: their total length E (:func:`~toolaware_core.policy.inputs.inputs_dim`).
     """
 
     action_scale: torch.Tensor
@@ -172,12 +178,19 @@ class Policy(nn.Module):
         critic_hidden: tuple[int, ...] = (256, 256, 128),
         init_std: float = 0.3,
         num_costs: int = 4,
+        inputs: tuple[str, ...] = (),
+        inputs_dim: int = 0,
     ) -> None:
         super().__init__()
         self.nq = int(action_scale.shape[0])
         self.latent_dim = int(latent_dim)
         self.proprio_dim = int(proprio_dim)
-        self.obs_dim = self.latent_dim + self.proprio_dim + POSE_FEATURES
+        self.inputs = check_inputs(inputs)
+        self.inputs_dim = int(inputs_dim)
+        if bool(self.inputs) != (self.inputs_dim > 0):
+            raise ToolawareError(f"policy inputs {list(self.inputs)} with inputs_dim {inputs_dim}: "
+                                 "allowed: no inputs and 0, or inputs and their length > 0")  # fmt: skip
+        self.obs_dim = self.latent_dim + self.proprio_dim + POSE_FEATURES + self.inputs_dim
         self.hparams: dict[str, object] = {
             "latent_dim": self.latent_dim,
             "proprio_dim": self.proprio_dim,
@@ -186,26 +199,51 @@ class Policy(nn.Module):
             "init_std": float(init_std),
             "num_costs": int(num_costs),
         }
+        if self.inputs:  # absent for a policy without them (bundles made before they existed match)
+            self.hparams["inputs"] = list(self.inputs)
+            self.hparams["inputs_dim"] = self.inputs_dim
         self.register_buffer("action_scale", action_scale.detach().clone().float())
         self.normalizer = RunningNormalizer(self.obs_dim)
         self.ac = ActorCritic(self.obs_dim, self.nq, num_costs, actor_hidden, critic_hidden, init_std)
 
-    def raw_obs(self, latent: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
-        """Unnormalized observation (N, D) = [latent, proprio, pose-error features]."""
-        return torch.cat([latent, proprio, pose_error_features(proprio, self.nq)], dim=-1)
+    def raw_obs(
+        self, latent: torch.Tensor, proprio: torch.Tensor, extra: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Unnormalized observation (N, D) = [latent, proprio, pose-error features, extra inputs].
 
-    def obs(self, latent: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        Args:
+            extra: (N, inputs_dim) the optional inputs (:func:`~toolaware_core.policy.inputs.policy_inputs`),
+                None for a policy without them.
+        """
+        parts = [latent, proprio, pose_error_features(proprio, self.nq)]
+        if self.inputs_dim:
+            if extra is None or extra.shape[-1] != self.inputs_dim:
+                got = None if extra is None else tuple(extra.shape)
+                raise ToolawareError(f"policy inputs {list(self.inputs)}: got extra of shape {got}; "
+                                     f"allowed: (N, {self.inputs_dim})")  # fmt: skip
+            parts.append(extra)
+        elif extra is not None and extra.shape[-1]:
+            raise ToolawareError(f"policy without extra inputs: got extra of shape {tuple(extra.shape)}")
+        return torch.cat(parts, dim=-1)
+
+    def obs(self, latent: torch.Tensor, proprio: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
         """Normalized observation (N, D)."""
-        return self.normalizer(self.raw_obs(latent, proprio))
+        return self.normalizer(self.raw_obs(latent, proprio, extra))
 
     def to_residual(self, u: torch.Tensor) -> torch.Tensor:
         """Joint-position residual [rad] (N, nq) from normalized actions u (N, nq)."""
         return u.clamp(-1.0, 1.0) * self.action_scale
 
     @torch.no_grad()
-    def act(self, latent: torch.Tensor, proprio: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+    def act(
+        self,
+        latent: torch.Tensor,
+        proprio: torch.Tensor,
+        deterministic: bool = True,
+        extra: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Joint-position residual a (N, nq) [rad], bounded by ``action_scale``; q_des = q + a."""
-        dist = self.ac.distribution(self.obs(latent, proprio))
+        dist = self.ac.distribution(self.obs(latent, proprio, extra))
         u = dist.mean if deterministic else dist.sample()
         return self.to_residual(u)
 
@@ -221,4 +259,6 @@ class Policy(nn.Module):
             critic_hidden=tuple(h["critic_hidden"]),  # type: ignore[arg-type]
             init_std=float(h["init_std"]),  # type: ignore[arg-type]
             num_costs=int(h["num_costs"]),  # type: ignore[call-overload]
+            inputs=tuple(h.get("inputs", ())),  # type: ignore[arg-type]
+            inputs_dim=int(h.get("inputs_dim", 0)),  # type: ignore[call-overload]
         )

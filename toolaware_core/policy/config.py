@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from toolaware_core.errors import ToolawareError
+from toolaware_core.policy.inputs import check_inputs
 from toolaware_core.policy.teacher import TeacherConfig
 from toolaware_core.world.costs import COST_NAMES  # the world's cost columns, one definition
 
@@ -107,6 +108,10 @@ class P3OConfig:
     """Hidden layer widths of the shared critic trunk (ELU); reward head + one head per cost."""
     init_std: float = 0.3
     """Initial standard deviation of the Gaussian policy, in normalized action units."""
+    policy_inputs: tuple[str, ...] = ("ik_step", "clearance")
+    """Optional observation inputs of the actor and critics (:mod:`toolaware_core.policy.inputs`): the
+    nominal IK step and the perceived clearances; ``()`` = the paper's observation only (the session-2
+    shipped policy). Recorded in the bundle."""
     action_scale: float = 0.95
     """Bound of the joint-position residual as a fraction of one tick at the allowed joint speed:
     |a_j| <= action_scale * joint_speed_fraction * dq_max_j * dt [rad]."""
@@ -180,6 +185,7 @@ class P3OConfig:
             v = getattr(self, name)
             if not v >= 0:  # NaN refused too
                 raise PolicyConfigError(name, v, ">= 0")
+        check_inputs(self.policy_inputs)
         if not 0.0 < self.switch_threshold < 1.0:
             raise PolicyConfigError("switch_threshold", self.switch_threshold, "a value in (0, 1)")
 
@@ -222,6 +228,7 @@ class P3OConfig:
         if unknown:
             raise PolicyConfigError(str(unknown), "unknown", f"fields of P3OConfig: {sorted(names)}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        kw.setdefault("policy_inputs", ())  # recorded before the inputs existed: the paper's observation
         t = kw.get("teacher")
         if isinstance(t, dict):
             tk: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in t.items()}

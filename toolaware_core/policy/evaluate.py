@@ -32,6 +32,7 @@ from tqdm import tqdm
 from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE
 from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import P3OConfig
+from toolaware_core.policy.inputs import policy_inputs
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.runner import action_scale_for
 from toolaware_core.policy.switch import critic_value, so3_log, switch_command
@@ -143,9 +144,10 @@ def run_episodes(
         raise ValueError(f"controller {controller!r} needs a policy and a perception model")
     gen = torch.Generator(device=device).manual_seed(seed + 7)
     feat = None
+    need_clearance = policy is not None and "clearance" in policy.inputs
     if perception is not None and needs_policy:
         perception.reset()
-        feat = perception.observe(obs.voxels, obs.proprio)
+        feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
     alive = torch.ones(N, dtype=torch.bool, device=device)
     collided = torch.zeros(N, dtype=torch.bool, device=device)
     tool = torch.zeros(N, dtype=torch.bool, device=device)
@@ -177,7 +179,11 @@ def run_episodes(
             q_des = torch.minimum(torch.maximum(obs.q + u * scale, q_lower), q_upper)
         else:
             assert policy is not None and feat is not None
-            a = policy.act(feat.latent, obs.proprio, deterministic=True)
+            extra = policy_inputs(
+                policy.inputs, q=obs.q, q_ik=world.nominal_action() if "ik_step" in policy.inputs else None,
+                action_scale=policy.action_scale, clearance=feat.clearance,
+            )  # fmt: skip
+            a = policy.act(feat.latent, obs.proprio, deterministic=True, extra=extra)
             if controller == "rl_only":
                 q_des = torch.minimum(torch.maximum(obs.q + a, q_lower), q_upper)
             else:
@@ -208,7 +214,7 @@ def run_episodes(
             tool_p = torch.where(reset, tool_c, tool_p)
         if perception is not None and needs_policy:
             perception.reset(out.dones.bool())
-            feat = perception.observe(obs.voxels, obs.proprio)
+            feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
     success = (~collided) & (within_run >= min(hold, steps)) & alive
     reach_t = first_reach.float() * dt
     return {

@@ -12,6 +12,9 @@ from typing import Any, Protocol
 
 import torch
 
+from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.clearance import perceived_clearances
+
 
 class PerceptionLike(Protocol):
     """What :class:`PerceptionMemory` needs of a perception model (``toolaware_core.perception.PerceptionModel``)."""
@@ -35,6 +38,9 @@ class Perceived:
     """(N,) tool safety critic in [0, 1]."""
     occupancy: torch.Tensor
     """(N, nx, ny, nz) predicted obstacle probabilities (the next tick's memory)."""
+    clearance: torch.Tensor | None = None
+    """(N, 3 (C + 1)) perceived clearances (:func:`~toolaware_core.perception.clearance.perceived_clearances`)
+    when asked for."""
 
 
 class PerceptionMemory:
@@ -78,9 +84,17 @@ class PerceptionMemory:
             self.memory = torch.where(keep, self.memory, torch.full_like(self.memory, self.initial_occupancy))
 
     @torch.no_grad()
-    def observe(self, voxels: torch.Tensor, proprio: torch.Tensor) -> Perceived:
-        """One tick: run the model on (voxels (N, nx, ny, nz), memory, proprio (N, P)) and update the memory."""
-        out = self.model(voxels, self.memory, proprio)
+    def observe(self, voxels: torch.Tensor, proprio: torch.Tensor, clearance: bool = False) -> Perceived:
+        """One tick: run the model on (voxels (N, nx, ny, nz), memory, proprio (N, P)) and update the memory;
+        ``clearance``: also the perceived clearances (the model needs its ``self_distance``)."""
+        prev = self.memory
+        out = self.model(voxels, prev, proprio)
         occ = torch.sigmoid(out.occ_logits)
         self.memory = occ
-        return Perceived(out.latent, out.v_body, out.v_tool, occ)
+        clr = None
+        if clearance:
+            sd = getattr(self.model, "self_distance", None)
+            if sd is None:
+                raise ToolawareError("perceived clearances need a perception model with a self-distance channel")
+            clr = perceived_clearances(sd, voxels, prev, occ, proprio)
+        return Perceived(out.latent, out.v_body, out.v_tool, occ, clr)

@@ -25,6 +25,7 @@ from toolaware_core.errors import ToolawareError
 from toolaware_core.jobs.progress import emit_progress
 from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import COST_NAMES, P3OConfig
+from toolaware_core.policy.inputs import check_inputs, inputs_dim, policy_inputs
 from toolaware_core.policy.observer import Perceived, PerceptionMemory
 from toolaware_core.policy.p3o import (
     gaussian_kl,
@@ -70,7 +71,11 @@ def action_scale_for(workcell: Workcell, dq_max: torch.Tensor, cfg: P3OConfig) -
 def make_policy(workcell: Workcell, chain: Any, latent_dim: int, proprio_dim: int, cfg: P3OConfig) -> Policy:
     """A fresh policy for a workcell's robot (chain: KinematicChain)."""
     scale = action_scale_for(workcell, torch.as_tensor(chain.dq_max), cfg)
-    return Policy(latent_dim, proprio_dim, scale, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std)
+    names = check_inputs(cfg.policy_inputs)
+    return Policy(
+        latent_dim, proprio_dim, scale, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std,
+        inputs=names, inputs_dim=inputs_dim(names, chain.nq, len(chain.capsules)),
+    )  # fmt: skip
 
 
 @dataclass
@@ -194,7 +199,8 @@ def train_policy(
     writer = _summary_writer(run_dir / "tb")
 
     perception.reset()
-    feat = perception.observe(obs.voxels, obs.proprio)
+    need_clearance = "clearance" in policy.inputs
+    feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
     ep_return = torch.zeros(N, device=device)
     ep_len = torch.zeros(N, device=device)
     # The bar counts iterations when they bound the run, else seconds of the time budget.
@@ -218,13 +224,15 @@ def train_policy(
         storage.clear()
         with torch.no_grad():
             for _t in range(cfg.num_steps):
-                raw = policy.raw_obs(feat.latent, obs.proprio)
+                q_ik = world.nominal_action()
+                extra = policy_inputs(policy.inputs, q=obs.q, q_ik=q_ik, action_scale=policy.action_scale,
+                                      clearance=feat.clearance)  # fmt: skip
+                raw = policy.raw_obs(feat.latent, obs.proprio, extra)
                 policy.normalizer.update(raw)
                 o = policy.normalizer(raw)
                 dist = policy.ac.distribution(o)
                 u = dist.sample()
                 value, cost_values = policy.ac.values(o)
-                q_ik = world.nominal_action()
                 q_nominal = teacher.act(obs.q, obs.mode, q_ik) if teacher is not None else q_ik
                 u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
                 imitation_w = None
@@ -255,8 +263,10 @@ def train_policy(
                 ep_len *= 1.0 - d
                 perception.reset(done)
                 obs = out.obs
-                feat = perception.observe(obs.voxels, obs.proprio)
-            last_o = policy.obs(feat.latent, obs.proprio)
+                feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
+            extra = policy_inputs(policy.inputs, q=obs.q, q_ik=world.nominal_action(),
+                                  action_scale=policy.action_scale, clearance=feat.clearance)  # fmt: skip
+            last_o = policy.obs(feat.latent, obs.proprio, extra)
             last_value, last_cost_values = policy.ac.values(last_o)
         storage.compute_returns(last_value, last_cost_values, cfg.gamma, cfg.lam)
         t_collect = time.perf_counter() - t_iter

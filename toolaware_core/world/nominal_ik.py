@@ -17,6 +17,7 @@ import torch
 
 from toolaware_core.robot.fk_torch import BatchedKinematics
 from toolaware_core.robot.roll_unwind import unwind_roll
+from toolaware_core.workcell.schema import Workcell
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,16 @@ class NominalIKConfig:
     """Commanded joint speeds stay below this fraction of the limits."""
     limit_margin: float = 0.02
     """Joint position targets stay this far inside the limits [rad]."""
+
+
+def nominal_ik_config(workcell: Workcell, gain: float = 5.0, speed_margin: float = 0.9) -> NominalIKConfig:
+    """The nominal controller's IK for a workcell: ``gain`` [1/s], and at most ``speed_margin`` of the
+    cell's EE and joint speed limits (the defaults are ``WorldConfig``'s ``ik_gain`` and
+    ``ik_speed_margin``)."""
+    lim = workcell.limits
+    return NominalIKConfig(
+        gain=gain, ee_speed=speed_margin * lim.ee_speed, joint_speed_fraction=speed_margin * lim.joint_speed_fraction
+    )
 
 
 def _skew(w: torch.Tensor) -> torch.Tensor:

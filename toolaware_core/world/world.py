@@ -29,7 +29,7 @@ from toolaware_core.world import costs as C
 from toolaware_core.world.camera import DepthCamera, DynamicPrimitives
 from toolaware_core.world.config import WorldConfig
 from toolaware_core.world.dynamics import JointServo
-from toolaware_core.world.nominal_ik import NominalIKConfig, diff_ik_step_batched
+from toolaware_core.world.nominal_ik import diff_ik_step_batched, nominal_ik_config
 from toolaware_core.world.rewards import compute_rewards
 from toolaware_core.world.scene import (
     ToolSample,
@@ -211,12 +211,7 @@ class BatchedWorld:
         ]
         self.rays_per_frame = sum(c.n_rays for c in self.cameras)
         """Rays cast per env per camera frame (all cameras)."""
-        lim = wc.limits
-        self.ik_cfg = NominalIKConfig(
-            gain=cfg.ik_gain,
-            ee_speed=cfg.ik_speed_margin * lim.ee_speed,
-            joint_speed_fraction=cfg.ik_speed_margin * lim.joint_speed_fraction,
-        )
+        self.ik_cfg = nominal_ik_config(wc, cfg.ik_gain, cfg.ik_speed_margin)
         self.pool = build_target_pool(wc.targets, ch, self.kin, cfg.target_pool, self.gen, self._pool_valid)
         self.pool_T = self.kin.frame_transforms(self.pool)[:, 0]
         self.pool_T_world = self.T_world_base @ self.pool_T

@@ -1,0 +1,71 @@
+"""Perceived clearances (per capsule and tool box) against a brute-force loop over the voxel centres."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from toolaware_core.perception.clearance import clearance_dim, perceived_clearances
+from toolaware_core.perception.self_geometry import SelfDistance, voxel_centres_world
+from toolaware_core.robot import load_chain
+from toolaware_core.workcell import Workcell
+
+from .test_self_geometry import _box_sdf, _point_segment, _proprio
+
+
+def _reference(chain, q, size, offset, cells, grids, voxels, inner, far, low) -> np.ndarray:
+    """The features by their definition, cell by cell with numpy (capsules from the chain's own FK)."""
+    seg = chain.capsule_segments(q)
+    T_bf = chain.link_pose(q, chain.ee_frame)
+    C = len(chain.capsules)
+    d = np.zeros((C + 1, len(cells)))
+    for k, p in enumerate(cells):
+        for i, c in enumerate(chain.capsules):
+            d[i, k] = _point_segment(p, seg[i, 0], seg[i, 1]) - c.radius
+        local = T_bf[:3, :3].T @ (p - T_bf[:3, 3]) - np.asarray(offset)
+        d[C, k] = _box_sdf(local, np.asarray(size) / 2)
+    out = []
+    for g in grids:  # predicted now, then the memory
+        hit = g.reshape(-1) > 0.5
+        out.append(np.where(hit[None], d, far).min(-1))
+    d_self = d.min(0)
+    hit = (voxels.reshape(-1) > 0.5) & (d_self > inner)
+    out.append(np.where(hit[None], d, far).min(-1))
+    return np.clip(np.concatenate(out), -low, far)
+
+
+def test_perceived_clearances_match_brute_force(tiny_workcell: Workcell) -> None:
+    chain = load_chain(tiny_workcell)
+    sd = SelfDistance.from_workcell(tiny_workcell, chain)
+    cells = voxel_centres_world(tiny_workcell).reshape(-1, 3)  # base = world in this cell
+    shape = tiny_workcell.grid_shape
+    rng = np.random.default_rng(3)
+    size, offset = (0.1, 0.14, 0.12), (0.01, -0.02, 0.08)
+    for trial in range(3):
+        q = chain.q_home + rng.uniform(-0.8, 0.8, chain.nq)
+        pr = _proprio(chain, q, size, offset)
+        occ = rng.uniform(0, 1, shape) * (rng.uniform(0, 1, shape) < 0.2)
+        prev = rng.uniform(0, 1, shape) * (rng.uniform(0, 1, shape) < 0.2)
+        vox = (rng.uniform(0, 1, shape) < 0.3).astype(np.float32)
+        if trial == 2:  # nothing anywhere: every feature is "far"
+            occ, prev, vox = np.zeros(shape), np.zeros(shape), np.zeros(shape, np.float32)
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32)[None]  # noqa: E731
+        got = perceived_clearances(sd, t(vox), t(prev), t(occ), pr, inner_m=0.055, far_m=0.3, clip_low_m=0.05)
+        assert got.shape == (1, clearance_dim(len(chain.capsules)))
+        ref = _reference(chain, q, size, offset, cells, (occ, prev), vox, 0.055, 0.3, 0.05)
+        np.testing.assert_allclose(got[0].numpy(), ref, atol=2e-4)
+        if trial == 2:
+            assert np.all(ref == 0.3)
+        else:
+            assert ref.min() < 0.3  # some cell was near some link
+
+
+def test_capsule_parts_reduce_to_parts(tiny_workcell: Workcell) -> None:
+    sd = SelfDistance.from_workcell(tiny_workcell)
+    chain = load_chain(tiny_workcell)
+    pr = _proprio(chain, chain.q_home + 0.3, (0.1, 0.1, 0.1), (0.0, 0.0, 0.05))
+    d_caps, d_tool = sd.capsule_parts(pr)
+    d_body, d_tool2 = sd.parts(pr)
+    assert d_caps.shape[1] == len(chain.capsules)
+    torch.testing.assert_close(d_caps.amin(1), d_body)
+    torch.testing.assert_close(d_tool, d_tool2)

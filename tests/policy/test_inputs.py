@@ -1,0 +1,71 @@
+"""The policy's optional inputs: the nominal IK step and the perceived clearances."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.features import proprio_dim
+from toolaware_core.policy.actor_critic import POSE_FEATURES, Policy
+from toolaware_core.policy.config import P3OConfig
+from toolaware_core.policy.inputs import NominalStep, check_inputs, inputs_dim, policy_inputs
+from toolaware_core.workcell import Workcell
+from toolaware_core.world import BatchedWorld, WorldConfig
+
+
+def test_check_inputs_orders_and_refuses() -> None:
+    assert check_inputs(["clearance", "ik_step"]) == ("ik_step", "clearance")
+    assert check_inputs(()) == ()
+    with pytest.raises(ToolawareError, match="allowed: any of"):
+        check_inputs(["ik_step", "lidar"])
+    with pytest.raises(ToolawareError, match="each once"):
+        check_inputs(["ik_step", "ik_step"])
+    with pytest.raises(Exception, match="policy inputs"):
+        P3OConfig(policy_inputs=("depth",))
+    assert inputs_dim(("ik_step", "clearance"), 6, 7) == 6 + 3 * 8
+
+
+def test_policy_inputs_by_hand() -> None:
+    q = torch.tensor([[0.0, 0.1, 0.2]])
+    q_ik = torch.tensor([[0.01, 0.1 - 0.05, 0.2 + 0.002]])
+    scale = torch.tensor([0.02, 0.02, 0.004])
+    clr = torch.tensor([[0.3, 0.1, -0.01, 0.2]])
+    got = policy_inputs(("ik_step", "clearance"), q=q, q_ik=q_ik, action_scale=scale, clearance=clr)
+    assert got is not None
+    # (q_ik - q) / scale = 0.5, -2.5 (clipped to -1), 0.5; then the clearances as given
+    torch.testing.assert_close(got, torch.tensor([[0.5, -1.0, 0.5, 0.3, 0.1, -0.01, 0.2]]))
+    assert policy_inputs((), q=q, q_ik=None, action_scale=scale, clearance=None) is None
+    with pytest.raises(ToolawareError, match="no nominal IK step"):
+        policy_inputs(("ik_step",), q=q, q_ik=None, action_scale=scale, clearance=None)
+    with pytest.raises(ToolawareError, match="no perceived clearances"):
+        policy_inputs(("clearance",), q=q, q_ik=q_ik, action_scale=scale, clearance=None)
+
+
+def test_policy_observation_with_inputs_and_old_hparams() -> None:
+    scale = torch.full((6,), 0.02)
+    pol = Policy(8, proprio_dim(6), scale, (16,), (16,), inputs=("ik_step",), inputs_dim=6)
+    assert pol.obs_dim == 8 + proprio_dim(6) + POSE_FEATURES + 6
+    lat, prop, extra = torch.zeros(2, 8), torch.randn(2, proprio_dim(6)), torch.randn(2, 6)
+    raw = pol.raw_obs(lat, prop, extra)
+    torch.testing.assert_close(raw[:, -6:], extra)
+    with pytest.raises(ToolawareError, match=r"allowed: \(N, 6\)"):
+        pol.raw_obs(lat, prop)
+    with pytest.raises(ToolawareError, match="allowed"):
+        Policy(8, proprio_dim(6), scale, inputs=("ik_step",), inputs_dim=0)
+    # a policy section written before the inputs existed has no "inputs" key: the paper's observation
+    old = Policy(8, proprio_dim(6), scale, (16,), (16,))
+    assert "inputs" not in old.hparams
+    again = Policy.from_hparams(dict(old.hparams), scale)
+    assert again.inputs == () and again.obs_dim == old.obs_dim
+    assert P3OConfig.from_dict({"seed": 1}).policy_inputs == ()
+
+
+def test_nominal_step_is_the_training_worlds_nominal_controller(tiny_workcell: Workcell) -> None:
+    w = BatchedWorld(tiny_workcell, 3, seed=2, config=WorldConfig(target_pool=64))
+    step = NominalStep(tiny_workcell, w.chain)
+    for _ in range(3):
+        want = w.nominal_action()
+        got = step(w.q, w.T_base_target)
+        torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
+        w.step(want)

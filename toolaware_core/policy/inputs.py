@@ -1,0 +1,106 @@
+"""Optional observation inputs of the evasion policy, beyond latent, proprio and pose-error features.
+
+Two inputs can be switched on per policy (``P3OConfig.policy_inputs``, recorded in the bundle):
+
+- ``"ik_step"`` (nq): the step the nominal differential IK would take this tick, in the policy's
+  normalized action units (``(q_ik - q) / action_scale``, clipped to [-1, 1]). It is a function of the
+  proprio vector and the robot model, as the pose-error features are, so the policy observes nothing
+  the paper's observation does not contain; it makes "track the target" the identity on one input, so
+  the network's capacity goes to when and how to depart from it. A one-off supervised test (docs/policy.md,
+  session 8) found that without it a network on the policy's observation fitted the teacher's actions
+  on the training episodes but not on held-out ones (held-out error about the actions' variance).
+- ``"clearance"`` (3 (C + 1)): :func:`toolaware_core.perception.clearance.perceived_clearances` of the
+  frozen perception model, per capsule and tool box.
+
+At run time :class:`NominalStep` computes the same IK step as the training world's nominal controller
+(:func:`toolaware_core.world.nominal_ik.diff_ik_step_batched` with the world's default gains).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.clearance import clearance_dim
+from toolaware_core.robot.fk_torch import BatchedKinematics
+from toolaware_core.workcell.schema import Workcell
+from toolaware_core.world.nominal_ik import NominalIKConfig, diff_ik_step_batched, nominal_ik_config
+
+POLICY_INPUTS = ("ik_step", "clearance")
+"""The optional inputs, in the order they are appended to the observation."""
+
+
+def check_inputs(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """The names in canonical order; ToolawareError naming the allowed ones for an unknown or repeated name."""
+    names = tuple(str(n) for n in names)
+    bad = [n for n in names if n not in POLICY_INPUTS]
+    if bad or len(set(names)) != len(names):
+        raise ToolawareError(f"policy inputs: got {list(names)}; allowed: any of {list(POLICY_INPUTS)}, each once")
+    return tuple(n for n in POLICY_INPUTS if n in names)
+
+
+def inputs_dim(names: tuple[str, ...], nq: int, num_capsules: int) -> int:
+    """Length of the extra observation for these inputs."""
+    dims = {"ik_step": nq, "clearance": clearance_dim(num_capsules)}
+    return sum(dims[n] for n in check_inputs(names))
+
+
+def policy_inputs(
+    names: tuple[str, ...],
+    *,
+    q: torch.Tensor,
+    q_ik: torch.Tensor | None,
+    action_scale: torch.Tensor,
+    clearance: torch.Tensor | None,
+) -> torch.Tensor | None:
+    """The extra observation (N, inputs_dim) for ``names`` (None when there are none).
+
+    Args:
+        q: (N, nq) joint positions [rad]; q_ik: (N, nq) the nominal IK's q_des (needed for ``ik_step``);
+        action_scale: (nq,) the policy's residual bound [rad]; clearance: (N, 3 (C + 1)) perceived
+        clearances (needed for ``clearance``).
+    """
+    parts = []
+    for n in names:
+        if n == "ik_step":
+            if q_ik is None:
+                raise ToolawareError("policy input ik_step: no nominal IK step was given")
+            parts.append(((q_ik - q) / action_scale).clamp(-1.0, 1.0))
+        elif n == "clearance":
+            if clearance is None:
+                raise ToolawareError("policy input clearance: no perceived clearances were given")
+            parts.append(clearance)
+        else:
+            raise ToolawareError(f"policy input: got {n!r}; allowed: {list(POLICY_INPUTS)}")
+    return torch.cat(parts, dim=-1) if parts else None
+
+
+class NominalStep:
+    """The training world's nominal differential-IK step, for the ``ik_step`` input at run time.
+
+    Args:
+        workcell: the cell (its speed limits set the IK's caps, as in the training world).
+        chain: its :class:`~toolaware_core.robot.chain.KinematicChain`.
+        cfg: the IK's gains; default: those of the default training world (``WorldConfig``).
+    """
+
+    def __init__(self, workcell: Workcell, chain: Any, cfg: NominalIKConfig | None = None) -> None:
+        self.kin = BatchedKinematics(chain, device="cpu", dtype=torch.float32)
+        self.cfg = cfg if cfg is not None else nominal_ik_config(workcell)
+        self.dt = float(workcell.dt)
+        f = torch.float32
+        self.q_lower = torch.as_tensor(chain.q_lower, dtype=f)
+        self.q_upper = torch.as_tensor(chain.q_upper, dtype=f)
+        self.dq_max = torch.as_tensor(chain.dq_max, dtype=f)
+
+    @torch.no_grad()
+    def __call__(self, q: torch.Tensor, T_base_target: torch.Tensor) -> torch.Tensor:
+        """q_des (N, nq) of the nominal IK from q (N, nq) toward T_base_target (N, 4, 4) (base frame)."""
+        return diff_ik_step_batched(
+            self.kin, q.float(), T_base_target.float(), self.dt, self.q_lower, self.q_upper, self.dq_max, self.cfg
+        )
+
+
+__all__ = ["NominalStep", "POLICY_INPUTS", "check_inputs", "inputs_dim", "policy_inputs"]
