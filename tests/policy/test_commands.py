@@ -62,3 +62,14 @@ def test_policy_config_overrides() -> None:
     cfg = policy_config(True, 2.0, imitation_target="teacher", rl_loss_weight=0.0, desired_kl=None)
     assert (cfg.imitation_target, cfg.rl_loss_weight) == ("teacher", 0.0)
     assert cfg.desired_kl == P3OConfig.smoke().desired_kl and cfg.budget_minutes == 2.0
+
+
+def test_policy_inputs_parsed_and_checked() -> None:
+    from app.commands.train_policy import parse_policy_inputs
+    from toolaware_core.errors import ToolawareError
+
+    assert parse_policy_inputs(None) is None
+    assert parse_policy_inputs("none") == ()
+    assert parse_policy_inputs("clearance, ik_step") == ("ik_step", "clearance")
+    with pytest.raises(ToolawareError, match="allowed: any of"):
+        parse_policy_inputs("ik_step,depth")
