@@ -68,6 +68,20 @@ def test_frozen_policy_equals_act(tiny_workcell: Workcell) -> None:
             )
 
 
+def _drive(c: ToolAwareController, depth: np.ndarray, ticks: int) -> tuple[list, np.ndarray, np.ndarray]:
+    """``ticks`` lock-step ticks from home toward a target 5 cm to the side: the commands, last q, target."""
+    q = c.kin.chain.q_home.copy()
+    c.reset(q)
+    T = c.kin.fk(q)
+    T[1, 3] += 0.05
+    cmds = []
+    for k in range(ticks):
+        cmd = c.step(None, q, np.zeros(6), T, stamp=0.02 * k, now=0.02 * k, depth=depth)
+        q = cmd.q_des
+        cmds.append(cmd)
+    return cmds, q, T
+
+
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
 def test_shipped_bundle_fast_path_gives_the_same_commands(workcell: Workcell) -> None:
     """freeze=True (batch-1 perception graph, frozen policy) against the eager modules, on the
@@ -82,16 +96,8 @@ def test_shipped_bundle_fast_path_gives_the_same_commands(workcell: Workcell) ->
         cfg = ControllerConfig(freeze=freeze, critic_threshold=0.0)  # the RL branch: q + a
         c = ToolAwareController(workcell, b, config=cfg)
         assert (c._policy_fn is not None) == freeze and (c._fused is not None) == freeze
-        q = c.kin.chain.q_home.copy()
-        c.reset(q)
-        T = c.kin.fk(q)
-        T[1, 3] += 0.05
-        out = []
-        for k in range(4):
-            cmd = c.step(None, q, np.zeros(6), T, stamp=0.02 * k, now=0.02 * k, depth=depth)
-            q = cmd.q_des
-            out.append((cmd.q_des.copy(), cmd.diag.v_body, cmd.diag.v_tool, cmd.diag.occupancy.copy()))
-        runs.append(out)
+        cmds, _, _ = _drive(c, depth, 4)
+        runs.append([(m.q_des.copy(), m.diag.v_body, m.diag.v_tool, m.diag.occupancy.copy()) for m in cmds])
     for a, f in zip(*runs):
         np.testing.assert_allclose(f[0], a[0], atol=1e-6)
         assert f[1] == pytest.approx(a[1], abs=1e-5) and f[2] == pytest.approx(a[2], abs=1e-5)
@@ -126,16 +132,8 @@ def test_policy_with_inputs_runs_frozen_and_eager_alike(workcell: Workcell) -> N
     for freeze in (False, True):
         c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=freeze, critic_threshold=0.0))
         assert c._fused is None and (c._policy_fn is not None) == freeze
-        q = c.kin.chain.q_home.copy()
-        c.reset(q)
-        T = c.kin.fk(q)
-        T[1, 3] += 0.05
-        out = []
-        for k in range(3):
-            cmd = c.step(None, q, np.zeros(6), T, stamp=0.02 * k, now=0.02 * k, depth=depth)
-            q = cmd.q_des
-            out.append(cmd.q_des.copy())
-        runs.append(out)
+        cmds, q, T = _drive(c, depth, 3)
+        runs.append([m.q_des.copy() for m in cmds])
         vox = torch.zeros(1, *workcell.grid_shape)
         extra = c._policy_extra(vox, c._prev_occ, c._proprio(c.kin.fk(q), T), q, T)
         q_ik = NominalStep(workcell, chain)(torch.as_tensor(q, dtype=torch.float32)[None], torch.as_tensor(T)[None])
