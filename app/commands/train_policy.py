@@ -75,6 +75,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default: preset, 0.05)",
     )
     p.add_argument(
+        "--teacher-fixed-candidates",
+        action="store_true",
+        help="with --imitation teacher: one fixed set of candidate steps, so the teacher's step is a function "
+        "of the state (default: fresh candidates every tick)",
+    )
+    p.add_argument(
         "--distill",
         action="store_true",
         help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
@@ -155,8 +161,13 @@ def run(args: argparse.Namespace) -> int:
     changes: dict[str, object] = {}
     if inputs is not None:
         changes["policy_inputs"] = inputs
+    teacher = cfg.teacher
     if args.teacher_clearance is not None:
-        changes["teacher"] = dataclasses.replace(cfg.teacher, clearance_m=float(args.teacher_clearance))
+        teacher = dataclasses.replace(teacher, clearance_m=float(args.teacher_clearance))
+    if args.teacher_fixed_candidates:
+        teacher = dataclasses.replace(teacher, fixed_candidates=True)
+    if teacher != cfg.teacher:
+        changes["teacher"] = teacher
     cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
     res = train_policy_phase(
         wc, bundle, cfg, run_dir, device, resume=not args.no_resume, max_iterations=args.max_iterations,

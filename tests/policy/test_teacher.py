@@ -139,6 +139,23 @@ def test_teacher_backs_off_from_an_approaching_obstacle(tiny_workcell: Workcell)
     assert bool(((q_t - w.q).abs() <= bound + 1e-6).all())  # within the action bound
 
 
+def test_fixed_candidates_make_the_teacher_a_function_of_the_state(tiny_workcell: Workcell) -> None:
+    """With ``fixed_candidates`` two calls on the same state give the same step; with fresh noise the
+    candidates, and so the evasive step, change from call to call."""
+    w = _world(tiny_workcell)
+    a, b, _ = w._capsules(w.q)
+    mid = (a[:, 3] + b[:, 3]) / 2
+    _box_at(w, mid[:, :2] + torch.tensor([0.0, 0.10 + 0.04]))
+    w.obst_vel[:, 0] = torch.tensor([0.0, -0.2])
+    bound = 0.95 * 0.8 * torch.as_tensor(w.chain.dq_max).float() * w.dt
+    fixed = SamplingTeacher(w, bound, TeacherConfig(fixed_candidates=True))
+    torch.testing.assert_close(fixed.act(w.q, w.mode), fixed.act(w.q, w.mode), atol=0, rtol=0)
+    d_ik = torch.maximum(torch.minimum(w.nominal_action() - w.q, bound), -bound)
+    torch.testing.assert_close(fixed.candidates(d_ik), fixed.candidates(d_ik), atol=0, rtol=0)
+    fresh = SamplingTeacher(w, bound, TeacherConfig())
+    assert not torch.equal(fresh.candidates(d_ik), fresh.candidates(d_ik))
+
+
 def test_imitation_weight_schedule() -> None:
     cfg = P3OConfig(imitation_coef=2.0, imitation_iterations=10)
     assert [imitation_weight(i, cfg) for i in (0, 5, 10, 400)] == [2.0, 1.0, 0.0, 0.0]

@@ -264,8 +264,8 @@ def train_policy(
                 perception.reset(done)
                 obs = out.obs
                 feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
-            q_ik = world.nominal_action() if "ik_step" in policy.inputs else None
-            extra = policy_inputs(policy.inputs, q=obs.q, q_ik=q_ik, action_scale=policy.action_scale,
+            q_ik_last = world.nominal_action() if "ik_step" in policy.inputs else None
+            extra = policy_inputs(policy.inputs, q=obs.q, q_ik=q_ik_last, action_scale=policy.action_scale,
                                   clearance=feat.clearance)  # fmt: skip
             last_o = policy.obs(feat.latent, obs.proprio, extra)
             last_value, last_cost_values = policy.ac.values(last_o)

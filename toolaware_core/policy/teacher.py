@@ -64,6 +64,12 @@ class TeacherConfig:
     """Standard deviation of the candidates' noise, in action bounds."""
     seed: int = 0
     """Seed of the candidates' noise."""
+    fixed_candidates: bool = False
+    """Draw the candidates' noise once (one set of K directions for every env and tick) instead of every
+    tick: the teacher's step is then a function of the state (with fresh noise two draws on the same
+    states agree with a mean cosine of 0.702 where both depart). Measured offline (docs/policy.md,
+    session 8): a student fits it better on the training episodes and worse on held-out ones, so the
+    default stays fresh noise."""
 
     def __post_init__(self) -> None:
         if self.candidates < 2:
@@ -141,11 +147,18 @@ class SamplingTeacher:
         noisy = torch.ones(K, device=dev)
         noisy[:2] = 0.0  # candidates 0 (the nominal step) and 1 (hold) are exact
         self.noisy = noisy[None, :, None]
+        self.fixed_noise: torch.Tensor | None = None
+        if self.cfg.fixed_candidates:
+            nq = int(self.bound.shape[0])
+            self.fixed_noise = torch.randn(1, K, nq, generator=self.gen, device=dev)
 
     def candidates(self, d_ik: torch.Tensor) -> torch.Tensor:
         """(N, K, nq) candidate steps around the nominal IK step d_ik (N, nq), within the bound."""
         N, nq = d_ik.shape
-        noise = torch.randn(N, self.cfg.candidates, nq, generator=self.gen, device=d_ik.device)
+        if self.fixed_noise is not None:
+            noise = self.fixed_noise.expand(N, -1, -1)
+        else:
+            noise = torch.randn(N, self.cfg.candidates, nq, generator=self.gen, device=d_ik.device)
         step = self.alpha * d_ik[:, None] + self.noisy * self.cfg.noise * noise * self.bound
         return torch.maximum(torch.minimum(step, self.bound), -self.bound)
 
