@@ -477,7 +477,8 @@ class ToolAwareController:
             T = torch.as_tensor(T_base_target, dtype=torch.float32)[None]
             q_ik = self._nominal(q_t.cpu(), T).to(self.device)
         clr = None
-        if self._self_distance is not None and "clearance" in self._inputs:
+        if "clearance" in self._inputs:
+            assert self._self_distance is not None  # checked by the constructor
             clr = perceived_clearances(self._self_distance, vox.float(), self._prev_occ, occ, proprio)
         out = policy_inputs(self._inputs, q=q_t, q_ik=q_ik, action_scale=self.policy.action_scale, clearance=clr)
         assert out is not None

@@ -26,6 +26,7 @@ from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.clearance import clearance_dim
 from toolaware_core.robot.fk_torch import BatchedKinematics
 from toolaware_core.workcell.schema import Workcell
+from toolaware_core.world.config import WorldConfig
 from toolaware_core.world.nominal_ik import NominalIKConfig, diff_ik_step_batched, nominal_ik_config
 
 POLICY_INPUTS = ("ik_step", "clearance")
@@ -88,7 +89,8 @@ class NominalStep:
 
     def __init__(self, workcell: Workcell, chain: Any, cfg: NominalIKConfig | None = None) -> None:
         self.kin = BatchedKinematics(chain, device="cpu", dtype=torch.float32)
-        self.cfg = cfg if cfg is not None else nominal_ik_config(workcell)
+        world = WorldConfig()
+        self.cfg = cfg if cfg is not None else nominal_ik_config(workcell, world.ik_gain, world.ik_speed_margin)
         self.dt = float(workcell.dt)
         f = torch.float32
         self.q_lower = torch.as_tensor(chain.q_lower, dtype=f)

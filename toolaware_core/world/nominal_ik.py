@@ -38,10 +38,9 @@ class NominalIKConfig:
     """Joint position targets stay this far inside the limits [rad]."""
 
 
-def nominal_ik_config(workcell: Workcell, gain: float = 5.0, speed_margin: float = 0.9) -> NominalIKConfig:
+def nominal_ik_config(workcell: Workcell, gain: float, speed_margin: float) -> NominalIKConfig:
     """The nominal controller's IK for a workcell: ``gain`` [1/s], and at most ``speed_margin`` of the
-    cell's EE and joint speed limits (the defaults are ``WorldConfig``'s ``ik_gain`` and
-    ``ik_speed_margin``)."""
+    cell's EE and joint speed limits (``WorldConfig.ik_gain`` and ``ik_speed_margin``)."""
     lim = workcell.limits
     return NominalIKConfig(
         gain=gain, ee_speed=speed_margin * lim.ee_speed, joint_speed_fraction=speed_margin * lim.joint_speed_fraction
