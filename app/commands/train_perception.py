@@ -56,6 +56,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="weight of the occupancy loss on cells seen earlier in the episode but not now (default 1)",
     )
+    p.add_argument(
+        "--occ-pos-weight-max",
+        type=float,
+        default=None,
+        help="largest class weight of occupied cells, sqrt(#free / #occupied) of the batch (default 10)",
+    )
+    p.add_argument(
+        "--occ-occluded-pos-weight",
+        type=float,
+        default=None,
+        help="class weight of the occupied cells seen earlier in the episode but not now (default: the "
+        "batch's weight)",
+    )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
@@ -91,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
             ("lr", args.lr),
             ("occ_self_weight", args.occ_self_weight),
             ("occ_occluded_weight", args.occ_occluded_weight),
+            ("occ_pos_weight_max", args.occ_pos_weight_max),
+            ("occ_occluded_pos_weight", args.occ_occluded_pos_weight),
             ("critic_only", True if args.critic_only else None),
             ("heads_only", True if args.heads_only else None),
         )

@@ -81,6 +81,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "of the state (default: fresh candidates every tick)",
     )
     p.add_argument(
+        "--teacher-softmin",
+        type=float,
+        default=None,
+        metavar="T",
+        help="with --imitation teacher: where the nominal IK step is not the cheapest candidate, the "
+        "softmin-weighted mean of the candidates at temperature T instead of the cheapest one",
+    )
+    p.add_argument(
         "--distill",
         action="store_true",
         help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
@@ -166,6 +174,8 @@ def run(args: argparse.Namespace) -> int:
         teacher = dataclasses.replace(teacher, clearance_m=float(args.teacher_clearance))
     if args.teacher_fixed_candidates:
         teacher = dataclasses.replace(teacher, fixed_candidates=True)
+    if args.teacher_softmin is not None:
+        teacher = dataclasses.replace(teacher, softmin_temperature=float(args.teacher_softmin))
     if teacher != cfg.teacher:
         changes["teacher"] = teacher
     cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from toolaware_core.perception.bundle import ModelBundle
-from toolaware_core.perception.config import PerceptionTrainConfig
+from toolaware_core.perception.config import PerceptionConfigError, PerceptionTrainConfig
 from toolaware_core.perception.critic import occupancy_pos_weight
 from toolaware_core.perception.data import NominalRollouts
 from toolaware_core.perception.model import PerceptionModel
@@ -130,6 +130,19 @@ def test_occluded_weight_scales_the_occupancy_loss_on_remembered_cells(tiny_work
     assert occl.any() and (~occl).any()
     ref = (per_cell * torch.where(d < near, 5.0, 1.0) * torch.where(occl, 3.0, 1.0)).mean()
     torch.testing.assert_close(got, ref)
+
+
+def test_occluded_pos_weight_replaces_the_class_weight_on_remembered_occupied_cells(tiny_workcell, tiny_rollout):
+    _, batch = tiny_rollout
+    model, idx, _, got = _weighted_loss(tiny_workcell, batch, 5, occ_occluded_pos_weight=7.0)
+    _, x, y, _, (t, n) = _hand_bce_terms(model, batch, idx)
+    occl = batch.occluded_seen[t, n]
+    assert (occl & (y > 0.5)).any() and (~occl & (y > 0.5)).any()
+    w = torch.where(occl, 7.0, 2.0)  # the batch's positive weight is 2 in _weighted_loss
+    sp = torch.nn.functional.softplus
+    torch.testing.assert_close(got, (w * y * sp(-x) + (1 - y) * sp(x)).mean())
+    with pytest.raises(PerceptionConfigError, match="occ_occluded_pos_weight"):
+        PerceptionTrainConfig(occ_occluded_pos_weight=float("nan"))
 
 
 def test_smoke_training_writes_bundle_and_resumes(tiny_workcell, tiny_world, tmp_path):

@@ -73,3 +73,12 @@ def test_policy_inputs_parsed_and_checked() -> None:
     assert parse_policy_inputs("clearance, ik_step") == ("ik_step", "clearance")
     with pytest.raises(ToolawareError, match="allowed: any of"):
         parse_policy_inputs("ik_step,depth")
+
+
+def test_teacher_softmin_is_checked(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    rc = main(
+        ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
+         "--teacher-softmin", "0", "--device", "cpu", "--run-dir", str(tmp_path)]
+    )  # fmt: skip
+    assert rc == 2
+    assert "softmin_temperature: got 0.0; allowed: > 0" in capsys.readouterr().err

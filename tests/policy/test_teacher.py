@@ -13,7 +13,7 @@ from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE, pro
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.runner import imitation_weight, train_policy
-from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig, teacher_costs
+from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig, select_step, teacher_costs
 from toolaware_core.workcell import Workcell
 from toolaware_core.world import BatchedWorld, WorldConfig
 from toolaware_core.world.scene import pack_prism
@@ -51,13 +51,29 @@ def test_costs_by_hand() -> None:
 
 def test_config_is_checked() -> None:
     for kw in ({"candidates": 1}, {"horizons_s": ()}, {"horizons_s": (0.1, -1.0)}, {"clearance_m": 0.0},
-               {"noise": -1.0}, {"robot_horizon_s": float("nan")}, {"tool_clearance_m": 0.0}):  # fmt: skip
+               {"noise": -1.0}, {"robot_horizon_s": float("nan")}, {"tool_clearance_m": 0.0},
+               {"softmin_temperature": 0.0}):  # fmt: skip
         with pytest.raises(ToolawareError, match="teacher"):
             TeacherConfig(**kw)  # type: ignore[arg-type]
     with pytest.raises(ToolawareError, match="imitation_target"):
         P3OConfig(imitation_target="expert")
     cfg = P3OConfig(imitation_target="teacher", teacher=TeacherConfig(candidates=8, horizons_s=(0.1, 0.2)))
     assert P3OConfig.from_dict(cfg.to_dict()) == cfg  # the nested teacher survives a checkpoint
+
+
+def test_select_step_by_hand() -> None:
+    """argmin without a temperature; with T the softmin weights exp(-(c - c_min) / T) / sum, by hand;
+    a tiny T gives the argmin, a huge one the plain mean; the nominal step when it is the cheapest."""
+    step = torch.tensor([[[3.0, 3.0], [1.0, 0.0], [0.0, 2.0], [-1.0, -1.0]]])  # (1, 4, 2)
+    cost = torch.tensor([[9.0, 1.0, 2.0, 1.0 + math.log(4.0)]])  # candidate 0, the nominal, is not best
+    torch.testing.assert_close(select_step(step, cost, None), step[:, 1])
+    w = torch.tensor([math.exp(-8.0), 1.0, math.exp(-1.0), 0.25])  # T = 1: exp(-(c - 1))
+    w = w / w.sum()
+    torch.testing.assert_close(select_step(step, cost, 1.0), (w[:, None] * step[0]).sum(0)[None])
+    torch.testing.assert_close(select_step(step, cost, 1e-4), step[:, 1])
+    torch.testing.assert_close(select_step(step, cost, 1e6), step.mean(1), atol=1e-5, rtol=0)
+    cost[0, 0] = 0.5  # the nominal step is the cheapest: taken exactly
+    torch.testing.assert_close(select_step(step, cost, 1e6), step[:, 0])
 
 
 def _world(wc: Workcell) -> BatchedWorld:
@@ -102,11 +118,14 @@ def test_clearances_at_against_the_current_pose(tiny_workcell: Workcell) -> None
     torch.testing.assert_close(moving, shifted)
 
 
-def test_teacher_keeps_the_nominal_step_when_nothing_is_near(tiny_workcell: Workcell) -> None:
+@pytest.mark.parametrize("temperature", [None, 0.3])
+def test_teacher_keeps_the_nominal_step_when_nothing_is_near(
+    tiny_workcell: Workcell, temperature: float | None
+) -> None:
     w = _world(tiny_workcell)
     w.obst_on = torch.zeros_like(w.obst_on)
     bound = 0.95 * 0.8 * torch.as_tensor(w.chain.dq_max).float() * w.dt
-    t = SamplingTeacher(w, bound, TeacherConfig(candidates=16))
+    t = SamplingTeacher(w, bound, TeacherConfig(candidates=16, softmin_temperature=temperature))
     w.mode = torch.full((3,), float(MODE_ENGAGE))
     q_ik = w.nominal_action()
     d_ik = torch.maximum(torch.minimum(q_ik - w.q, bound), -bound)

@@ -148,7 +148,12 @@ class PerceptionTrainConfig:
     critic_weight: float = 1.0
     """Weight of the two critic BCE losses against the occupancy loss."""
     occ_pos_weight_max: float = 10.0
-    """Occupied cells are weighted sqrt(#free / #occupied) of the batch, at most this."""
+    """Occupied cells are weighted sqrt(#free / #occupied) of the batch, at most this. A weight w > 1
+    moves the decision p > 0.5 to a true probability of 1 / (1 + w): more cells predicted occupied."""
+    occ_occluded_pos_weight: float | None = None
+    """The weight of the occupied cells among those seen earlier in the episode but not now (None: the
+    batch's weight above). The IoU-optimal threshold is lower where the prediction is less certain, as
+    it is on the cells only the memory knows, so they may take a larger weight than the visible ones."""
     occ_self_weight: float = 1.0
     """Weight of the occupancy BCE on the cells within half a cell diagonal of the robot body or the
     tool box, where their own points fall: there robot and obstacle points mix, and the decoder must
@@ -209,6 +214,9 @@ class PerceptionTrainConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise PerceptionConfigError(name, v, "a finite number > 0")
+        w = self.occ_occluded_pos_weight
+        if w is not None and not (math.isfinite(w) and w > 0):
+            raise PerceptionConfigError("occ_occluded_pos_weight", w, "a finite number > 0, or none")
         if self.critic_only and self.heads_only:
             raise PerceptionConfigError("critic_only", True, "critic_only or heads_only, not both")
         if self.max_updates_per_iter < self.updates_per_iter:

@@ -58,13 +58,14 @@ def occupancy_pos_weight(labels: torch.Tensor, max_weight: float) -> float:
 def weighted_bce_with_logits(
     logits: torch.Tensor,
     target: torch.Tensor,
-    pos_weight: float = 1.0,
+    pos_weight: float | torch.Tensor = 1.0,
     mask: torch.Tensor | None = None,
     cell_weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Mean of  -u * (w * y * log sigma(x) + (1 - y) * log(1 - sigma(x)))  over the cells (where ``mask``).
 
-    Class-imbalance weighting: occupied cells (y = 1) count ``pos_weight`` times; ``cell_weight`` (u,
+    Class-imbalance weighting: occupied cells (y = 1) count ``pos_weight`` times (a number, or a tensor
+    of per-cell weights that broadcasts against ``logits``); ``cell_weight`` (u,
     same shape as ``logits``; default 1) weights cells on top of it. Numerically stable
     (log sigma(x) = -softplus(-x)).
     """

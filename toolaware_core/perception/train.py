@@ -110,7 +110,8 @@ def losses(
 
     ``self_near_m``: cells closer than this to the body or tool box get ``cfg.occ_self_weight``
     (half the cell diagonal, :func:`~toolaware_core.world.world.occupancy_radius`; 0 = none); cells
-    seen earlier in the episode but not now get ``cfg.occ_occluded_weight`` (the weights multiply)."""
+    seen earlier in the episode but not now get ``cfg.occ_occluded_weight`` (the weights multiply), and
+    their occupied ones the class weight ``cfg.occ_occluded_pos_weight`` instead of ``pos_weight``."""
     N = batch.num_envs
     t, n = idx // N, idx % N
     vox = batch.voxels[t, n].float()
@@ -128,7 +129,10 @@ def losses(
     if cfg.occ_occluded_weight != 1.0:
         occl = 1.0 + (cfg.occ_occluded_weight - 1.0) * batch.occluded_seen[t, n].float()
         cell_weight = occl if cell_weight is None else cell_weight * occl
-    l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pos_weight, cell_weight=cell_weight)
+    pw: float | torch.Tensor = pos_weight
+    if cfg.occ_occluded_pos_weight is not None:
+        pw = torch.where(batch.occluded_seen[t, n], cfg.occ_occluded_pos_weight, pos_weight)
+    l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pw, cell_weight=cell_weight)
     with torch.no_grad():
         nxt = target(batch.voxels[t + 1, n].float(), batch.memory[t + 1, n].float(), batch.proprio[t + 1, n])
         k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]

@@ -19,7 +19,8 @@ on any obstacle:
    while it is within ``d0 = clearance_m`` of an obstacle, and is free farther out. Measured per capsule
    against its own current clearance, a pair that never changes (a link resting next to a fixture) costs
    nothing.
-4. The cheapest candidate wins; ties (nothing near) pick the nominal IK step exactly.
+4. The cheapest candidate wins; ties (nothing near) pick the nominal IK step exactly. With
+   ``softmin_temperature`` the step is instead the softmin-weighted mean of the candidates.
 
 Training uses it as the imitation target of :func:`~toolaware_core.policy.runner.train_policy`
 (``P3OConfig.imitation_target = "teacher"``): on the student's own rollouts, so the student learns the
@@ -70,6 +71,12 @@ class TeacherConfig:
     states agree with a mean cosine of 0.702 where both depart). Measured offline (docs/policy.md,
     session 8): a student fits it better on the training episodes and worse on held-out ones, so the
     default stays fresh noise."""
+    softmin_temperature: float | None = None
+    """None: the cheapest candidate wins (step 4). A temperature T > 0: the step is the mean of the
+    candidates weighted by softmax(-(cost - min cost) / T), a smoother function of the state, wherever
+    the nominal step is not the cheapest (where it is, it is taken exactly: averaging in the slower
+    candidates everywhere stalls the arm near its target; ungated, T = 1 reached 2.17 % / 18.51 % of the
+    Protective / Engage episodes on the 50 CPU ones)."""
 
     def __post_init__(self) -> None:
         if self.candidates < 2:
@@ -84,6 +91,10 @@ class TeacherConfig:
                 raise ToolawareError(f"teacher {name}: got {v}; allowed: > 0")
         if self.tool_clearance_m is not None and not self.tool_clearance_m > 0:
             raise ToolawareError(f"teacher tool_clearance_m: got {self.tool_clearance_m}; allowed: > 0 or none")
+        if self.softmin_temperature is not None and not self.softmin_temperature > 0:
+            raise ToolawareError(
+                f"teacher softmin_temperature: got {self.softmin_temperature}; allowed: > 0 or none"
+            )
         if not self.noise >= 0:
             raise ToolawareError(f"teacher noise: got {self.noise}; allowed: >= 0")
 
@@ -120,6 +131,18 @@ def teacher_costs(
         pen_b = pen_b + torch.relu(ref_b - b).square().sum(-1)
         pen_t = pen_t + torch.where(protective[:, None], torch.relu(ref_t - t).square(), torch.zeros_like(t))
     return track + cfg.clearance_weight * (pen_b / d0**2 + pen_t / d0_t**2)
+
+
+def select_step(step: torch.Tensor, cost: torch.Tensor, temperature: float | None) -> torch.Tensor:
+    """(N, nq) step from candidates (N, K, nq) and their costs (N, K): the cheapest (``temperature``
+    None), or, where candidate 0 (the nominal step) is not the cheapest, the softmin-weighted mean
+    ``sum_k softmax(-(cost - min cost) / T)_k step_k``."""
+    best = cost.argmin(1)
+    chosen = step[torch.arange(step.shape[0], device=step.device), best]
+    if temperature is None:
+        return chosen
+    w = torch.softmax(-(cost - cost.amin(1, keepdim=True)) / temperature, dim=1)
+    return torch.where((best == 0)[:, None], chosen, (w[..., None] * step).sum(1))
 
 
 class SamplingTeacher:
@@ -184,9 +207,8 @@ class SamplingTeacher:
             step, d_ik, self.bound, body_now[:, 0], tool_now[:, 0], bodies, tools, hits,
             mode == MODE_PROTECTIVE, self.cfg,
         )  # fmt: skip
-        best = cost.argmin(1)
-        chosen = step[torch.arange(q.shape[0], device=q.device), best]
+        chosen = select_step(step, cost, self.cfg.softmin_temperature)
         return torch.minimum(torch.maximum(q + chosen, self.q_lower), self.q_upper)
 
 
-__all__ = ["SamplingTeacher", "TeacherConfig", "teacher_costs"]
+__all__ = ["SamplingTeacher", "TeacherConfig", "select_step", "teacher_costs"]
