@@ -63,6 +63,7 @@ def test_pos_weight():
     lab[:4] = 1
     assert abs(occupancy_pos_weight(lab, 10.0) - math.sqrt(96 / 4)) < 1e-9
     assert occupancy_pos_weight(lab, 2.0) == 2.0
+    assert occupancy_pos_weight(lab, 0.7) == 0.7  # a cap below 1: occupied cells count less
     assert occupancy_pos_weight(torch.zeros(5), 10.0) == 1.0
 
 

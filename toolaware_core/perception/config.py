@@ -153,7 +153,9 @@ class PerceptionTrainConfig:
     occ_occluded_pos_weight: float | None = None
     """The weight of the occupied cells among those seen earlier in the episode but not now (None: the
     batch's weight above). The IoU-optimal threshold is lower where the prediction is less certain, as
-    it is on the cells only the memory knows, so they may take a larger weight than the visible ones."""
+    it is on the cells only the memory knows, so they may take a larger weight than the visible ones
+    (measured in session 9, docs/perception.md: 4, with ``occ_pos_weight_max`` 0.7, still lowered the
+    occluded IoU, by 0.015999, while the visible IoU rose by 0.014294; 8, with 1.0, lowered both)."""
     occ_self_weight: float = 1.0
     """Weight of the occupancy BCE on the cells within half a cell diagonal of the robot body or the
     tool box, where their own points fall: there robot and obstacle points mix, and the decoder must

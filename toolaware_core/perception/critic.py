@@ -47,7 +47,8 @@ def fvi_targets(
 
 
 def occupancy_pos_weight(labels: torch.Tensor, max_weight: float) -> float:
-    """Weight of occupied cells: sqrt(#free / #occupied) of ``labels`` (bool / {0, 1}), in [1, max_weight]."""
+    """Weight of occupied cells: sqrt(#free / #occupied) of ``labels`` (bool / {0, 1}), at least 1 and at
+    most ``max_weight`` (a ``max_weight`` below 1 is that constant weight: occupied cells count less)."""
     pos = float(labels.float().sum())
     neg = float(labels.numel()) - pos
     if pos <= 0:

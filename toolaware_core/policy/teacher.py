@@ -20,7 +20,8 @@ on any obstacle:
    against its own current clearance, a pair that never changes (a link resting next to a fixture) costs
    nothing.
 4. The cheapest candidate wins; ties (nothing near) pick the nominal IK step exactly. With
-   ``softmin_temperature`` the step is instead the softmin-weighted mean of the candidates.
+   ``softmin_temperature``, where the nominal step is not the cheapest, the step is instead the
+   softmin-weighted mean of the candidates (:func:`select_step`).
 
 Training uses it as the imitation target of :func:`~toolaware_core.policy.runner.train_policy`
 (``P3OConfig.imitation_target = "teacher"``): on the student's own rollouts, so the student learns the
