@@ -26,6 +26,7 @@ headless: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check toolaware_core app tests
+	$(BIN)/ruff format --check toolaware_core app tests
 	$(BIN)/mypy
 	$(BIN)/pytest -q
 

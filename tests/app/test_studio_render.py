@@ -176,8 +176,6 @@ def test_the_hook_is_undone_after_the_server_is_built() -> None:
         assert isinstance(studio.server._websock_server, stock_cls)
 
 
-
-
 def _render_info(url: str) -> dict[str, Any]:
     from app.studio.browser import StudioBrowser
 

@@ -62,7 +62,9 @@ def test_frozen_policy_equals_act(tiny_workcell: Workcell) -> None:
         pr[:, 18:36] = torch.eye(3).T[:2].reshape(-1).repeat(3)[:18]
         ex = torch.randn(1, 9, generator=g)
         with torch.no_grad():
-            torch.testing.assert_close(fn(z, pr, pr[:, :0]), pol.act(z, pr, deterministic=True), atol=1e-7, rtol=1e-6)
+            torch.testing.assert_close(
+                fn(z, pr, pr[:, :0]), pol.act(z, pr, deterministic=True), atol=1e-7, rtol=1e-6
+            )
             torch.testing.assert_close(
                 fn_in(z, pr, ex), pol_in.act(z, pr, deterministic=True, extra=ex), atol=1e-7, rtol=1e-6
             )
@@ -136,7 +138,9 @@ def test_policy_with_inputs_runs_frozen_and_eager_alike(workcell: Workcell) -> N
         runs.append([m.q_des.copy() for m in cmds])
         vox = torch.zeros(1, *workcell.grid_shape)
         extra = c._policy_extra(vox, c._prev_occ, c._proprio(c.kin.fk(q), T), q, T)
-        q_ik = NominalStep(workcell, chain)(torch.as_tensor(q, dtype=torch.float32)[None], torch.as_tensor(T)[None])
+        q_ik = NominalStep(workcell, chain)(
+            torch.as_tensor(q, dtype=torch.float32)[None], torch.as_tensor(T)[None]
+        )
         want = ((q_ik - torch.as_tensor(q, dtype=torch.float32)) / pol.action_scale).clamp(-1, 1)
         torch.testing.assert_close(extra[:, : chain.nq], want)
         assert extra.shape == (1, pol.inputs_dim)

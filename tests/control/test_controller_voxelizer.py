@@ -124,9 +124,9 @@ def test_auto_pixel_stride_keeps_four_rays_per_voxel_at_the_far_corner(tiny_work
 
     spec = VoxelGridSpec.from_workcell(tiny_workcell)
     cam = tiny_workcell.cameras[0]
-    corners = np.array(
-        [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float
-    ) * (np.asarray(spec.size) / 2)
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float) * (
+        np.asarray(spec.size) / 2
+    )
     T = spec.T_world_workspace
     d_max = np.linalg.norm(corners @ T[:3, :3].T + T[:3, 3] - np.asarray(cam.pose.xyz), axis=1).max()
     w, h = cam.resolution

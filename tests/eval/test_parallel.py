@@ -24,7 +24,12 @@ def test_serial_and_parallel_trials_match(workcell) -> None:  # noqa: ANN001
     t_serial, serial = run_table1(workcell, cfg, workers=1)
     t_par, par = run_table1(workcell, cfg, workers=2)
     assert [_key(r) for r in serial] == [_key(r) for r in par]
-    assert [(r.method, r.seed) for r in par] == [("gt+apf", 0), ("gt+apf", 1), ("hull+mppi", 0), ("hull+mppi", 1)]
+    assert [(r.method, r.seed) for r in par] == [
+        ("gt+apf", 0),
+        ("gt+apf", 1),
+        ("hull+mppi", 0),
+        ("hull+mppi", 1),
+    ]
     no_latency = lambda t: {k: {f: x for f, x in v.items() if f != "latency_ms_p50"} for k, v in t.items()}  # noqa: E731
     assert no_latency(t_serial) == no_latency(t_par)
 

@@ -15,9 +15,20 @@ from pathlib import Path
 
 from toolaware_core.workcell.summary import REPO_ROOT
 
-MISSING = ("pinocchio", "warp", "scipy", "matplotlib", "trimesh", "glfw", "OpenGL", "uvicorn", "fastapi", "viser")
+MISSING = (
+    "pinocchio",
+    "warp",
+    "scipy",
+    "matplotlib",
+    "trimesh",
+    "glfw",
+    "OpenGL",
+    "uvicorn",
+    "fastapi",
+    "viser",
+)
 
-_BLOCKER = f'''
+_BLOCKER = f"""
 import importlib.abc, sys
 class _Missing(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path, target=None):
@@ -25,7 +36,7 @@ class _Missing(importlib.abc.MetaPathFinder):
             raise ModuleNotFoundError(f"No module named {{name!r}} (blocked by the test)", name=name)
         return None
 sys.meta_path.insert(0, _Missing())
-'''
+"""
 
 
 def test_bench_paper_without_optional_packages(tmp_path: Path) -> None:

@@ -124,7 +124,9 @@ def test_rollout_occluded_seen_is_seen_before_in_the_episode_and_not_now(tiny_ro
 
 def test_occluded_weight_scales_the_occupancy_loss_on_remembered_cells(tiny_workcell, tiny_rollout):
     _, batch = tiny_rollout
-    model, idx, near, got = _weighted_loss(tiny_workcell, batch, 4, occ_occluded_weight=3.0, occ_self_weight=5.0)
+    model, idx, near, got = _weighted_loss(
+        tiny_workcell, batch, 4, occ_occluded_weight=3.0, occ_self_weight=5.0
+    )
     per_cell, _, _, d, (t, n) = _hand_bce_terms(model, batch, idx)
     occl = batch.occluded_seen[t, n]
     assert occl.any() and (~occl).any()
@@ -132,7 +134,9 @@ def test_occluded_weight_scales_the_occupancy_loss_on_remembered_cells(tiny_work
     torch.testing.assert_close(got, ref)
 
 
-def test_occluded_pos_weight_replaces_the_class_weight_on_remembered_occupied_cells(tiny_workcell, tiny_rollout):
+def test_occluded_pos_weight_replaces_the_class_weight_on_remembered_occupied_cells(
+    tiny_workcell, tiny_rollout
+):
     _, batch = tiny_rollout
     model, idx, _, got = _weighted_loss(tiny_workcell, batch, 5, occ_occluded_pos_weight=7.0)
     _, x, y, _, (t, n) = _hand_bce_terms(model, batch, idx)

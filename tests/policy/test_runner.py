@@ -92,7 +92,9 @@ def test_fine_tuning_starts_from_a_policy_section(tiny_workcell: Workcell, tmp_p
     from toolaware_core.policy.bundle_io import policy_section
 
     world, perc = _setup(tiny_workcell)
-    res = train_policy(world, perc, tiny_workcell, _cfg(), tmp_path / "a", max_iterations=2, show_progress=False)
+    res = train_policy(
+        world, perc, tiny_workcell, _cfg(), tmp_path / "a", max_iterations=2, show_progress=False
+    )
     sec = policy_section(res.policy, _cfg(), {"iterations": 2, "env_steps": 512})
     start: dict[str, torch.Tensor] = {}
 

@@ -188,7 +188,9 @@ def test_distillation_imitates_the_teacher(tiny_workcell: Workcell, tmp_path: Pa
     counts as a departure from the IK step (so the evasion weight changes nothing here)."""
     torch.manual_seed(0)
     world = ReachWorld(tiny_workcell, 32, episode_steps=40)
-    perc = PerceptionMemory(TinyPerception(proprio_dim(6), workcell=tiny_workcell), 32, tiny_workcell.grid_shape, "cpu")
+    perc = PerceptionMemory(
+        TinyPerception(proprio_dim(6), workcell=tiny_workcell), 32, tiny_workcell.grid_shape, "cpu"
+    )
     cfg = P3OConfig(
         num_envs=32, num_steps=16, num_minibatches=2, num_epochs=4, actor_hidden=(32, 32), critic_hidden=(32, 32),
         save_interval=100, budget_minutes=5.0, imitation_target="teacher", rl_loss_weight=0.0,

@@ -25,14 +25,20 @@ def test_unwind_by_hand() -> None:
     np.testing.assert_allclose(unwind_roll_np(-w, Z, -3.7, -3.75, 3.75, 0.02), [-0.1, 0.2, -0.3 + TWO_PI])
     # within the range (3.7 - 0.3), or past the limit by less than tol: unchanged
     np.testing.assert_array_equal(unwind_roll_np(-w, Z, 3.7, -3.75, 3.75, 0.02), -w)
-    np.testing.assert_array_equal(unwind_roll_np(np.array([0, 0, 0.0305]), Z, 3.7, -3.75, 3.75, 0.02), [0, 0, 0.0305])
+    np.testing.assert_array_equal(
+        unwind_roll_np(np.array([0, 0, 0.0305]), Z, 3.7, -3.75, 3.75, 0.02), [0, 0, 0.0305]
+    )
     # a range under 2 pi (+-3.05): unwound only where the other way ends inside it
-    np.testing.assert_allclose(unwind_roll_np(w, Z, 3.0, -3.05, 3.05, 0.02), [0.1, -0.2, 0.3 - TWO_PI])  # -2.98
+    np.testing.assert_allclose(
+        unwind_roll_np(w, Z, 3.0, -3.05, 3.05, 0.02), [0.1, -0.2, 0.3 - TWO_PI]
+    )  # -2.98
     w_small = np.array([0.0, 0.0, 0.1])  # 3.1 and 3.1 - 2 pi = -3.18 both outside: unchanged
     np.testing.assert_array_equal(unwind_roll_np(w_small, Z, 3.0, -3.05, 3.05, 0.02), w_small)
     # only the component about the axis changes (axis x here)
     x = np.array([1.0, 0.0, 0.0])
-    np.testing.assert_allclose(unwind_roll_np(w, x, 3.7, -3.75, 3.75), [0.1 - TWO_PI, -0.2, 0.3])  # 3.8 > 3.75
+    np.testing.assert_allclose(
+        unwind_roll_np(w, x, 3.7, -3.75, 3.75), [0.1 - TWO_PI, -0.2, 0.3]
+    )  # 3.8 > 3.75
 
 
 def test_unwind_torch_matches_numpy() -> None:
@@ -47,7 +53,9 @@ def test_unwind_torch_matches_numpy() -> None:
     assert (np.abs(got - w).max(axis=1) > 1).sum() > 10  # some were unwound
 
 
-def _blocked_case(workcell: Workcell) -> tuple[BatchedKinematics, torch.Tensor, torch.Tensor, torch.Tensor, float]:
+def _blocked_case(
+    workcell: Workcell,
+) -> tuple[BatchedKinematics, torch.Tensor, torch.Tensor, torch.Tensor, float]:
     """q6 at 3.6 (limit 3.75) and a target 0.6 rad further in roll: the short way is blocked by the limit,
     the long way ends at 3.6 + 0.6 - 2 pi = -2.08."""
     chain = load_chain(workcell)

@@ -121,7 +121,9 @@ def test_clearances_against_sampling(tiny_world: BatchedWorld) -> None:
     N = w.num_envs
     a, b, T_we = w._capsules(w.q)
     mid = (a[:, 2] + b[:, 2]) / 2
-    box = _prism([mid[:, 0:1] + 0.12, mid[:, 1:2]] + [torch.full((N, 1), v) for v in (0.3, 0.04, 0.04, 0.0, 0.4, 0.5)])
+    box = _prism(
+        [mid[:, 0:1] + 0.12, mid[:, 1:2]] + [torch.full((N, 1), v) for v in (0.3, 0.04, 0.04, 0.0, 0.4, 0.5)]
+    )
     w.obst = torch.cat([box, torch.zeros(N, w.K - 1, 9)], 1)
     w.obst_on = torch.zeros(N, w.K, dtype=torch.bool)
     w.obst_on[:, 0] = True

@@ -142,7 +142,10 @@ def _fibonacci_directions(n: int) -> np.ndarray:
 def _kdop_directions() -> np.ndarray:
     """64 directions: the 26 of the 3 x 3 x 3 stencil (faces, edges, corners of an axis-aligned box)
     and 38 spread evenly over the sphere."""
-    lattice = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)], float)
+    lattice = np.array(
+        [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)],
+        float,
+    )
     lattice /= np.linalg.norm(lattice, axis=1, keepdims=True)
     return np.concatenate([lattice, _fibonacci_directions(38)])
 

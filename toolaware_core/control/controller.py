@@ -252,7 +252,9 @@ class ToolAwareController:
         self._inputs: tuple[str, ...] = tuple(getattr(self.policy, "inputs", ()))
         self._self_distance = getattr(self.perception, "self_distance", None)
         if "clearance" in self._inputs and self._self_distance is None:
-            raise ToolawareError("the policy reads perceived clearances; the perception model has no self-distance")
+            raise ToolawareError(
+                "the policy reads perceived clearances; the perception model has no self-distance"
+            )
         self._fused: Any = None  # perception + policy in one frozen graph (CPU), else separate calls
         if self.cfg.freeze and self.device.type == "cpu":
             self._fused = _fused_step(self.perception, self.policy)
@@ -458,7 +460,9 @@ class ToolAwareController:
         if self._policy_fn is not None:
             a_t = self._policy_fn(out.latent, proprio, extra)
         elif self.policy is not None:
-            a_t = self.policy.act(out.latent, proprio, deterministic=True, **({"extra": extra} if self._inputs else {}))
+            a_t = self.policy.act(
+                out.latent, proprio, deterministic=True, **({"extra": extra} if self._inputs else {})
+            )
         else:
             a_t = None
         vals = torch.stack([out.v_body.reshape(-1)[0], out.v_tool.reshape(-1)[0]]).cpu().numpy()
@@ -466,7 +470,12 @@ class ToolAwareController:
         return occ, float(vals[0]), float(vals[1]), a
 
     def _policy_extra(
-        self, vox: torch.Tensor, occ: torch.Tensor, proprio: torch.Tensor, q: np.ndarray, T_base_target: np.ndarray
+        self,
+        vox: torch.Tensor,
+        occ: torch.Tensor,
+        proprio: torch.Tensor,
+        q: np.ndarray,
+        T_base_target: np.ndarray,
     ) -> torch.Tensor:
         """The policy's optional inputs (1, E) for this tick (before the memory is replaced by ``occ``)."""
         if not self._inputs:
@@ -480,7 +489,9 @@ class ToolAwareController:
         if "clearance" in self._inputs:
             assert self._self_distance is not None  # checked by the constructor
             clr = perceived_clearances(self._self_distance, vox.float(), self._prev_occ, occ, proprio)
-        out = policy_inputs(self._inputs, q=q_t, q_ik=q_ik, action_scale=self.policy.action_scale, clearance=clr)
+        out = policy_inputs(
+            self._inputs, q=q_t, q_ik=q_ik, action_scale=self.policy.action_scale, clearance=clr
+        )
         assert out is not None
         return out
 

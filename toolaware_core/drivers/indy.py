@@ -102,6 +102,7 @@ def _import_neuromeka() -> tuple[Any, Any, Any]:
 
 def _deadline_interceptor(grpc: Any, timeout_s: float) -> Any:
     """A unary-unary client interceptor that gives every call without a deadline ``timeout_s``."""
+
     class _Details(grpc.ClientCallDetails):  # type: ignore[misc]
         def __init__(self, details: Any) -> None:
             self.method, self.metadata = details.method, details.metadata

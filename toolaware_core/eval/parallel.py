@@ -125,7 +125,9 @@ def run_units(
     import time
 
     results: list[Any] = [None] * len(units)
-    order = sorted(range(len(units)), key=lambda i: dispatch_key(units[i])) if dispatch_key else range(len(units))
+    order = (
+        sorted(range(len(units)), key=lambda i: dispatch_key(units[i])) if dispatch_key else range(len(units))
+    )
     late = lambda: deadline is not None and time.monotonic() > deadline  # noqa: E731
     bar = _bar(len(units), desc, quiet)
     try:

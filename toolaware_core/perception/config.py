@@ -95,7 +95,11 @@ class PerceptionConfig:
         if not (math.isfinite(self.measured_inner_m) and self.measured_inner_m >= 0):
             raise PerceptionConfigError("measured_inner_m", self.measured_inner_m, "a distance >= 0 m")
         m = self.measured_radii_m
-        if not m or any(not (math.isfinite(x) and x > self.measured_inner_m) for x in m) or list(m) != sorted(m):
+        if (
+            not m
+            or any(not (math.isfinite(x) and x > self.measured_inner_m) for x in m)
+            or list(m) != sorted(m)
+        ):
             raise PerceptionConfigError(
                 "measured_radii_m", m, f"increasing radii > measured_inner_m ({self.measured_inner_m} m)"
             )

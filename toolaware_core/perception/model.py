@@ -243,7 +243,9 @@ class PerceptionModel(nn.Module):
         ft = (p * (d_tool[:, None] < self.proximity_radii)).amax(-1)
         return torch.cat([fb, ft], dim=-1)
 
-    def measured_features(self, voxels: torch.Tensor, d_body: torch.Tensor, d_tool: torch.Tensor) -> torch.Tensor:
+    def measured_features(
+        self, voxels: torch.Tensor, d_body: torch.Tensor, d_tool: torch.Tensor
+    ) -> torch.Tensor:
         """(N, 2R') critic features: for each radius r_k of ``measured_radii_m``, the largest input voxel
         value among the cells farther than ``measured_inner_m`` from both body and tool box (so none of
         their own points) and closer than r_k to the body (first R') or to the tool box (last R'),

@@ -231,8 +231,10 @@ def train_perception(
     if frozen_latent and init_from is None and not (resume and ckpt_path.is_file()):
         field = "critic_only" if cfg.critic_only else "heads_only"
         raise PerceptionConfigError(
-            field, True, "with init_from (a trained bundle) or resume (a checkpoint): the frozen "
-            "encoder must be a trained one"
+            field,
+            True,
+            "with init_from (a trained bundle) or resume (a checkpoint): the frozen "
+            "encoder must be a trained one",
         )
     state = TrainState()
     ck: dict[str, Any] | None = None

@@ -226,7 +226,9 @@ class Policy(nn.Module):
             raise ToolawareError(f"policy without extra inputs: got extra of shape {tuple(extra.shape)}")
         return torch.cat(parts, dim=-1)
 
-    def obs(self, latent: torch.Tensor, proprio: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+    def obs(
+        self, latent: torch.Tensor, proprio: torch.Tensor, extra: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Normalized observation (N, D)."""
         return self.normalizer(self.raw_obs(latent, proprio, extra))
 

@@ -38,7 +38,9 @@ def check_inputs(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     names = tuple(str(n) for n in names)
     bad = [n for n in names if n not in POLICY_INPUTS]
     if bad or len(set(names)) != len(names):
-        raise ToolawareError(f"policy inputs: got {list(names)}; allowed: any of {list(POLICY_INPUTS)}, each once")
+        raise ToolawareError(
+            f"policy inputs: got {list(names)}; allowed: any of {list(POLICY_INPUTS)}, each once"
+        )
     return tuple(n for n in POLICY_INPUTS if n in names)
 
 
@@ -90,7 +92,9 @@ class NominalStep:
     def __init__(self, workcell: Workcell, chain: Any, cfg: NominalIKConfig | None = None) -> None:
         self.kin = BatchedKinematics(chain, device="cpu", dtype=torch.float32)
         world = WorldConfig()
-        self.cfg = cfg if cfg is not None else nominal_ik_config(workcell, world.ik_gain, world.ik_speed_margin)
+        self.cfg = (
+            cfg if cfg is not None else nominal_ik_config(workcell, world.ik_gain, world.ik_speed_margin)
+        )
         self.dt = float(workcell.dt)
         f = torch.float32
         self.q_lower = torch.as_tensor(chain.q_lower, dtype=f)
@@ -101,7 +105,14 @@ class NominalStep:
     def __call__(self, q: torch.Tensor, T_base_target: torch.Tensor) -> torch.Tensor:
         """q_des (N, nq) of the nominal IK from q (N, nq) toward T_base_target (N, 4, 4) (base frame)."""
         return diff_ik_step_batched(
-            self.kin, q.float(), T_base_target.float(), self.dt, self.q_lower, self.q_upper, self.dq_max, self.cfg
+            self.kin,
+            q.float(),
+            T_base_target.float(),
+            self.dt,
+            self.q_lower,
+            self.q_upper,
+            self.dq_max,
+            self.cfg,
         )
 
 

@@ -95,6 +95,8 @@ class PerceptionMemory:
         if clearance:
             sd = getattr(self.model, "self_distance", None)
             if sd is None:
-                raise ToolawareError("perceived clearances need a perception model with a self-distance channel")
+                raise ToolawareError(
+                    "perceived clearances need a perception model with a self-distance channel"
+                )
             clr = perceived_clearances(sd, voxels, prev, occ, proprio)
         return Perceived(out.latent, out.v_body, out.v_tool, occ, clr)

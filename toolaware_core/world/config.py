@@ -136,5 +136,7 @@ TRAINING_SWEEP_FRACTION = 0.3
 def training_world_config(**changes: Any) -> WorldConfig:
     """The world settings perception and policy training use (:data:`TRAINING_BLOCK_PATH_FRACTION`
     path blockers, :data:`TRAINING_SWEEP_FRACTION` sweeping targets), with ``changes`` applied."""
-    base = WorldConfig(block_path_fraction=TRAINING_BLOCK_PATH_FRACTION, sweep_fraction=TRAINING_SWEEP_FRACTION)
+    base = WorldConfig(
+        block_path_fraction=TRAINING_BLOCK_PATH_FRACTION, sweep_fraction=TRAINING_SWEEP_FRACTION
+    )
     return replace(base, **changes)

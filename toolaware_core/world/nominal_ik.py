@@ -43,7 +43,9 @@ def nominal_ik_config(workcell: Workcell, gain: float, speed_margin: float) -> N
     cell's EE and joint speed limits (``WorldConfig.ik_gain`` and ``ik_speed_margin``)."""
     lim = workcell.limits
     return NominalIKConfig(
-        gain=gain, ee_speed=speed_margin * lim.ee_speed, joint_speed_fraction=speed_margin * lim.joint_speed_fraction
+        gain=gain,
+        ee_speed=speed_margin * lim.ee_speed,
+        joint_speed_fraction=speed_margin * lim.joint_speed_fraction,
     )
 
 
