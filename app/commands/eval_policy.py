@@ -26,6 +26,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="also evaluate the privileged sampling teacher of policy training (ground truth)",
     )
     p.add_argument(
+        "--perceived-teacher",
+        action="store_true",
+        help="also evaluate the sampling teacher on the perception's predicted cells (no ground truth)",
+    )
+    p.add_argument(
         "--gt-switch",
         action="store_true",
         help="also evaluate ours with a ground-truth switch (the policy acts within 5 cm of an obstacle "
@@ -64,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         CONTROLLERS
         + (("gt_switch",) if args.gt_switch else ())
         + (("teacher",) if args.teacher else ())
+        + (("perceived_teacher",) if args.perceived_teacher else ())
         + (("random",) if args.random else ())
     )
     res = evaluate_bundle(

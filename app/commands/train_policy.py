@@ -89,6 +89,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "softmin-weighted mean of the candidates at temperature T instead of the cheapest one",
     )
     p.add_argument(
+        "--teacher-scene",
+        choices=("world", "perceived"),
+        default=None,
+        help="with --imitation teacher: the teacher's clearances from the world's ground truth (default) or "
+        "from the frozen perception's predicted cells (a teacher the student can follow from its inputs)",
+    )
+    p.add_argument(
         "--distill",
         action="store_true",
         help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
@@ -176,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
         teacher = dataclasses.replace(teacher, fixed_candidates=True)
     if args.teacher_softmin is not None:
         teacher = dataclasses.replace(teacher, softmin_temperature=float(args.teacher_softmin))
+    if args.teacher_scene is not None:
+        teacher = dataclasses.replace(teacher, scene=args.teacher_scene)
     if teacher != cfg.teacher:
         changes["teacher"] = teacher
     cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]

@@ -34,6 +34,7 @@ from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.inputs import policy_inputs
 from toolaware_core.policy.observer import PerceptionMemory
+from toolaware_core.policy.perceived_scene import PerceivedScene
 from toolaware_core.policy.runner import action_scale_for
 from toolaware_core.policy.switch import critic_value, so3_log, switch_command
 from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig
@@ -41,15 +42,19 @@ from toolaware_core.workcell.schema import Workcell
 
 CONTROLLERS = ("ours", "rl_only", "ik_only")
 """Controllers evaluated by default, in report order."""
-DIAGNOSTIC_CONTROLLERS = ("gt_switch", "teacher", "random")
+DIAGNOSTIC_CONTROLLERS = ("gt_switch", "teacher", "perceived_teacher", "random")
 """Controllers evaluated on request: ``gt_switch`` is ours with the critic replaced by ground truth
 (the RL branch while the body, or in Protective mode the tool box, is within ``gt_switch_clearance_m``
 of an obstacle or closing in on it faster than ``gt_switch_ttc_s`` would allow): what a perfect critic
 of that kind would give with this policy. ``teacher``: the privileged sampling teacher of policy training
 (:mod:`toolaware_core.policy.teacher`, ground truth), a reference of what evasion in these scenes can
-reach. ``random``: uniformly random residuals."""
+reach. ``perceived_teacher``: the same teacher measuring against the frozen perception's predicted cells
+(:mod:`toolaware_core.policy.perceived_scene`): what that sampling controller reaches with this perception.
+``random``: uniformly random residuals."""
 POLICY_CONTROLLERS = ("ours", "rl_only", "gt_switch")
 """Controllers that run the policy on the perception latent (they need both)."""
+PERCEPTION_CONTROLLERS = (*POLICY_CONTROLLERS, "perceived_teacher")
+"""Controllers that run the frozen perception."""
 MODES = {"protective": MODE_PROTECTIVE, "engage": MODE_ENGAGE}
 """Mode names and their feature values."""
 
@@ -140,12 +145,15 @@ def run_episodes(
     max_joint_step = workcell.limits.joint_speed_fraction * dq_max * dt
     max_ee_step = workcell.limits.ee_speed * dt
     needs_policy = controller in POLICY_CONTROLLERS
+    needs_perception = controller in PERCEPTION_CONTROLLERS
     if needs_policy and (policy is None or perception is None):
         raise ValueError(f"controller {controller!r} needs a policy and a perception model")
+    if needs_perception and perception is None:
+        raise ValueError(f"controller {controller!r} needs a perception model")
     gen = torch.Generator(device=device).manual_seed(seed + 7)
     feat = None
-    need_clearance = policy is not None and "clearance" in policy.inputs
-    if perception is not None and needs_policy:
+    need_clearance = needs_policy and policy is not None and "clearance" in policy.inputs
+    if perception is not None and needs_perception:
         perception.reset()
         feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
     alive = torch.ones(N, dtype=torch.bool, device=device)
@@ -155,8 +163,14 @@ def run_episodes(
     first_reach = torch.full((N,), -1, dtype=torch.long, device=device)
     mode0 = obs.mode.clone()
     ik_ticks = torch.zeros(N, device=device)
-    if controller == "teacher":  # the bound of a default-configured policy's actions
-        teacher = SamplingTeacher(world, action_scale_for(workcell, dq_max, P3OConfig()), cfg.teacher)
+    scene = None
+    if controller == "perceived_teacher":
+        assert perception is not None
+        scene = PerceivedScene.for_perception(world, perception.model, workcell)
+    if controller in ("teacher", "perceived_teacher"):  # the bound of a default-configured policy's actions
+        teacher = SamplingTeacher(
+            scene or world, action_scale_for(workcell, dq_max, P3OConfig()), cfg.teacher
+        )
     if controller == "gt_switch":
         margin = 0.5 * float(workcell.workspace.resolution)  # the tool constraint flags corner ESDF < res / 2
         body_c, tool_c = world.clearances()
@@ -171,7 +185,10 @@ def run_episodes(
         first_reach = torch.where(within & (first_reach < 0), torch.full_like(first_reach, t), first_reach)
         if controller == "ik_only":
             q_des = world.nominal_action()
-        elif controller == "teacher":
+        elif controller in ("teacher", "perceived_teacher"):
+            if scene is not None:
+                assert feat is not None
+                scene.update(feat.occupancy, obs.proprio)
             q_des = teacher.act(obs.q, obs.mode)
         elif controller == "random":
             scale = workcell.limits.joint_speed_fraction * dq_max * dt
@@ -212,7 +229,7 @@ def run_episodes(
             reset = out.dones.bool()  # a new episode has no closing speed yet
             body_p = torch.where(reset, body_c, body_p)
             tool_p = torch.where(reset, tool_c, tool_p)
-        if perception is not None and needs_policy:
+        if perception is not None and needs_perception:
             perception.reset(out.dones.bool())
             feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
     success = (~collided) & (within_run >= min(hold, steps)) & alive
@@ -270,8 +287,8 @@ def evaluate(
             if chunk not in worlds:
                 worlds[chunk] = make_world(n, seed, None)
             world = worlds[chunk]
-            uses_policy = ctrl in POLICY_CONTROLLERS
-            perception = make_perception(n) if (make_perception is not None and uses_policy) else None
+            uses_perception = ctrl in PERCEPTION_CONTROLLERS
+            perception = make_perception(n) if (make_perception is not None and uses_perception) else None
             r = run_episodes(
                 world, ctrl, workcell, cfg, policy=policy, perception=perception, seed=seed,
                 show_progress=show_progress,

@@ -35,6 +35,7 @@ from toolaware_core.policy.p3o import (
     p3o_policy_loss,
     teacher_departure,
 )
+from toolaware_core.policy.perceived_scene import PerceivedScene
 from toolaware_core.policy.storage import RolloutStorage
 from toolaware_core.policy.teacher import SamplingTeacher
 from toolaware_core.workcell.schema import Workcell
@@ -186,8 +187,13 @@ def train_policy(
         start_iter, env_steps = int(train.get("iterations", 0)), int(train.get("env_steps", 0))
     q_lower = torch.as_tensor(world.chain.q_lower, dtype=torch.float32, device=device)
     q_upper = torch.as_tensor(world.chain.q_upper, dtype=torch.float32, device=device)
+    scene = (
+        PerceivedScene.for_perception(world, perception.model, workcell)
+        if cfg.imitation_target == "teacher" and cfg.teacher.scene == "perceived"
+        else None
+    )
     teacher = (
-        SamplingTeacher(world, policy.action_scale, cfg.teacher)
+        SamplingTeacher(scene or world, policy.action_scale, cfg.teacher)
         if cfg.imitation_target == "teacher"
         else None
     )
@@ -233,6 +239,8 @@ def train_policy(
                 dist = policy.ac.distribution(o)
                 u = dist.sample()
                 value, cost_values = policy.ac.values(o)
+                if scene is not None:
+                    scene.update(feat.occupancy, obs.proprio)
                 q_nominal = teacher.act(obs.q, obs.mode, q_ik) if teacher is not None else q_ik
                 u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
                 imitation_w = None

@@ -23,6 +23,10 @@ on any obstacle:
    ``softmin_temperature``, where the nominal step is not the cheapest, the step is instead the
    softmin-weighted mean of the candidates (:func:`select_step`).
 
+With ``TeacherConfig.scene = "perceived"`` the clearances come from the perception model's predicted
+occupancy instead of the ground truth (:mod:`toolaware_core.policy.perceived_scene`); everything else is
+the same.
+
 Training uses it as the imitation target of :func:`~toolaware_core.policy.runner.train_policy`
 (``P3OConfig.imitation_target = "teacher"``): on the student's own rollouts, so the student learns the
 teacher's action in the states it visits (DAgger). The evaluation can run it as the diagnostic controller
@@ -38,6 +42,9 @@ import torch
 
 from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.features import MODE_PROTECTIVE
+
+TEACHER_SCENES = ("world", "perceived")
+"""Values of :attr:`TeacherConfig.scene`."""
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,11 @@ class TeacherConfig:
     states agree with a mean cosine of 0.702 where both depart). Measured offline (docs/policy.md,
     session 8): a student fits it better on the training episodes and worse on held-out ones, so the
     default stays fresh noise."""
+    scene: str = "world"
+    """What the teacher measures clearances against: ``"world"``, the batched world's ground truth (the
+    privileged teacher), or ``"perceived"``, the cells the frozen perception model predicts occupied plus
+    the known robot and fixtures (:class:`~toolaware_core.policy.perceived_scene.PerceivedScene`): a
+    teacher whose steps are a function of what the student sees."""
     softmin_temperature: float | None = None
     """None: the cheapest candidate wins (step 4). A temperature T > 0: the step is the mean of the
     candidates weighted by softmax(-(cost - min cost) / T), a smoother function of the state, wherever
@@ -91,13 +103,17 @@ class TeacherConfig:
             if not v > 0:
                 raise ToolawareError(f"teacher {name}: got {v}; allowed: > 0")
         if self.tool_clearance_m is not None and not self.tool_clearance_m > 0:
-            raise ToolawareError(f"teacher tool_clearance_m: got {self.tool_clearance_m}; allowed: > 0 or none")
+            raise ToolawareError(
+                f"teacher tool_clearance_m: got {self.tool_clearance_m}; allowed: > 0 or none"
+            )
         if self.softmin_temperature is not None and not self.softmin_temperature > 0:
             raise ToolawareError(
                 f"teacher softmin_temperature: got {self.softmin_temperature}; allowed: > 0 or none"
             )
         if not self.noise >= 0:
             raise ToolawareError(f"teacher noise: got {self.noise}; allowed: >= 0")
+        if self.scene not in TEACHER_SCENES:
+            raise ToolawareError(f"teacher scene: got {self.scene!r}; allowed: {', '.join(TEACHER_SCENES)}")
 
 
 def teacher_costs(
@@ -151,7 +167,8 @@ class SamplingTeacher:
 
     Args:
         world: a :class:`~toolaware_core.world.BatchedWorld` (``nominal_action``, ``clearances_at``,
-            ``chain``, ``dt``).
+            ``chain``, ``dt``), or a :class:`~toolaware_core.policy.perceived_scene.PerceivedScene` of one
+            (the same interface, clearances from perception).
         bound: (nq,) the policy's action bound [rad per tick]; candidates stay within it.
         cfg: constants.
     """
@@ -212,4 +229,4 @@ class SamplingTeacher:
         return torch.minimum(torch.maximum(q + chosen, self.q_lower), self.q_upper)
 
 
-__all__ = ["SamplingTeacher", "TeacherConfig", "select_step", "teacher_costs"]
+__all__ = ["TEACHER_SCENES", "SamplingTeacher", "TeacherConfig", "select_step", "teacher_costs"]

@@ -525,9 +525,10 @@ class BatchedWorld:
             proprio=proprio,
         )
 
-    def _capsules_keeping_obs(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """:meth:`_capsules` at other joint positions (M, nq), leaving the cached observation pose
-        (``_last_T_be``, the current state's) as it is."""
+    def capsules_at(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The robot's capsule segments (B, C, 3) x 2 and T_world_ee (B, 4, 4) at joint positions
+        q (B, nq) [rad], world frame [m], leaving the current state as it is (robot geometry only: no
+        obstacle is read; radii in ``cap_r``)."""
         T_keep = self._last_T_be
         out = self._capsules(q)
         self._last_T_be = T_keep
@@ -539,7 +540,7 @@ class BatchedWorld:
         corners to obstacles and fixtures (their signed distance; the tool constraint flags < res / 2).
         Exact below 0.1 m, a lower bound above (:func:`~toolaware_core.world.costs.capsule_clearance`).
         For diagnostics and the ground-truth switch of the evaluation; the policy never sees them."""
-        a, b, T_we = self._capsules_keeping_obs(self.q)
+        a, b, T_we = self.capsules_at(self.q)
         body = C.capsule_clearance(
             a, b, self.cap_r, self.obst, self.obst_on, self.fixtures, torch.zeros_like(self.fixture_mask)
         ).amin(-1)
@@ -564,7 +565,7 @@ class BatchedWorld:
         N, M, nq = q.shape
         if N != self.num_envs or nq != self.nq:
             raise ToolawareError(f"q: got shape {tuple(q.shape)}; allowed: ({self.num_envs}, M, {self.nq})")
-        a, b, T_we = self._capsules_keeping_obs(q.reshape(N * M, nq))
+        a, b, T_we = self.capsules_at(q.reshape(N * M, nq))
         obst = self.obst
         if ahead_s and self.K:
             obst = torch.cat([obst[..., :2] + self.obst_vel * ahead_s, obst[..., 2:]], -1)

@@ -1,0 +1,189 @@
+"""The sampling teacher's scene as the perception model sees it (no ground-truth obstacles).
+
+:class:`~toolaware_core.policy.teacher.SamplingTeacher` scores candidate joint steps by their clearances
+(``clearances_at``). Given the batched world itself it reads the true obstacle prisms and velocities:
+a privileged teacher whose evasive steps the student cannot infer from its own inputs (docs/policy.md,
+session 8: held-out departure error 0.58-0.68). :class:`PerceivedScene` answers the same question from
+what the deployed system knows:
+
+* the robot's capsules, its self-collision pairs, the tool box and the workcell's fixtures (the robot
+  and workcell model, as the runtime has them);
+* the obstacles as the cells the perception model predicts occupied this tick (probability above
+  ``threshold``; cells inside a fixture are left to the fixture's geometry), each a point at the cell
+  centre less ``cell_margin_m``.
+
+Cells whose centre lies within ``shell_m`` of the body or the tool box now are left out: the camera's
+returns of the robot itself fall there, and so do the decoder's false positives on the robot, which
+move with the arm and would stall any motion. An obstacle inside that shell is not seen. Of the rest,
+the ``max_points`` nearest to the body count (farther ones cannot be within the teacher's ``d0`` after
+one candidate step).
+
+The scene is static: ``ahead_s`` is ignored. Closing speeds estimated from 5 cm cells flicker with
+every cell that flips (measured: a 5-tick and a 25-tick difference both made the teacher back off from
+still obstacles and lose the target, docs/policy.md, session 10).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.geometry.sdf_torch import prism_sdf
+from toolaware_core.perception.self_geometry import SelfDistance, voxel_centres_world
+from toolaware_core.world import costs as C
+
+FAR_M = 1.0
+"""Clearance of a capsule when no perceived cell qualifies [m] (beyond any teacher ``d0``)."""
+
+
+@dataclass(frozen=True)
+class PerceivedSceneConfig:
+    """Constants of :class:`PerceivedScene`."""
+
+    threshold: float = 0.5
+    """A cell is an obstacle where its predicted occupancy probability is above this."""
+    shell_m: float = 0.055
+    """Cells whose centre is within this of the body or tool box now are left out [m] (the
+    perception inputs' self-shell: 5.5 cm on 5 cm cells)."""
+    cell_margin_m: float = 0.025
+    """A capsule's distance to an occupied cell is that to its centre less this [m] (half a 5 cm cell)."""
+    fixture_margin_m: float = 0.0375
+    """Cells whose centre lies within this of a fixture are the fixture's (its exact geometry counts
+    instead) [m]."""
+    max_points: int = 64
+    """Occupied cells kept per env (the nearest to the body)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.threshold < 1.0:
+            raise ToolawareError(f"perceived scene threshold: got {self.threshold}; allowed: in (0, 1)")
+        for name in ("shell_m", "cell_margin_m", "fixture_margin_m"):
+            v = getattr(self, name)
+            if not v >= 0:
+                raise ToolawareError(f"perceived scene {name}: got {v}; allowed: >= 0 [m]")
+        if self.max_points < 1:
+            raise ToolawareError(f"perceived scene max_points: got {self.max_points}; allowed: >= 1")
+
+
+def segment_point_distance(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Distances (B, C, P) [m] from segments a, b (B, C, 3) to points p (B, P, 3)."""
+    ab = b - a
+    ap = p[:, None] - a[:, :, None]  # (B, C, P, 3)
+    t = (ap * ab[:, :, None]).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)[..., None]
+    return (ap - t.clamp(0.0, 1.0)[..., None] * ab[:, :, None]).norm(dim=-1)
+
+
+class PerceivedScene:
+    """Clearances of candidate configurations against the perceived obstacles (module docstring).
+
+    It stands in for the world in :class:`~toolaware_core.policy.teacher.SamplingTeacher`: ``chain``,
+    ``dt`` and ``nominal_action`` are the world's (the robot and its nominal IK), ``clearances_at``
+    measures against the cells of the latest :meth:`update`.
+
+    Args:
+        world: the batched world (robot geometry: ``capsules_at``, ``cap_r``, ``self_pairs``,
+            ``tool``; ``fixtures``, ``fixture_mask``, ``res``). Its obstacles are never read.
+        self_distance: the perception model's voxel distance to body and tool box.
+        centres_world: (nx, ny, nz, 3) voxel centres in the world frame [m].
+        cfg: constants.
+    """
+
+    def __init__(
+        self,
+        world: Any,
+        self_distance: SelfDistance,
+        centres_world: np.ndarray,
+        cfg: PerceivedSceneConfig | None = None,
+    ) -> None:
+        self.world = world
+        self.cfg = cfg if cfg is not None else PerceivedSceneConfig()
+        self.self_distance = self_distance
+        dev = world.cap_r.device
+        self.centres = torch.as_tensor(centres_world.reshape(-1, 3), dtype=torch.float32, device=dev)
+        fx = world.fixtures
+        if fx.shape[0]:
+            d_fx = prism_sdf(self.centres[:, None], fx[None]).amin(-1)
+            self.not_fixture = d_fx > self.cfg.fixture_margin_m
+        else:
+            self.not_fixture = torch.ones(self.centres.shape[0], dtype=torch.bool, device=dev)
+        n = int(world.num_envs)
+        self.points = torch.zeros(n, 1, 3, device=dev)
+        self.valid = torch.zeros(n, 1, dtype=torch.bool, device=dev)
+
+    @classmethod
+    def for_perception(
+        cls, world: Any, model: Any, workcell: Any, cfg: PerceivedSceneConfig | None = None
+    ) -> PerceivedScene:
+        """The scene of ``world`` seen through perception ``model`` (it needs its ``self_distance``)."""
+        sd = getattr(model, "self_distance", None)
+        if sd is None:
+            raise ToolawareError(
+                "teacher scene 'perceived': the perception model has no self-distance channel; allowed: a "
+                "model built with config.self_distance on"
+            )
+        return cls(world, sd, voxel_centres_world(workcell), cfg)
+
+    @property
+    def chain(self) -> Any:
+        """The world's kinematic chain."""
+        return self.world.chain
+
+    @property
+    def dt(self) -> float:
+        """Control period [s]."""
+        return float(self.world.dt)
+
+    def nominal_action(self) -> torch.Tensor:
+        """The world's nominal differential-IK step (q_des (N, nq))."""
+        return self.world.nominal_action()  # type: ignore[no-any-return]
+
+    @torch.no_grad()
+    def update(self, occupancy: torch.Tensor, proprio: torch.Tensor) -> None:
+        """Take this tick's predicted occupancy (N, nx, ny, nz) (probabilities) at proprio (N, P)."""
+        n = occupancy.shape[0]
+        d_self = self.self_distance(proprio).reshape(n, -1)
+        ok = (occupancy.reshape(n, -1) > self.cfg.threshold) & self.not_fixture[None]
+        ok &= d_self > self.cfg.shell_m
+        k = min(self.cfg.max_points, d_self.shape[1])
+        key = torch.where(ok, d_self, torch.full_like(d_self, float("inf")))
+        near, idx = torch.topk(key, k, dim=1, largest=False)
+        self.points = self.centres[idx]
+        self.valid = torch.isfinite(near)
+
+    @torch.no_grad()
+    def clearances_at(
+        self, q: torch.Tensor, ahead_s: float = 0.0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Clearances of candidate configurations q (N, M, nq) [rad], in the layout of
+        :meth:`BatchedWorld.clearances_at`: body (N, M, C) [m] (perceived cells and fixtures), tool
+        (N, M) (the tool box corners' distance less the tool constraint's half-voxel margin) [m],
+        self_hit (N, M) bool. ``ahead_s`` is ignored (a static scene)."""
+        w = self.world
+        N, M, nq = q.shape
+        if N != self.points.shape[0]:
+            raise ToolawareError(f"q: got {N} envs; allowed: {self.points.shape[0]} (the last update's)")
+        a, b, T_we = w.capsules_at(q.reshape(N * M, nq))
+        pts = self.points.repeat_interleave(M, 0)
+        valid = self.valid.repeat_interleave(M, 0)
+        d = segment_point_distance(a, b, pts) - w.cap_r[None, :, None] - self.cfg.cell_margin_m
+        body = torch.where(valid[:, None], d, torch.full_like(d, FAR_M)).amin(-1)
+        corners = (T_we[:, None, :3, :3] @ w.tool.corners().repeat_interleave(M, 0)[..., None]).squeeze(-1)
+        corners = corners + T_we[:, None, :3, 3]
+        dc = (corners[:, :, None] - pts[:, None]).norm(dim=-1) - self.cfg.cell_margin_m  # (B, 8, P)
+        tool = torch.where(valid[:, None], dc, torch.full_like(dc, FAR_M)).amin(-1).amin(-1)
+        if w.fixtures.shape[0]:
+            none = torch.zeros(N * M, 0, w.fixtures.shape[1], device=q.device)
+            off = torch.zeros(N * M, 0, dtype=torch.bool, device=q.device)
+            body = torch.minimum(
+                body, C.capsule_clearance(a, b, w.cap_r, none, off, w.fixtures, w.fixture_mask)
+            )
+            tool = torch.minimum(tool, C.scene_sdf(corners, none, off, w.fixtures).amin(-1))
+        tool = tool - w.res / 2
+        self_hit = C.self_collision(a, b, w.cap_r, w.self_pairs)
+        return body.view(N, M, -1), tool.view(N, M), self_hit.view(N, M)
+
+
+__all__ = ["FAR_M", "PerceivedScene", "PerceivedSceneConfig", "segment_point_distance"]
