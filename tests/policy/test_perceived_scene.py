@@ -177,3 +177,45 @@ def test_distillation_from_the_perceived_teacher_runs(tiny_workcell: Workcell, t
     assert len(seen) == 2 and all(math.isfinite(v) for v in seen)
     with pytest.raises(ToolawareError, match="teacher scene"):
         TeacherConfig(scene="oracle")
+
+
+def test_closing_speed_by_hand(tiny_workcell: Workcell) -> None:
+    """Two updates with the one occupied cell one cell nearer: the estimate is alpha * change / dt per
+    capsule (alpha = dt / tau, the change clipped to one cell), clearances ahead shrink by speed * ahead_s,
+    and a reset restarts the estimate."""
+    cfg = PerceivedSceneConfig(shell_m=0.0, closing_tau_s=0.5, clip_m=5.0)
+    w, proprio, scene = _setup(tiny_workcell, cfg)
+    centres = scene.centres
+    a, b, _ = w.capsules_at(w.q)
+    mid = (a[0, 3] + b[0, 3]) / 2
+    ok = scene.not_fixture
+    order = torch.where(
+        ok, (centres - mid).norm(dim=-1), torch.full_like(ok, 1e3, dtype=torch.float32)
+    ).argsort()
+    near, far = int(order[0]), int(order[40])
+    grid = tiny_workcell.grid_shape
+
+    def one(cell: int) -> torch.Tensor:
+        occ = torch.zeros(3, centres.shape[0])
+        occ[:, cell] = 0.9
+        return occ.reshape(3, *grid)
+
+    scene.update(one(far), proprio)
+    assert torch.equal(scene.closing, torch.zeros_like(scene.closing))  # no previous tick yet
+    c_far = scene._clear_now(w.q, scene.points, scene.valid)
+    scene.update(one(near), proprio)
+    c_near = scene._clear_now(w.q, scene.points, scene.valid)
+    change = (c_far - c_near).clamp(-w.res, w.res) / w.dt
+    torch.testing.assert_close(scene.closing, (w.dt / 0.5) * change)
+    assert bool((scene.closing[:, 3] > 0).all())  # the forearm's cell came nearer
+    q = _candidates(w, 2)
+    body1, tool1, _ = scene.clearances_at(q, ahead_s=0.3)
+    cells_b, cells_t, _ = scene._point_clearances(q, scene.points, scene.valid)
+    v = scene.closing.clamp(min=0).repeat_interleave(2, 0) * 0.3  # (N M, C + 1)
+    fx_b, fx_t, _ = w.clearances_at(q)  # no obstacles in the world: the fixtures alone, which do not move
+    ref_b = torch.minimum((cells_b - v[:, :-1]).view_as(body1), fx_b)
+    ref_t = torch.minimum((cells_t - v[:, -1]).view_as(tool1), fx_t + w.res / 2) - w.res / 2
+    torch.testing.assert_close(body1, ref_b)
+    torch.testing.assert_close(tool1, ref_t)
+    scene.update(one(near), proprio, reset=torch.tensor([True, False, False]))
+    assert bool((scene.closing[0] == 0).all()) and bool((scene.closing[1:] != 0).any())

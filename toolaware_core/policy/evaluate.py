@@ -164,6 +164,7 @@ def run_episodes(
     mode0 = obs.mode.clone()
     ik_ticks = torch.zeros(N, device=device)
     scene = None
+    fresh = torch.ones(N, dtype=torch.bool, device=device)  # envs whose episode begins this tick
     if controller == "perceived_teacher":
         assert perception is not None
         scene = PerceivedScene.for_perception(world, perception.model, workcell)
@@ -188,7 +189,7 @@ def run_episodes(
         elif controller in ("teacher", "perceived_teacher"):
             if scene is not None:
                 assert feat is not None
-                scene.update(feat.occupancy, obs.proprio)
+                scene.update(feat.occupancy, obs.proprio, reset=fresh)
             q_des = teacher.act(obs.q, obs.mode)
         elif controller == "random":
             scale = workcell.limits.joint_speed_fraction * dq_max * dt
@@ -218,6 +219,7 @@ def run_episodes(
                 )  # fmt: skip
                 ik_ticks += (use_ik & alive).float()
         out = world.step(q_des)
+        fresh = out.dones.bool()
         costs = out.costs
         collided |= alive & (costs[:, 0] > 0)
         tool |= alive & (costs[:, 1] > 0)

@@ -18,9 +18,12 @@ move with the arm and would stall any motion. An obstacle inside that shell is n
 the ``max_points`` nearest to the body count (farther ones cannot be within the teacher's ``d0`` after
 one candidate step).
 
-The scene is static: ``ahead_s`` is ignored. Closing speeds estimated from 5 cm cells flicker with
-every cell that flips (measured: a 5-tick and a 25-tick difference both made the teacher back off from
-still obstacles and lose the target, docs/policy.md, session 10).
+Motion: with ``closing_tau_s`` set, each capsule's (and the tool box's) closing speed is estimated at the
+current joint positions from two consecutive ticks' cells (both filtered by the current shell, so the
+arm's own motion through the shell does not count), each tick's change clipped to one cell and averaged
+over ``closing_tau_s`` (a flickering cell cancels out; a steady approach at v crosses a cell every
+res / v). ``clearances_at(q, ahead_s)`` subtracts ``max(0, speed) * ahead_s``. Without it the scene is
+static and ``ahead_s`` is ignored.
 """
 
 from __future__ import annotations
@@ -56,6 +59,10 @@ class PerceivedSceneConfig:
     instead) [m]."""
     max_points: int = 64
     """Occupied cells kept per env (the nearest to the body)."""
+    closing_tau_s: float | None = None
+    """Averaging time of the closing-speed estimate [s] (module docstring); None: a static scene."""
+    clip_m: float = 0.3
+    """Clearances are clipped to [-0.05, clip_m] before the closing speed is taken from them [m]."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
@@ -66,6 +73,12 @@ class PerceivedSceneConfig:
                 raise ToolawareError(f"perceived scene {name}: got {v}; allowed: >= 0 [m]")
         if self.max_points < 1:
             raise ToolawareError(f"perceived scene max_points: got {self.max_points}; allowed: >= 1")
+        if self.closing_tau_s is not None and not self.closing_tau_s > 0:
+            raise ToolawareError(
+                f"perceived scene closing_tau_s: got {self.closing_tau_s}; allowed: > 0 [s] or none"
+            )
+        if not self.clip_m > 0:
+            raise ToolawareError(f"perceived scene clip_m: got {self.clip_m}; allowed: > 0 [m]")
 
 
 def segment_point_distance(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
@@ -112,6 +125,10 @@ class PerceivedScene:
         n = int(world.num_envs)
         self.points = torch.zeros(n, 1, 3, device=dev)
         self.valid = torch.zeros(n, 1, dtype=torch.bool, device=dev)
+        nc = int(world.cap_r.shape[0])
+        self.closing = torch.zeros(n, nc + 1, device=dev)
+        """(N, C + 1) estimated closing speed of the obstacles toward each capsule and the tool box [m/s]."""
+        self._prev_occ: torch.Tensor | None = None
 
     @classmethod
     def for_perception(
@@ -140,18 +157,63 @@ class PerceivedScene:
         """The world's nominal differential-IK step (q_des (N, nq))."""
         return self.world.nominal_action()  # type: ignore[no-any-return]
 
-    @torch.no_grad()
-    def update(self, occupancy: torch.Tensor, proprio: torch.Tensor) -> None:
-        """Take this tick's predicted occupancy (N, nx, ny, nz) (probabilities) at proprio (N, P)."""
+    def _cells(self, occupancy: torch.Tensor, d_self: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The kept cells (N, k, 3) and their validity (N, k) of an occupancy grid."""
         n = occupancy.shape[0]
-        d_self = self.self_distance(proprio).reshape(n, -1)
         ok = (occupancy.reshape(n, -1) > self.cfg.threshold) & self.not_fixture[None]
         ok &= d_self > self.cfg.shell_m
         k = min(self.cfg.max_points, d_self.shape[1])
         key = torch.where(ok, d_self, torch.full_like(d_self, float("inf")))
         near, idx = torch.topk(key, k, dim=1, largest=False)
-        self.points = self.centres[idx]
-        self.valid = torch.isfinite(near)
+        return self.centres[idx], torch.isfinite(near)
+
+    @torch.no_grad()
+    def update(
+        self, occupancy: torch.Tensor, proprio: torch.Tensor, reset: torch.Tensor | None = None
+    ) -> None:
+        """Take this tick's predicted occupancy (N, nx, ny, nz) (probabilities) at proprio (N, P) (the
+        world's current state); ``reset`` (N,) bool: envs whose episode just began (their closing-speed
+        estimate restarts)."""
+        n = occupancy.shape[0]
+        d_self = self.self_distance(proprio).reshape(n, -1)
+        self.points, self.valid = self._cells(occupancy, d_self)
+        tau = self.cfg.closing_tau_s
+        if tau is None:
+            return
+        if self._prev_occ is not None:
+            q = self.world.q
+            c_new = self._clear_now(q, self.points, self.valid)
+            c_old = self._clear_now(q, *self._cells(self._prev_occ, d_self))
+            res = float(self.world.res)
+            change = (c_old - c_new).clamp(-res, res) / self.dt
+            alpha = min(1.0, self.dt / tau)
+            self.closing = (1.0 - alpha) * self.closing + alpha * change
+        if reset is not None:
+            self.closing = torch.where(reset[:, None], torch.zeros_like(self.closing), self.closing)
+        self._prev_occ = occupancy
+
+    def _clear_now(self, q: torch.Tensor, points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(N, C + 1) clipped clearances of the capsules and the tool box at q (N, nq) to given cells."""
+        body, tool, _ = self._point_clearances(q[:, None], points, valid)
+        return torch.cat([body, tool[:, None]], 1).clamp(-0.05, self.cfg.clip_m)
+
+    def _point_clearances(
+        self, q: torch.Tensor, points: torch.Tensor, valid: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """Capsule (N M, C) and tool-corner (N M,) distances [m] at q (N, M, nq) to the cells alone,
+        and the geometry they were measured on: capsule ends (N M, C, 3) x 2, tool corners (N M, 8, 3)."""
+        w = self.world
+        N, M, nq = q.shape
+        a, b, T_we = w.capsules_at(q.reshape(N * M, nq))
+        pts = points.repeat_interleave(M, 0)
+        ok = valid.repeat_interleave(M, 0)
+        d = segment_point_distance(a, b, pts) - w.cap_r[None, :, None] - self.cfg.cell_margin_m
+        body = torch.where(ok[:, None], d, torch.full_like(d, FAR_M)).amin(-1)
+        corners = (T_we[:, None, :3, :3] @ w.tool.corners().repeat_interleave(M, 0)[..., None]).squeeze(-1)
+        corners = corners + T_we[:, None, :3, 3]
+        dc = (corners[:, :, None] - pts[:, None]).norm(dim=-1) - self.cfg.cell_margin_m  # (B, 8, P)
+        tool = torch.where(ok[:, None], dc, torch.full_like(dc, FAR_M)).amin(-1).amin(-1)
+        return body, tool, (a, b, corners)
 
     @torch.no_grad()
     def clearances_at(
@@ -160,20 +222,17 @@ class PerceivedScene:
         """Clearances of candidate configurations q (N, M, nq) [rad], in the layout of
         :meth:`BatchedWorld.clearances_at`: body (N, M, C) [m] (perceived cells and fixtures), tool
         (N, M) (the tool box corners' distance less the tool constraint's half-voxel margin) [m],
-        self_hit (N, M) bool. ``ahead_s`` is ignored (a static scene)."""
+        self_hit (N, M) bool. The cells move toward each capsule by its closing speed times ``ahead_s``
+        (``closing_tau_s``; otherwise ``ahead_s`` is ignored)."""
         w = self.world
         N, M, nq = q.shape
         if N != self.points.shape[0]:
             raise ToolawareError(f"q: got {N} envs; allowed: {self.points.shape[0]} (the last update's)")
-        a, b, T_we = w.capsules_at(q.reshape(N * M, nq))
-        pts = self.points.repeat_interleave(M, 0)
-        valid = self.valid.repeat_interleave(M, 0)
-        d = segment_point_distance(a, b, pts) - w.cap_r[None, :, None] - self.cfg.cell_margin_m
-        body = torch.where(valid[:, None], d, torch.full_like(d, FAR_M)).amin(-1)
-        corners = (T_we[:, None, :3, :3] @ w.tool.corners().repeat_interleave(M, 0)[..., None]).squeeze(-1)
-        corners = corners + T_we[:, None, :3, 3]
-        dc = (corners[:, :, None] - pts[:, None]).norm(dim=-1) - self.cfg.cell_margin_m  # (B, 8, P)
-        tool = torch.where(valid[:, None], dc, torch.full_like(dc, FAR_M)).amin(-1).amin(-1)
+        body, tool, (a, b, corners) = self._point_clearances(q, self.points, self.valid)
+        if ahead_s and self.cfg.closing_tau_s is not None:
+            v = self.closing.clamp(min=0.0).repeat_interleave(M, 0) * ahead_s
+            body = body - v[:, :-1]
+            tool = tool - v[:, -1]
         if w.fixtures.shape[0]:
             none = torch.zeros(N * M, 0, w.fixtures.shape[1], device=q.device)
             off = torch.zeros(N * M, 0, dtype=torch.bool, device=q.device)

@@ -219,6 +219,7 @@ def train_policy(
     )
     it = start_iter
     scalars: dict[str, float] = {}
+    fresh = torch.ones(N, dtype=torch.bool, device=device)  # envs whose episode begins this tick
     while it < total_iters:
         t_iter = time.perf_counter()
         kappa = kappa_schedule(it, cfg).to(device)
@@ -240,7 +241,7 @@ def train_policy(
                 u = dist.sample()
                 value, cost_values = policy.ac.values(o)
                 if scene is not None:
-                    scene.update(feat.occupancy, obs.proprio)
+                    scene.update(feat.occupancy, obs.proprio, reset=fresh)
                 q_nominal = teacher.act(obs.q, obs.mode, q_ik) if teacher is not None else q_ik
                 u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
                 imitation_w = None
@@ -270,6 +271,7 @@ def train_policy(
                 ep_return *= 1.0 - d
                 ep_len *= 1.0 - d
                 perception.reset(done)
+                fresh = done
                 obs = out.obs
                 feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
             q_ik_last = world.nominal_action() if "ik_step" in policy.inputs else None
