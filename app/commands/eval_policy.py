@@ -31,6 +31,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="also evaluate the sampling teacher on the perception's predicted cells (no ground truth)",
     )
     p.add_argument(
+        "--teacher-clearance",
+        type=float,
+        default=None,
+        metavar="M",
+        help="the body clearance d0 of --teacher and --perceived-teacher [m] (default 0.05)",
+    )
+    p.add_argument(
         "--gt-switch",
         action="store_true",
         help="also evaluate ours with a ground-truth switch (the policy acts within 5 cm of an obstacle "
@@ -72,8 +79,12 @@ def run(args: argparse.Namespace) -> int:
         + (("perceived_teacher",) if args.perceived_teacher else ())
         + (("random",) if args.random else ())
     )
+    d0 = args.teacher_clearance
+    if d0 is not None and not 0.0 < d0 < 1.0:
+        raise ToolawareError(f"--teacher-clearance: got {d0}; allowed: a clearance in (0, 1) [m]")
     res = evaluate_bundle(
-        wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr
-    )
+        wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr,
+        teacher_clearance=d0,
+    )  # fmt: skip
     print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

@@ -96,6 +96,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "from the frozen perception's predicted cells (a teacher the student can follow from its inputs)",
     )
     p.add_argument(
+        "--teacher-closing-tau",
+        default=None,
+        metavar="S",
+        help="with --teacher-scene perceived: averaging time of the perceived closing speeds [s], or 'none' "
+        "for a static scene (default: preset, 0.5)",
+    )
+    p.add_argument(
         "--distill",
         action="store_true",
         help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
@@ -185,6 +192,15 @@ def run(args: argparse.Namespace) -> int:
         teacher = dataclasses.replace(teacher, softmin_temperature=float(args.teacher_softmin))
     if args.teacher_scene is not None:
         teacher = dataclasses.replace(teacher, scene=args.teacher_scene)
+    if args.teacher_closing_tau is not None:
+        tau = args.teacher_closing_tau.strip().lower()
+        try:
+            tau_v = None if tau == "none" else float(tau)
+        except ValueError:
+            raise ToolawareError(
+                f"--teacher-closing-tau: got {args.teacher_closing_tau!r}; allowed: a time > 0 [s] or 'none'"
+            ) from None
+        teacher = dataclasses.replace(teacher, closing_tau_s=tau_v)
     if teacher != cfg.teacher:
         changes["teacher"] = teacher
     cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]

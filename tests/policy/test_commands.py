@@ -82,3 +82,14 @@ def test_teacher_softmin_is_checked(capsys: pytest.CaptureFixture[str], tmp_path
     )  # fmt: skip
     assert rc == 2
     assert "softmin_temperature: got 0.0; allowed: > 0" in capsys.readouterr().err
+
+
+def test_perceived_teacher_options_are_checked(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
+            "--teacher-scene", "perceived", "--device", "cpu", "--run-dir", str(tmp_path)]  # fmt: skip
+    for bad, msg in (("soon", "--teacher-closing-tau: got 'soon'"), ("-1", "closing_tau_s: got -1.0")):
+        assert main([*base, "--teacher-closing-tau", bad]) == 2
+        assert msg in capsys.readouterr().err
+    for bad in ("0", "1.5", "nan"):
+        assert main(["eval", "policy", "--teacher-clearance", bad, "--device", "cpu"]) == 2
+        assert "--teacher-clearance" in capsys.readouterr().err

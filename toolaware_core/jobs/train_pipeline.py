@@ -179,9 +179,11 @@ def evaluate_bundle(
     max_envs: int = 4096,
     show_progress: bool = True,
     switch_threshold: float | None = None,
+    teacher_clearance: float | None = None,
 ) -> dict[str, Any]:
     """Table II metrics of a bundle with a policy (see :func:`toolaware_core.policy.evaluate.evaluate`);
-    ``switch_threshold``: the critic threshold of ``ours`` (default the workcell's)."""
+    ``switch_threshold``: the critic threshold of ``ours`` (default the workcell's); ``teacher_clearance``:
+    the teachers' body d0 (default :class:`TeacherConfig`'s)."""
     policy = load_policy(bundle, device)
     model = bundle.perception.to(device)
     sec = bundle.policy or {}
@@ -194,6 +196,10 @@ def evaluate_bundle(
         ),
         ik_iterations=int(p3o.get("ik_iterations", 3)),
     )
+    if teacher_clearance is not None:
+        cfg = dataclasses.replace(
+            cfg, teacher=dataclasses.replace(cfg.teacher, clearance_m=teacher_clearance)
+        )
     t0 = time.perf_counter()
     res = evaluate(
         lambda n, seed, mode: make_world(workcell, n, device, seed, mode),

@@ -34,7 +34,7 @@ from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.inputs import policy_inputs
 from toolaware_core.policy.observer import PerceptionMemory
-from toolaware_core.policy.perceived_scene import PerceivedScene
+from toolaware_core.policy.perceived_scene import PerceivedScene, PerceivedSceneConfig
 from toolaware_core.policy.runner import action_scale_for
 from toolaware_core.policy.switch import critic_value, so3_log, switch_command
 from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig
@@ -167,7 +167,8 @@ def run_episodes(
     fresh = torch.ones(N, dtype=torch.bool, device=device)  # envs whose episode begins this tick
     if controller == "perceived_teacher":
         assert perception is not None
-        scene = PerceivedScene.for_perception(world, perception.model, workcell)
+        scene_cfg = PerceivedSceneConfig(closing_tau_s=cfg.teacher.closing_tau_s)
+        scene = PerceivedScene.for_perception(world, perception.model, workcell, scene_cfg)
     if controller in ("teacher", "perceived_teacher"):  # the bound of a default-configured policy's actions
         teacher = SamplingTeacher(
             scene or world, action_scale_for(workcell, dq_max, P3OConfig()), cfg.teacher

@@ -134,7 +134,8 @@ class PerceivedScene:
     def for_perception(
         cls, world: Any, model: Any, workcell: Any, cfg: PerceivedSceneConfig | None = None
     ) -> PerceivedScene:
-        """The scene of ``world`` seen through perception ``model`` (it needs its ``self_distance``)."""
+        """The scene of ``world`` seen through perception ``model`` (it needs its ``self_distance``);
+        ``cfg`` default: :class:`PerceivedSceneConfig` defaults."""
         sd = getattr(model, "self_distance", None)
         if sd is None:
             raise ToolawareError(

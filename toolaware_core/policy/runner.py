@@ -35,7 +35,7 @@ from toolaware_core.policy.p3o import (
     p3o_policy_loss,
     teacher_departure,
 )
-from toolaware_core.policy.perceived_scene import PerceivedScene
+from toolaware_core.policy.perceived_scene import PerceivedScene, PerceivedSceneConfig
 from toolaware_core.policy.storage import RolloutStorage
 from toolaware_core.policy.teacher import SamplingTeacher
 from toolaware_core.workcell.schema import Workcell
@@ -188,7 +188,9 @@ def train_policy(
     q_lower = torch.as_tensor(world.chain.q_lower, dtype=torch.float32, device=device)
     q_upper = torch.as_tensor(world.chain.q_upper, dtype=torch.float32, device=device)
     scene = (
-        PerceivedScene.for_perception(world, perception.model, workcell)
+        PerceivedScene.for_perception(
+            world, perception.model, workcell, PerceivedSceneConfig(closing_tau_s=cfg.teacher.closing_tau_s)
+        )
         if cfg.imitation_target == "teacher" and cfg.teacher.scene == "perceived"
         else None
     )

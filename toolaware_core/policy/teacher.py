@@ -84,6 +84,12 @@ class TeacherConfig:
     privileged teacher), or ``"perceived"``, the cells the frozen perception model predicts occupied plus
     the known robot and fixtures (:class:`~toolaware_core.policy.perceived_scene.PerceivedScene`): a
     teacher whose steps are a function of what the student sees."""
+    closing_tau_s: float | None = 0.5
+    """``scene = "perceived"`` only: the averaging time of the perceived closing-speed estimate [s]
+    (:attr:`~toolaware_core.policy.perceived_scene.PerceivedSceneConfig.closing_tau_s`); None: a static
+    perceived scene. On the 50 CPU episodes per mode (d0 10 cm), static: Protective 63.04 / 17.39 /
+    19.56 %, Engage 55.55 / 16.66 %; 0.5 s: 47.82 / 0.0 / 6.52 %, 40.74 / 1.85 % (docs/policy.md,
+    session 10)."""
     softmin_temperature: float | None = None
     """None: the cheapest candidate wins (step 4). A temperature T > 0: the step is the mean of the
     candidates weighted by softmax(-(cost - min cost) / T), a smoother function of the state, wherever
@@ -112,6 +118,8 @@ class TeacherConfig:
             )
         if not self.noise >= 0:
             raise ToolawareError(f"teacher noise: got {self.noise}; allowed: >= 0")
+        if self.closing_tau_s is not None and not self.closing_tau_s > 0:
+            raise ToolawareError(f"teacher closing_tau_s: got {self.closing_tau_s}; allowed: > 0 [s] or none")
         if self.scene not in TEACHER_SCENES:
             raise ToolawareError(f"teacher scene: got {self.scene!r}; allowed: {', '.join(TEACHER_SCENES)}")
 
