@@ -14,7 +14,8 @@ what the deployed system knows:
 
 Cells whose centre lies within ``shell_m`` of the body or the tool box now are left out: the camera's
 returns of the robot itself fall there, and so do the decoder's false positives on the robot, which
-move with the arm and would stall any motion. An obstacle inside that shell is not seen. Of the rest,
+move with the arm and hold it back (kept, they cost 10.87 points of Protective success, derived, on the 50 CPU
+episodes, docs/policy.md, session 10). An obstacle inside that shell is not seen. Of the rest,
 the ``max_points`` nearest to the body count (farther ones cannot be within the teacher's ``d0`` after
 one candidate step).
 
