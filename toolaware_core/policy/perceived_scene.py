@@ -14,10 +14,10 @@ what the deployed system knows:
 
 Cells whose centre lies within ``shell_m`` of the body or the tool box now are left out: the camera's
 returns of the robot itself fall there, and so do the decoder's false positives on the robot, which
-move with the arm and hold it back (kept, they cost 10.87 points of Protective success, derived, on the 50 CPU
-episodes, docs/policy.md, session 10). An obstacle inside that shell is not seen. Of the rest,
-the ``max_points`` nearest to the body count (farther ones cannot be within the teacher's ``d0`` after
-one candidate step).
+move with the arm and hold it back (kept, they cost 10.87 points of Protective success on the 50
+CPU episodes, derived; docs/policy.md, session 10). An obstacle inside that shell is not seen. Of the
+rest, the ``max_points`` nearest to the body count (a bound on the cost per tick: a large obstacle next
+to one link can crowd out a second one farther from another).
 
 Motion: with ``closing_tau_s`` set, each capsule's (and the tool box's) closing speed is estimated at the
 current joint positions from two consecutive ticks' cells (both filtered by the current shell, so the
