@@ -10,18 +10,13 @@ import pytest
 import torch
 
 from toolaware_core.errors import ToolawareError
-from toolaware_core.geometry.sdf_torch import prism_sdf
+from toolaware_core.geometry.sdf_torch import prism_sdf, segment_point_distance
 from toolaware_core.perception.features import MODE_ENGAGE, proprio_dim
 from toolaware_core.perception.self_geometry import SelfDistance, voxel_centres_world
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.evaluate import EvalConfig, evaluate
 from toolaware_core.policy.observer import PerceptionMemory
-from toolaware_core.policy.perceived_scene import (
-    FAR_M,
-    PerceivedScene,
-    PerceivedSceneConfig,
-    segment_point_distance,
-)
+from toolaware_core.policy.perceived_scene import FAR_M, PerceivedScene, PerceivedSceneConfig
 from toolaware_core.policy.runner import train_policy
 from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig
 from toolaware_core.workcell import Workcell

@@ -92,6 +92,16 @@ def segment_prism_distance(
     return best
 
 
+def segment_point_distance(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Distances (B, C, P) [m] from segments a, b (B, C, 3) to points p (B, P, 3): every segment to
+    every point of its batch row (a degenerate segment measures from its point). Cheaper than
+    :func:`segment_segment_distance` with point segments, for the many-points case."""
+    ab = b - a
+    ap = p[:, None] - a[:, :, None]  # (B, C, P, 3)
+    t = (ap * ab[:, :, None]).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)[..., None]
+    return (ap - t.clamp(0.0, 1.0)[..., None] * ab[:, :, None]).norm(dim=-1)
+
+
 def segment_segment_distance(
     p0: torch.Tensor, p1: torch.Tensor, q0: torch.Tensor, q1: torch.Tensor
 ) -> torch.Tensor:

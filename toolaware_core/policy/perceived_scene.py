@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from toolaware_core.errors import ToolawareError
-from toolaware_core.geometry.sdf_torch import prism_sdf
+from toolaware_core.geometry.sdf_torch import prism_sdf, segment_point_distance
 from toolaware_core.perception.self_geometry import SelfDistance, voxel_centres_world
 from toolaware_core.world import costs as C
 
@@ -80,14 +80,6 @@ class PerceivedSceneConfig:
             )
         if not self.clip_m > 0:
             raise ToolawareError(f"perceived scene clip_m: got {self.clip_m}; allowed: > 0 [m]")
-
-
-def segment_point_distance(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-    """Distances (B, C, P) [m] from segments a, b (B, C, 3) to points p (B, P, 3)."""
-    ab = b - a
-    ap = p[:, None] - a[:, :, None]  # (B, C, P, 3)
-    t = (ap * ab[:, :, None]).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)[..., None]
-    return (ap - t.clamp(0.0, 1.0)[..., None] * ab[:, :, None]).norm(dim=-1)
 
 
 class PerceivedScene:
@@ -184,8 +176,9 @@ class PerceivedScene:
             return
         if self._prev_occ is not None:
             q = self.world.q
-            c_new = self._clear_now(q, self.points, self.valid)
-            c_old = self._clear_now(q, *self._cells(self._prev_occ, d_self))
+            geom = self._geometry(q[:, None])  # both ticks' cells are measured from the current pose
+            c_new = self._clear_now(q, self.points, self.valid, geom)
+            c_old = self._clear_now(q, *self._cells(self._prev_occ, d_self), geom)
             res = float(self.world.res)
             change = (c_old - c_new).clamp(-res, res) / self.dt
             alpha = min(1.0, self.dt / tau)
@@ -194,25 +187,41 @@ class PerceivedScene:
             self.closing = torch.where(reset[:, None], torch.zeros_like(self.closing), self.closing)
         self._prev_occ = occupancy
 
-    def _clear_now(self, q: torch.Tensor, points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """(N, C + 1) clipped clearances of the capsules and the tool box at q (N, nq) to given cells."""
-        body, tool, _ = self._point_clearances(q[:, None], points, valid)
+    def _clear_now(
+        self,
+        q: torch.Tensor,
+        points: torch.Tensor,
+        valid: torch.Tensor,
+        geom: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """(N, C + 1) clipped clearances of the capsules and the tool box at q (N, nq) to given cells
+        (``geom``: :meth:`_geometry` of ``q[:, None]`` when the caller has it)."""
+        body, tool, _ = self._point_clearances(q[:, None], points, valid, geom)
         return torch.cat([body, tool[:, None]], 1).clamp(-0.05, self.cfg.clip_m)
 
+    def _geometry(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Capsule ends (N M, C, 3) x 2 and tool box corners (N M, 8, 3), world frame, at q (N, M, nq)."""
+        N, M, nq = q.shape
+        a, b, T_we = self.world.capsules_at(q.reshape(N * M, nq))
+        corners = self.world.tool.corners().repeat_interleave(M, 0)
+        corners = corners @ T_we[:, :3, :3].transpose(-1, -2) + T_we[:, None, :3, 3]
+        return a, b, corners
+
     def _point_clearances(
-        self, q: torch.Tensor, points: torch.Tensor, valid: torch.Tensor
+        self,
+        q: torch.Tensor,
+        points: torch.Tensor,
+        valid: torch.Tensor,
+        geom: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         """Capsule (N M, C) and tool-corner (N M,) distances [m] at q (N, M, nq) to the cells alone,
-        and the geometry they were measured on: capsule ends (N M, C, 3) x 2, tool corners (N M, 8, 3)."""
-        w = self.world
-        N, M, nq = q.shape
-        a, b, T_we = w.capsules_at(q.reshape(N * M, nq))
+        and the geometry they were measured on (:meth:`_geometry`; ``geom``: given, not recomputed)."""
+        M = q.shape[1]
+        a, b, corners = self._geometry(q) if geom is None else geom
         pts = points.repeat_interleave(M, 0)
         ok = valid.repeat_interleave(M, 0)
-        d = segment_point_distance(a, b, pts) - w.cap_r[None, :, None] - self.cfg.cell_margin_m
+        d = segment_point_distance(a, b, pts) - self.world.cap_r[None, :, None] - self.cfg.cell_margin_m
         body = torch.where(ok[:, None], d, torch.full_like(d, FAR_M)).amin(-1)
-        corners = (T_we[:, None, :3, :3] @ w.tool.corners().repeat_interleave(M, 0)[..., None]).squeeze(-1)
-        corners = corners + T_we[:, None, :3, 3]
         dc = (corners[:, :, None] - pts[:, None]).norm(dim=-1) - self.cfg.cell_margin_m  # (B, 8, P)
         tool = torch.where(ok[:, None], dc, torch.full_like(dc, FAR_M)).amin(-1).amin(-1)
         return body, tool, (a, b, corners)
@@ -247,4 +256,4 @@ class PerceivedScene:
         return body.view(N, M, -1), tool.view(N, M), self_hit.view(N, M)
 
 
-__all__ = ["FAR_M", "PerceivedScene", "PerceivedSceneConfig", "segment_point_distance"]
+__all__ = ["FAR_M", "PerceivedScene", "PerceivedSceneConfig"]
