@@ -63,8 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--policy-inputs",
         default=None,
         metavar="NAMES",
-        help="optional policy inputs, comma-separated from ik_step,clearance, or 'none' (default: those of "
-        "--init-from's policy, else ik_step,clearance)",
+        help="optional policy inputs, comma-separated from ik_step,clearance,closing, or 'none' (default: "
+        "those of --init-from's policy, else ik_step,clearance; with --init-from, inputs it lacks start "
+        "with zero weights)",
     )
     p.add_argument(
         "--teacher-clearance",
@@ -130,7 +131,7 @@ def parse_cost_limits(text: str | None) -> tuple[float, float, float, float] | N
 
 
 def parse_policy_inputs(text: str | None) -> tuple[str, ...] | None:
-    """``"ik_step,clearance"`` / ``"none"`` -> input names (None: not given); a clear error otherwise."""
+    """``"ik_step,clearance,closing"`` / ``"none"`` -> input names (None: not given); a clear error otherwise."""
     from toolaware_core.policy.inputs import check_inputs
 
     if text is None:

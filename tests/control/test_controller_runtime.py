@@ -107,10 +107,12 @@ def test_shipped_bundle_fast_path_gives_the_same_commands(workcell: Workcell) ->
 
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
-def test_policy_with_inputs_runs_frozen_and_eager_alike(workcell: Workcell) -> None:
-    """A policy that reads the nominal IK step and the perceived clearances: the controller computes them
-    between perception and policy (no fused graph); frozen and eager paths give the same commands, and the
-    IK-step input is the training world's nominal step for the controller's state."""
+@pytest.mark.parametrize("inputs", [("ik_step", "clearance"), ("ik_step", "clearance", "closing")])
+def test_policy_with_inputs_runs_frozen_and_eager_alike(workcell: Workcell, inputs: tuple[str, ...]) -> None:
+    """A policy that reads the nominal IK step and the perceived clearances (and closing speeds): the
+    controller computes them between perception and policy (no fused graph); frozen and eager paths give
+    the same commands, and the IK-step input is the training world's nominal step for the controller's
+    state; reset clears the closing-speed estimate."""
     from toolaware_core.control.bench import bench_frames
     from toolaware_core.perception.bundle import ModelBundle
     from toolaware_core.perception.features import proprio_dim
@@ -122,7 +124,7 @@ def test_policy_with_inputs_runs_frozen_and_eager_alike(workcell: Workcell) -> N
 
     b = ModelBundle.load(SHIPPED, workcell)
     chain = load_chain(workcell)
-    cfg = P3OConfig()
+    cfg = P3OConfig(policy_inputs=inputs)
     torch.manual_seed(0)
     pol = make_policy(workcell, chain, b.perception.latent_dim, proprio_dim(chain.nq), cfg)
     with torch.no_grad():
@@ -144,5 +146,11 @@ def test_policy_with_inputs_runs_frozen_and_eager_alike(workcell: Workcell) -> N
         want = ((q_ik - torch.as_tensor(q, dtype=torch.float32)) / pol.action_scale).clamp(-1, 1)
         torch.testing.assert_close(extra[:, : chain.nq], want)
         assert extra.shape == (1, pol.inputs_dim)
+        if "closing" in inputs:
+            assert c._closing is not None and c._closing.speed.shape == (1, len(chain.capsules) + 1)
+            c.reset(q)
+            assert float(c._closing.speed.abs().max()) == 0.0
+        else:
+            assert c._closing is None
     for a, f in zip(*runs):
         np.testing.assert_allclose(f, a, atol=1e-6)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from toolaware_core.perception.clearance import clearance_dim, perceived_clearances
+from toolaware_core.perception.clearance import ClosingSpeed, clearance_dim, perceived_clearances
 from toolaware_core.perception.self_geometry import SelfDistance, voxel_centres_world
 from toolaware_core.robot import load_chain
 from toolaware_core.workcell import Workcell
@@ -69,3 +69,30 @@ def test_capsule_parts_reduce_to_parts(tiny_workcell: Workcell) -> None:
     assert d_caps.shape[1] == len(chain.capsules)
     torch.testing.assert_close(d_caps.amin(1), d_body)
     torch.testing.assert_close(d_tool, d_tool2)
+
+
+def test_closing_speed_by_hand() -> None:
+    """Two parts (C = 1), res 0.05 m, dt 0.02 s, tau 0.1 s (weight 0.2 a tick); the features are
+    [pred (2), memory (2), measured (2)]."""
+    import pytest
+
+    from toolaware_core.errors import ToolawareError
+
+    est = ClosingSpeed(2, 2, res_m=0.05, dt=0.02, tau_s=0.1)
+    f = torch.tensor([[0.20, 0.30, 0.30, 0.30, 0.0, 0.0], [0.10, 0.10, 0.12, 0.10, 0.0, 0.0]])
+    # the first update only sets the reference (an episode's first memory is empty)
+    torch.testing.assert_close(est.update(f), torch.zeros(2, 2))
+    # env 0: memory 0.30, pred 0.20 -> 0.1 m, clipped to one cell 0.05 m, / 0.02 s = 2.5 m/s, x 0.2
+    # env 1: memory 0.12, pred 0.10 -> 0.02 m / 0.02 s = 1.0 m/s (closing), x 0.2; the tool part 0
+    got = est.update(f)
+    torch.testing.assert_close(got, torch.tensor([[0.5, 0.0], [0.2, 0.0]]))
+    # env 1 moves away by 0.01 m: (0.8 x 0.2) + 0.2 x (-0.5) = 0.06; env 0 restarts
+    f2 = f.clone()
+    f2[1, 0], f2[1, 2] = 0.11, 0.10
+    est.reset(torch.tensor([True, False]))
+    got = est.update(f2)
+    torch.testing.assert_close(got, torch.tensor([[0.0, 0.0], [0.06, 0.0]]))
+    with pytest.raises(ToolawareError, match="allowed"):
+        est.update(torch.zeros(2, 4))
+    with pytest.raises(ToolawareError, match="tau_s"):
+        ClosingSpeed(1, 2, 0.05, 0.02, tau_s=0.0)

@@ -9,7 +9,7 @@ from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.features import proprio_dim
 from toolaware_core.policy.actor_critic import POSE_FEATURES, Policy
 from toolaware_core.policy.config import P3OConfig
-from toolaware_core.policy.inputs import NominalStep, check_inputs, inputs_dim, policy_inputs
+from toolaware_core.policy.inputs import NominalStep, check_inputs, input_columns, inputs_dim, policy_inputs
 from toolaware_core.workcell import Workcell
 from toolaware_core.world import BatchedWorld, WorldConfig
 
@@ -24,6 +24,8 @@ def test_check_inputs_orders_and_refuses() -> None:
     with pytest.raises(Exception, match="policy inputs"):
         P3OConfig(policy_inputs=("depth",))
     assert inputs_dim(("ik_step", "clearance"), 6, 7) == 6 + 3 * 8
+    assert inputs_dim(("closing",), 6, 7) == 8
+    assert input_columns(("closing", "ik_step"), 6, 7) == {"ik_step": slice(0, 6), "closing": slice(6, 14)}
 
 
 def test_policy_inputs_by_hand() -> None:
@@ -40,6 +42,48 @@ def test_policy_inputs_by_hand() -> None:
         policy_inputs(("ik_step",), q=q, q_ik=None, action_scale=scale, clearance=None)
     with pytest.raises(ToolawareError, match="no perceived clearances"):
         policy_inputs(("clearance",), q=q, q_ik=q_ik, action_scale=scale, clearance=None)
+    closing = torch.tensor([[0.4, -0.1]])
+    got = policy_inputs(
+        ("ik_step", "closing"), q=q, q_ik=q_ik, action_scale=scale, clearance=None, closing=closing
+    )
+    assert got is not None
+    torch.testing.assert_close(got, torch.tensor([[0.5, -1.0, 0.5, 0.4, -0.1]]))
+    with pytest.raises(ToolawareError, match="no closing-speed"):
+        policy_inputs(("closing",), q=q, q_ik=None, action_scale=scale, clearance=clr)
+
+
+def test_a_policy_with_new_inputs_acts_as_the_one_it_was_loaded_from() -> None:
+    """load_with_fewer_inputs: the old policy's columns land on theirs, the new inputs change nothing
+    (zero weights) whatever their values; a policy with inputs the new one lacks is refused."""
+    nq, C = 6, 7
+    scale = torch.full((nq,), 0.02)
+    names_old, names_new = ("ik_step",), ("ik_step", "clearance", "closing")
+    torch.manual_seed(0)
+    old = Policy(
+        8, proprio_dim(nq), scale, (16,), (16,), inputs=names_old, inputs_dim=inputs_dim(names_old, nq, C)
+    )
+    with torch.no_grad():
+        for p in old.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+        old.normalizer.update(torch.randn(64, old.obs_dim) * 3.0 + 1.0)
+    new = Policy(
+        8, proprio_dim(nq), scale, (16,), (16,), inputs=names_new, inputs_dim=inputs_dim(names_new, nq, C)
+    )
+    new.load_with_fewer_inputs(old.state_dict(), names_old, C)
+    g = torch.Generator().manual_seed(1)
+    lat, prop = torch.randn(5, 8, generator=g), torch.randn(5, proprio_dim(nq), generator=g)
+    ik = torch.randn(5, nq, generator=g)
+    cols = input_columns(names_new, nq, C)
+    extra = torch.randn(5, new.inputs_dim, generator=g) * 5.0
+    extra[:, cols["ik_step"]] = ik
+    torch.testing.assert_close(new.act(lat, prop, extra=extra), old.act(lat, prop, extra=ik))
+    with torch.no_grad():
+        v_new, c_new = new.ac.values(new.obs(lat, prop, extra))
+        v_old, c_old = old.ac.values(old.obs(lat, prop, ik))
+    torch.testing.assert_close(v_new, v_old)
+    torch.testing.assert_close(c_new, c_old)
+    with pytest.raises(ToolawareError, match="not a subset"):
+        old.load_with_fewer_inputs(new.state_dict(), names_new, C)
 
 
 def test_policy_observation_with_inputs_and_old_hparams() -> None:

@@ -116,3 +116,20 @@ def test_fine_tuning_starts_from_a_policy_section(tiny_workcell: Workcell, tmp_p
     with pytest.raises(ToolawareError, match="policy init"):
         train_policy(world4, perc4, tiny_workcell, _cfg(actor_hidden=(16,)), tmp_path / "d", max_iterations=3,
                      show_progress=False, init_section=sec)  # fmt: skip
+    # a configuration with one more input (closing speeds) starts from the section with zero weights there
+    world5, perc5 = _setup(tiny_workcell)
+    wide_cfg = _cfg(policy_inputs=("ik_step", "clearance", "closing"))
+    wide = train_policy(world5, perc5, tiny_workcell, wide_cfg, tmp_path / "e", max_iterations=2,
+                        show_progress=False, init_section=sec)  # fmt: skip
+    assert wide.policy.inputs == ("ik_step", "clearance", "closing")
+    assert perc5.closing is not None  # the memory tracked the closing speeds for the new input
+    first = wide.policy.state_dict()["ac.actor.0.weight"]
+    old_w = sec["state_dict"]["ac.actor.0.weight"]
+    n_new = len(world5.chain.capsules) + 1
+    torch.testing.assert_close(first[:, : old_w.shape[1]].cpu(), old_w)
+    assert first.shape[1] == old_w.shape[1] + n_new and float(first[:, old_w.shape[1] :].abs().max()) == 0.0
+    world6, perc6 = _setup(tiny_workcell)
+    wide_sec = policy_section(wide.policy, wide_cfg, {"iterations": 2, "env_steps": 512})
+    with pytest.raises(ToolawareError, match="subset"):
+        train_policy(world6, perc6, tiny_workcell, _cfg(), tmp_path / "f", max_iterations=3,
+                     show_progress=False, init_section=wide_sec)  # fmt: skip

@@ -37,7 +37,7 @@ from toolaware_core.control.inputs import (
 from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinematics
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
-from toolaware_core.perception.clearance import perceived_clearances
+from toolaware_core.perception.clearance import ClosingSpeed, perceived_clearances
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
 from toolaware_core.perception.voxelizer import (
     Backend,
@@ -46,7 +46,7 @@ from toolaware_core.perception.voxelizer import (
     auto_pixel_stride,
     voxelize_torch,
 )
-from toolaware_core.policy.inputs import NominalStep, policy_inputs
+from toolaware_core.policy.inputs import CLOSING_TAU_S, NominalStep, policy_inputs
 from toolaware_core.workcell.io import workcell_hash
 from toolaware_core.workcell.schema import ToolBox, Workcell
 
@@ -251,7 +251,7 @@ class ToolAwareController:
         # the policy's optional inputs (docs/policy.md): the nominal IK step and the perceived clearances
         self._inputs: tuple[str, ...] = tuple(getattr(self.policy, "inputs", ()))
         self._self_distance = getattr(self.perception, "self_distance", None)
-        if "clearance" in self._inputs and self._self_distance is None:
+        if ("clearance" in self._inputs or "closing" in self._inputs) and self._self_distance is None:
             raise ToolawareError(
                 "the policy reads perceived clearances; the perception model has no self-distance"
             )
@@ -265,6 +265,14 @@ class ToolAwareController:
         self.kin: RuntimeKinematics = runtime_kinematics(robot)
         chain = self.kin.chain
         self._nominal = NominalStep(workcell, chain) if "ik_step" in self._inputs else None
+        self._closing = (
+            ClosingSpeed(
+                1, len(chain.capsules) + 1, workcell.workspace.resolution, workcell.dt, CLOSING_TAU_S,
+                device=self.device,
+            )
+            if "closing" in self._inputs
+            else None
+        )  # fmt: skip
         self.nq = chain.nq
         self.dt = workcell.dt
         self.threshold = (
@@ -305,6 +313,8 @@ class ToolAwareController:
         self._prev_occ = torch.zeros((1, *self.grid_shape), device=self.device)
         self._occ_np = np.zeros(self.grid_shape, np.float32)
         self._last_cmd = q0.copy() if np.all(np.isfinite(q0)) else None
+        if self._closing is not None:
+            self._closing.reset()
 
     def set_mode(self, mode: ModeName) -> None:
         """Switch the interaction mode (``engage`` or ``protective``)."""
@@ -485,13 +495,17 @@ class ToolAwareController:
         if self._nominal is not None:
             T = torch.as_tensor(T_base_target, dtype=torch.float32)[None]
             q_ik = self._nominal(q_t.cpu(), T).to(self.device)
-        clr = None
-        if "clearance" in self._inputs:
+        clr = closing = None
+        if "clearance" in self._inputs or self._closing is not None:
             assert self._self_distance is not None  # checked by the constructor
             clr = perceived_clearances(self._self_distance, vox.float(), self._prev_occ, occ, proprio)
+        if self._closing is not None:
+            assert clr is not None
+            closing = self._closing.update(clr)
         out = policy_inputs(
-            self._inputs, q=q_t, q_ik=q_ik, action_scale=self.policy.action_scale, clearance=clr
-        )
+            self._inputs, q=q_t, q_ik=q_ik, action_scale=self.policy.action_scale, clearance=clr,
+            closing=closing,
+        )  # fmt: skip
         assert out is not None
         return out
 

@@ -15,12 +15,19 @@ stand-in for those true clearances, computed from what the perception model alre
 
 Each is clipped to ``[-clip_low_m, far_m]`` (``far_m``: nothing within reach). Distances are measured
 from the voxel centres, so they are as coarse as the grid (5 cm cells on the default workcell).
+
+:class:`ClosingSpeed` turns the ``pred`` / ``memory`` pair into a closing-speed estimate per capsule and
+tool box: each tick's ``memory - pred`` (both measured from the current pose, so the arm's own motion
+does not count) clipped to one cell and averaged over ``tau_s``, as the perceived teacher's scene does
+(:class:`toolaware_core.policy.perceived_scene.PerceivedScene`). One tick's difference is as coarse as
+a cell (a cell appearing reads as 5 cm in 20 ms); the average is what a steady approach looks like.
 """
 
 from __future__ import annotations
 
 import torch
 
+from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.self_geometry import SelfDistance
 
 CLEARANCE_KINDS = ("pred", "memory", "measured")
@@ -68,4 +75,61 @@ def perceived_clearances(
     return torch.cat(feats, dim=-1).clamp(-clip_low_m, far_m)
 
 
-__all__ = ["CLEARANCE_KINDS", "clearance_dim", "perceived_clearances"]
+class ClosingSpeed:
+    """Per env, the averaged closing speed of the perceived obstacles toward each capsule and the tool
+    box [m/s] (module docstring), from consecutive :func:`perceived_clearances` vectors.
+
+    Args:
+        num_envs: N.
+        num_parts: C + 1 (the capsules and the tool box).
+        res_m: grid resolution; one tick's change is clipped to +-res_m [m].
+        dt: control period [s].
+        tau_s: averaging time [s] (an exponential average with weight min(1, dt / tau_s) per tick).
+        device: where the state lives.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        num_parts: int,
+        res_m: float,
+        dt: float,
+        tau_s: float = 0.5,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        for name, v in (("res_m", res_m), ("dt", dt), ("tau_s", tau_s)):
+            if not v > 0:
+                raise ToolawareError(f"closing speed {name}: got {v}; allowed: > 0")
+        self.num_parts = int(num_parts)
+        self.res_m, self.dt, self.tau_s = float(res_m), float(dt), float(tau_s)
+        self.alpha = min(1.0, self.dt / self.tau_s)
+        self.speed = torch.zeros(num_envs, self.num_parts, device=device)
+        """(N, C + 1) the current estimate [m/s] (> 0: closing in)."""
+        self._fresh = torch.ones(num_envs, dtype=torch.bool, device=device)
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Restart the envs where mask (N,) is true (all when None): speed 0, and their next update only
+        sets the reference (an episode's first memory is empty, not a far obstacle)."""
+        if mask is None:
+            self.speed.zero_()
+            self._fresh.fill_(True)
+        else:
+            self.speed = torch.where(mask[:, None], torch.zeros_like(self.speed), self.speed)
+            self._fresh = self._fresh | mask
+
+    def update(self, clearance: torch.Tensor) -> torch.Tensor:
+        """Fold one tick's clearances (N, 3 (C + 1)) (:func:`perceived_clearances`) in; the estimate (N, C + 1)."""
+        c = self.num_parts
+        if clearance.shape[-1] != len(CLEARANCE_KINDS) * c:
+            raise ToolawareError(
+                f"closing speed: got clearances of shape {tuple(clearance.shape)}; allowed: (N, {3 * c})"
+            )
+        pred, memory = clearance[:, :c], clearance[:, c : 2 * c]
+        change = (memory - pred).clamp(-self.res_m, self.res_m) / self.dt
+        change = torch.where(self._fresh[:, None], torch.zeros_like(change), change)
+        self.speed = (1.0 - self.alpha) * self.speed + self.alpha * change
+        self._fresh = torch.zeros_like(self._fresh)
+        return self.speed
+
+
+__all__ = ["CLEARANCE_KINDS", "ClosingSpeed", "clearance_dim", "perceived_clearances"]

@@ -21,7 +21,7 @@ from torch.distributions import Normal
 
 from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.features import JOINT_HISTORY
-from toolaware_core.policy.inputs import check_inputs
+from toolaware_core.policy.inputs import check_inputs, input_columns
 
 POSE_FEATURES = 15
 """Number of derived pose-error features appended to the observation."""
@@ -264,3 +264,45 @@ class Policy(nn.Module):
             inputs=tuple(h.get("inputs", ())),  # type: ignore[arg-type]
             inputs_dim=int(h.get("inputs_dim", 0)),  # type: ignore[call-overload]
         )
+
+    def load_with_fewer_inputs(
+        self, state: dict[str, torch.Tensor], inputs: tuple[str, ...], num_capsules: int
+    ) -> None:
+        """Load the weights of a policy trained with a subset ``inputs`` of this one's inputs: its
+        observation columns go to theirs here, each new input's first-layer weights are zero and its
+        normalizer statistics mean 0, variance 1, so this policy acts exactly as that one until trained.
+
+        Raises:
+            ToolawareError: ``inputs`` is not a subset of this policy's, or the state does not fit.
+        """
+        old = check_inputs(inputs)
+        if not set(old) <= set(self.inputs):
+            raise ToolawareError(f"policy init: inputs {list(old)} are not a subset of {list(self.inputs)}")
+        base = self.obs_dim - self.inputs_dim
+        new_cols = input_columns(self.inputs, self.nq, num_capsules)
+        old_cols = input_columns(old, self.nq, num_capsules)
+        idx = list(range(base))
+        for n in old:
+            s_new, s_old = new_cols[n], old_cols[n]
+            if s_new.stop - s_new.start != s_old.stop - s_old.start:
+                raise ToolawareError(f"policy init: input {n!r} has another length")
+            idx += list(range(base + s_new.start, base + s_new.stop))
+        cols = torch.tensor(idx, dtype=torch.long)
+        wide = {k: v.clone() for k, v in self.state_dict().items()}
+        first = ("ac.actor.0.weight", "ac.critic_trunk.0.weight")
+        for k, v in state.items():
+            if k not in wide:
+                raise ToolawareError(f"policy init: unexpected weight {k!r}")
+            if k in first:
+                if v.shape != (wide[k].shape[0], len(idx)):
+                    raise ToolawareError(f"policy init: {k} has shape {tuple(v.shape)}")
+                w = torch.zeros_like(wide[k])
+                w[:, cols] = v.to(w.dtype)
+                wide[k] = w
+            elif k in ("normalizer.mean", "normalizer.var"):
+                stat = torch.zeros_like(wide[k]) if k.endswith("mean") else torch.ones_like(wide[k])
+                stat[cols] = v.to(stat.dtype)
+                wide[k] = stat
+            else:
+                wide[k] = v
+        self.load_state_dict(wide)

@@ -32,7 +32,7 @@ from tqdm import tqdm
 from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE
 from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import P3OConfig
-from toolaware_core.policy.inputs import policy_inputs
+from toolaware_core.policy.inputs import CLOSING_TAU_S, policy_inputs
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.perceived_scene import PerceivedScene, PerceivedSceneConfig
 from toolaware_core.policy.runner import action_scale_for
@@ -155,6 +155,8 @@ def run_episodes(
     need_clearance = needs_policy and policy is not None and "clearance" in policy.inputs
     if perception is not None and needs_perception:
         perception.reset()
+        if needs_policy and policy is not None and "closing" in policy.inputs:
+            perception.track_closing(workcell.workspace.resolution, dt, CLOSING_TAU_S)
         feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
     alive = torch.ones(N, dtype=torch.bool, device=device)
     collided = torch.zeros(N, dtype=torch.bool, device=device)
@@ -200,7 +202,7 @@ def run_episodes(
             assert policy is not None and feat is not None
             extra = policy_inputs(
                 policy.inputs, q=obs.q, q_ik=world.nominal_action() if "ik_step" in policy.inputs else None,
-                action_scale=policy.action_scale, clearance=feat.clearance,
+                action_scale=policy.action_scale, clearance=feat.clearance, closing=feat.closing,
             )  # fmt: skip
             a = policy.act(feat.latent, obs.proprio, deterministic=True, extra=extra)
             if controller == "rl_only":

@@ -1,6 +1,6 @@
 """Optional observation inputs of the evasion policy, beyond latent, proprio and pose-error features.
 
-Two inputs can be switched on per policy (``P3OConfig.policy_inputs``, recorded in the bundle):
+Three inputs can be switched on per policy (``P3OConfig.policy_inputs``, recorded in the bundle):
 
 - ``"ik_step"`` (nq): the step the nominal differential IK would take this tick, in the policy's
   normalized action units (``(q_ik - q) / action_scale``, clipped to [-1, 1]). It is a function of the
@@ -11,6 +11,12 @@ Two inputs can be switched on per policy (``P3OConfig.policy_inputs``, recorded 
   on the training episodes but not on held-out ones (held-out error about the actions' variance).
 - ``"clearance"`` (3 (C + 1)): :func:`toolaware_core.perception.clearance.perceived_clearances` of the
   frozen perception model, per capsule and tool box.
+- ``"closing"`` (C + 1): :class:`toolaware_core.perception.clearance.ClosingSpeed`, the closing speed of
+  the perceived obstacles toward each capsule and the tool box averaged over ``CLOSING_TAU_S`` [m/s]. One
+  tick's ``memory - pred`` difference is as coarse as a cell; the perceived teacher with closing speeds
+  (docs/policy.md, session 10) decides on this average, which a feed-forward policy cannot form from one
+  tick. It needs the perception's state across ticks (:meth:`PerceptionMemory.track_closing`, and the
+  runtime controller's own estimate).
 
 At run time :class:`NominalStep` computes the same IK step as the training world's nominal controller
 (:func:`toolaware_core.world.nominal_ik.diff_ik_step_batched` with the world's default gains).
@@ -29,8 +35,11 @@ from toolaware_core.workcell.schema import Workcell
 from toolaware_core.world.config import WorldConfig
 from toolaware_core.world.nominal_ik import NominalIKConfig, diff_ik_step_batched, nominal_ik_config
 
-POLICY_INPUTS = ("ik_step", "clearance")
+POLICY_INPUTS = ("ik_step", "clearance", "closing")
 """The optional inputs, in the order they are appended to the observation."""
+
+CLOSING_TAU_S = 0.5
+"""Averaging time of the ``closing`` input [s] (the perceived teacher's default, ``TeacherConfig``)."""
 
 
 def check_inputs(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
@@ -46,8 +55,18 @@ def check_inputs(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
 
 def inputs_dim(names: tuple[str, ...], nq: int, num_capsules: int) -> int:
     """Length of the extra observation for these inputs."""
-    dims = {"ik_step": nq, "clearance": clearance_dim(num_capsules)}
+    dims = {"ik_step": nq, "clearance": clearance_dim(num_capsules), "closing": num_capsules + 1}
     return sum(dims[n] for n in check_inputs(names))
+
+
+def input_columns(names: tuple[str, ...], nq: int, num_capsules: int) -> dict[str, slice]:
+    """Where each input of ``names`` lies in the extra observation (offsets from its start)."""
+    out, o = {}, 0
+    for n in check_inputs(names):
+        d = inputs_dim((n,), nq, num_capsules)
+        out[n] = slice(o, o + d)
+        o += d
+    return out
 
 
 def policy_inputs(
@@ -57,13 +76,15 @@ def policy_inputs(
     q_ik: torch.Tensor | None,
     action_scale: torch.Tensor,
     clearance: torch.Tensor | None,
+    closing: torch.Tensor | None = None,
 ) -> torch.Tensor | None:
     """The extra observation (N, inputs_dim) for ``names`` (None when there are none).
 
     Args:
         q: (N, nq) joint positions [rad]; q_ik: (N, nq) the nominal IK's q_des (needed for ``ik_step``);
         action_scale: (nq,) the policy's residual bound [rad]; clearance: (N, 3 (C + 1)) perceived
-        clearances (needed for ``clearance``).
+        clearances (needed for ``clearance``); closing: (N, C + 1) closing speeds [m/s] (needed for
+        ``closing``).
     """
     parts = []
     for n in names:
@@ -75,6 +96,10 @@ def policy_inputs(
             if clearance is None:
                 raise ToolawareError("policy input clearance: no perceived clearances were given")
             parts.append(clearance)
+        elif n == "closing":
+            if closing is None:
+                raise ToolawareError("policy input closing: no closing-speed estimate was given")
+            parts.append(closing)
         else:
             raise ToolawareError(f"policy input: got {n!r}; allowed: {list(POLICY_INPUTS)}")
     return torch.cat(parts, dim=-1) if parts else None
@@ -116,4 +141,12 @@ class NominalStep:
         )
 
 
-__all__ = ["NominalStep", "POLICY_INPUTS", "check_inputs", "inputs_dim", "policy_inputs"]
+__all__ = [
+    "CLOSING_TAU_S",
+    "NominalStep",
+    "POLICY_INPUTS",
+    "check_inputs",
+    "input_columns",
+    "inputs_dim",
+    "policy_inputs",
+]

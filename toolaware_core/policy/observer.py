@@ -13,7 +13,7 @@ from typing import Any, Protocol
 import torch
 
 from toolaware_core.errors import ToolawareError
-from toolaware_core.perception.clearance import perceived_clearances
+from toolaware_core.perception.clearance import ClosingSpeed, perceived_clearances
 
 
 class PerceptionLike(Protocol):
@@ -40,7 +40,10 @@ class Perceived:
     """(N, nx, ny, nz) predicted obstacle probabilities (the next tick's memory)."""
     clearance: torch.Tensor | None = None
     """(N, 3 (C + 1)) perceived clearances (:func:`~toolaware_core.perception.clearance.perceived_clearances`)
-    when asked for."""
+    when asked for (always while closing speeds are tracked)."""
+    closing: torch.Tensor | None = None
+    """(N, C + 1) closing-speed estimate (:class:`~toolaware_core.perception.clearance.ClosingSpeed`) [m/s]
+    while :meth:`PerceptionMemory.track_closing` is on."""
 
 
 class PerceptionMemory:
@@ -69,6 +72,16 @@ class PerceptionMemory:
                 p.requires_grad_(False)
         self.initial_occupancy = float(initial_occupancy)
         self.memory = torch.full((num_envs, *grid_shape), self.initial_occupancy, device=device)
+        self._closing_args: tuple[float, float, float] | None = None
+        self.closing: ClosingSpeed | None = None
+        """The closing-speed estimate (allocated on the first :meth:`observe` after :meth:`track_closing`)."""
+
+    def track_closing(self, res_m: float, dt: float, tau_s: float = 0.5) -> None:
+        """From now on also estimate each env's closing speeds (``Perceived.closing``; the clearances are
+        then computed every tick): grid resolution ``res_m`` [m], control period ``dt`` and averaging time
+        ``tau_s`` [s]."""
+        self._closing_args = (float(res_m), float(dt), float(tau_s))
+        self.closing = None
 
     @property
     def latent_dim(self) -> int:
@@ -82,6 +95,8 @@ class PerceptionMemory:
         else:  # no host sync: a select instead of boolean indexing
             keep = ~mask.reshape(-1, *([1] * (self.memory.dim() - 1)))
             self.memory = torch.where(keep, self.memory, torch.full_like(self.memory, self.initial_occupancy))
+        if self.closing is not None:
+            self.closing.reset(mask)
 
     @torch.no_grad()
     def observe(self, voxels: torch.Tensor, proprio: torch.Tensor, clearance: bool = False) -> Perceived:
@@ -91,12 +106,19 @@ class PerceptionMemory:
         out = self.model(voxels, prev, proprio)
         occ = torch.sigmoid(out.occ_logits)
         self.memory = occ
-        clr = None
-        if clearance:
+        clr = closing = None
+        if clearance or self._closing_args is not None:
             sd = getattr(self.model, "self_distance", None)
             if sd is None:
                 raise ToolawareError(
                     "perceived clearances need a perception model with a self-distance channel"
                 )
             clr = perceived_clearances(sd, voxels, prev, occ, proprio)
-        return Perceived(out.latent, out.v_body, out.v_tool, occ, clr)
+        if self._closing_args is not None:
+            assert clr is not None
+            if self.closing is None:
+                res_m, dt, tau_s = self._closing_args
+                parts = clr.shape[-1] // 3
+                self.closing = ClosingSpeed(clr.shape[0], parts, res_m, dt, tau_s, device=clr.device)
+            closing = self.closing.update(clr)
+        return Perceived(out.latent, out.v_body, out.v_tool, occ, clr, closing)

@@ -25,7 +25,7 @@ from toolaware_core.errors import ToolawareError
 from toolaware_core.jobs.progress import emit_progress
 from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import COST_NAMES, P3OConfig
-from toolaware_core.policy.inputs import check_inputs, inputs_dim, policy_inputs
+from toolaware_core.policy.inputs import CLOSING_TAU_S, check_inputs, inputs_dim, policy_inputs
 from toolaware_core.policy.observer import Perceived, PerceptionMemory
 from toolaware_core.policy.p3o import (
     gaussian_kl,
@@ -177,12 +177,19 @@ def train_policy(
             return {k: list(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()}
 
         want, got = plain(dict(policy.hparams)), plain(dict(init_section.get("hparams", {})))
-        if {k: got.get(k) for k in want} != want:
+        sizes = [k for k in want if k not in ("inputs", "inputs_dim")]
+        got_inputs = tuple(got.get("inputs", ()))
+        if {k: got.get(k) for k in sizes} != {k: want[k] for k in sizes} or not set(got_inputs) <= set(
+            policy.inputs
+        ):
             raise ToolawareError(
                 f"policy init: the bundle's policy has hparams {got}; allowed: {want} "
-                "(same latent, proprio and hidden sizes as this configuration)"
+                "(same latent, proprio and hidden sizes as this configuration, inputs a subset of its own)"
             )
-        policy.load_state_dict(init_section["state_dict"])
+        if got_inputs == policy.inputs:
+            policy.load_state_dict(init_section["state_dict"])
+        else:  # new inputs start with zero weights: the policy acts as the bundle's until trained
+            policy.load_with_fewer_inputs(init_section["state_dict"], got_inputs, len(world.chain.capsules))
         train = init_section.get("train", {})
         start_iter, env_steps = int(train.get("iterations", 0)), int(train.get("env_steps", 0))
     q_lower = torch.as_tensor(world.chain.q_lower, dtype=torch.float32, device=device)
@@ -208,6 +215,8 @@ def train_policy(
 
     perception.reset()
     need_clearance = "clearance" in policy.inputs
+    if "closing" in policy.inputs:
+        perception.track_closing(workcell.workspace.resolution, workcell.dt, CLOSING_TAU_S)
     feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
     ep_return = torch.zeros(N, device=device)
     ep_len = torch.zeros(N, device=device)
@@ -235,7 +244,7 @@ def train_policy(
             for _t in range(cfg.num_steps):
                 q_ik = world.nominal_action()
                 extra = policy_inputs(policy.inputs, q=obs.q, q_ik=q_ik, action_scale=policy.action_scale,
-                                      clearance=feat.clearance)  # fmt: skip
+                                      clearance=feat.clearance, closing=feat.closing)  # fmt: skip
                 raw = policy.raw_obs(feat.latent, obs.proprio, extra)
                 policy.normalizer.update(raw)
                 o = policy.normalizer(raw)
@@ -278,7 +287,7 @@ def train_policy(
                 feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
             q_ik_last = world.nominal_action() if "ik_step" in policy.inputs else None
             extra = policy_inputs(policy.inputs, q=obs.q, q_ik=q_ik_last, action_scale=policy.action_scale,
-                                  clearance=feat.clearance)  # fmt: skip
+                                  clearance=feat.clearance, closing=feat.closing)  # fmt: skip
             last_o = policy.obs(feat.latent, obs.proprio, extra)
             last_value, last_cost_values = policy.ac.values(last_o)
         storage.compute_returns(last_value, last_cost_values, cfg.gamma, cfg.lam)
