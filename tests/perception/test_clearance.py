@@ -72,27 +72,53 @@ def test_capsule_parts_reduce_to_parts(tiny_workcell: Workcell) -> None:
 
 
 def test_closing_speed_by_hand() -> None:
-    """Two parts (C = 1), res 0.05 m, dt 0.02 s, tau 0.1 s (weight 0.2 a tick); the features are
-    [pred (2), memory (2), measured (2)]."""
+    """Two parts (C = 1), res 0.05 m, dt 0.02 s, tau 0.1 s (weight 0.2 a tick)."""
     import pytest
 
     from toolaware_core.errors import ToolawareError
 
     est = ClosingSpeed(2, 2, res_m=0.05, dt=0.02, tau_s=0.1)
-    f = torch.tensor([[0.20, 0.30, 0.30, 0.30, 0.0, 0.0], [0.10, 0.10, 0.12, 0.10, 0.0, 0.0]])
+    pred = torch.tensor([[0.20, 0.30], [0.10, 0.10]])
+    mem = torch.tensor([[0.30, 0.30], [0.12, 0.10]])
     # the first update only sets the reference (an episode's first memory is empty)
-    torch.testing.assert_close(est.update(f), torch.zeros(2, 2))
+    torch.testing.assert_close(est.update(pred, mem), torch.zeros(2, 2))
     # env 0: memory 0.30, pred 0.20 -> 0.1 m, clipped to one cell 0.05 m, / 0.02 s = 2.5 m/s, x 0.2
     # env 1: memory 0.12, pred 0.10 -> 0.02 m / 0.02 s = 1.0 m/s (closing), x 0.2; the tool part 0
-    got = est.update(f)
-    torch.testing.assert_close(got, torch.tensor([[0.5, 0.0], [0.2, 0.0]]))
+    torch.testing.assert_close(est.update(pred, mem), torch.tensor([[0.5, 0.0], [0.2, 0.0]]))
     # env 1 moves away by 0.01 m: (0.8 x 0.2) + 0.2 x (-0.5) = 0.06; env 0 restarts
-    f2 = f.clone()
-    f2[1, 0], f2[1, 2] = 0.11, 0.10
+    pred2, mem2 = pred.clone(), mem.clone()
+    pred2[1, 0], mem2[1, 0] = 0.11, 0.10
     est.reset(torch.tensor([True, False]))
-    got = est.update(f2)
-    torch.testing.assert_close(got, torch.tensor([[0.0, 0.0], [0.06, 0.0]]))
+    torch.testing.assert_close(est.update(pred2, mem2), torch.tensor([[0.0, 0.0], [0.06, 0.0]]))
     with pytest.raises(ToolawareError, match="allowed"):
-        est.update(torch.zeros(2, 4))
+        est.update(torch.zeros(2, 3), torch.zeros(2, 3))
     with pytest.raises(ToolawareError, match="tau_s"):
         ClosingSpeed(1, 2, 0.05, 0.02, tau_s=0.0)
+
+
+def test_shelled_clearances_match_brute_force(tiny_workcell: Workcell) -> None:
+    """The pred / memory pair of the closing speed: each grid's nearest cell (probability > 0.5) among
+    those beyond the shell of body and tool box. In the numpy reference that is the "measured" rule
+    (occupied and farther than the shell), applied to the grid in place of the input voxels."""
+    from toolaware_core.perception.clearance import shelled_clearances
+
+    chain = load_chain(tiny_workcell)
+    sd = SelfDistance.from_workcell(tiny_workcell, chain)
+    cells = voxel_centres_world(tiny_workcell).reshape(-1, 3)
+    shape = tiny_workcell.grid_shape
+    rng = np.random.default_rng(5)
+    size, offset = (0.1, 0.14, 0.12), (0.01, -0.02, 0.08)
+    C1 = len(chain.capsules) + 1
+    for shell, dense in ((0.055, False), (0.1, False), (0.1, True)):
+        q = chain.q_home + (0.0 if dense else rng.uniform(-0.8, 0.8, chain.nq))
+        pr = _proprio(chain, q, size, offset)
+        occ = np.ones(shape) if dense else rng.uniform(0, 1, shape) * (rng.uniform(0, 1, shape) < 0.3)
+        prev = rng.uniform(0, 1, shape) * (rng.uniform(0, 1, shape) < 0.3)
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32)[None]  # noqa: E731
+        pred, mem = shelled_clearances(sd, t(prev), t(occ), pr, shell_m=shell)
+        for got, grid in ((pred, occ), (mem, prev)):
+            ref = _reference(chain, q, size, offset, cells, (), grid, shell, 0.3, 0.05)
+            np.testing.assert_allclose(got[0].numpy(), ref[:C1], atol=2e-4)
+        if dense:  # every cell occupied: the shell leaves the nearest ones out
+            unshelled = _reference(chain, q, size, offset, cells, (occ,), np.zeros(shape), shell, 0.3, 0.05)
+            assert np.any(pred[0].numpy() > unshelled[:C1] + 1e-3)

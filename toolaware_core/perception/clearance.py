@@ -16,9 +16,10 @@ stand-in for those true clearances, computed from what the perception model alre
 Each is clipped to ``[-clip_low_m, far_m]`` (``far_m``: nothing within reach). Distances are measured
 from the voxel centres, so they are as coarse as the grid (5 cm cells on the default workcell).
 
-:class:`ClosingSpeed` turns the ``pred`` / ``memory`` pair into a closing-speed estimate per capsule and
-tool box: each tick's ``memory - pred`` (both measured from the current pose, so the arm's own motion
-does not count) clipped to one cell and averaged over ``tau_s``, as the perceived teacher's scene does
+:class:`ClosingSpeed` turns a ``pred`` / ``memory`` pair (:func:`shelled_clearances`: the cells beyond
+the self-shell only) into a closing-speed estimate per capsule and tool box: each tick's ``memory -
+pred`` (both measured from the current pose, so the arm's own motion does not count) clipped to one
+cell and averaged over ``tau_s``, as the perceived teacher's scene does
 (:class:`toolaware_core.policy.perceived_scene.PerceivedScene`). One tick's difference is as coarse as
 a cell (a cell appearing reads as 5 cm in 20 ms); the average is what a steady approach looks like.
 """
@@ -64,15 +65,42 @@ def perceived_clearances(
     n = voxels.shape[0]
     d_caps, d_tool = self_distance.capsule_parts(proprio)
     d = torch.cat([d_caps, d_tool[:, None]], dim=1)  # (N, C + 1, M)
-    far = torch.full_like(d, far_m)
-    feats = []
-    for grid in (occ, prev_occ):
-        hit = grid.reshape(n, 1, -1) > 0.5
-        feats.append(torch.where(hit, d, far).amin(-1))
+    feats = [_nearest(d, grid.reshape(n, 1, -1) > 0.5, far_m) for grid in (occ, prev_occ)]
     d_self = torch.minimum(d_caps.amin(1), d_tool)[:, None]  # (N, 1, M)
-    hit = (voxels.reshape(n, 1, -1) > 0.5) & (d_self > inner_m)
-    feats.append(torch.where(hit, d, far).amin(-1))
+    feats.append(_nearest(d, (voxels.reshape(n, 1, -1) > 0.5) & (d_self > inner_m), far_m))
     return torch.cat(feats, dim=-1).clamp(-clip_low_m, far_m)
+
+
+def _nearest(d: torch.Tensor, hit: torch.Tensor, far_m: float) -> torch.Tensor:
+    """(N, C + 1) the smallest of the distances d (N, C + 1, M) over the cells where hit (N, 1, M)."""
+    return torch.where(hit, d, torch.full_like(d, far_m)).amin(-1)
+
+
+def shelled_clearances(
+    self_distance: SelfDistance,
+    prev_occ: torch.Tensor,
+    occ: torch.Tensor,
+    proprio: torch.Tensor,
+    shell_m: float = 0.055,
+    far_m: float = 0.3,
+    clip_low_m: float = 0.05,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``pred`` and ``memory`` clearances (each (N, C + 1) [m]) to the predicted cells farther than
+    ``shell_m`` from body and tool box now, the input of :class:`ClosingSpeed`.
+
+    The decoder's false positives hug the robot and move with it; measured from the current pose, such
+    a cell trailing the arm was nearer a tick ago than now, and would read as an obstacle closing in.
+    The perceived teacher's scene leaves the same shell out. Arguments as :func:`perceived_clearances`.
+    """
+    n = occ.shape[0]
+    d_caps, d_tool = self_distance.capsule_parts(proprio)
+    d = torch.cat([d_caps, d_tool[:, None]], dim=1)  # (N, C + 1, M)
+    outside = torch.minimum(d_caps.amin(1), d_tool)[:, None] > shell_m  # (N, 1, M)
+    pred, memory = (
+        _nearest(d, (grid.reshape(n, 1, -1) > 0.5) & outside, far_m).clamp(-clip_low_m, far_m)
+        for grid in (occ, prev_occ)
+    )
+    return pred, memory
 
 
 class ClosingSpeed:
@@ -117,14 +145,15 @@ class ClosingSpeed:
             self.speed = torch.where(mask[:, None], torch.zeros_like(self.speed), self.speed)
             self._fresh = self._fresh | mask
 
-    def update(self, clearance: torch.Tensor) -> torch.Tensor:
-        """Fold one tick's clearances (N, 3 (C + 1)) (:func:`perceived_clearances`) in; the estimate (N, C + 1)."""
+    def update(self, pred: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        """Fold one tick's clearances to this tick's cells and to the memory's (each (N, C + 1), measured
+        from the current pose: :func:`shelled_clearances`) in; the estimate (N, C + 1) [m/s]."""
         c = self.num_parts
-        if clearance.shape[-1] != len(CLEARANCE_KINDS) * c:
+        if pred.shape[-1] != c or memory.shape != pred.shape:
             raise ToolawareError(
-                f"closing speed: got clearances of shape {tuple(clearance.shape)}; allowed: (N, {3 * c})"
+                f"closing speed: got clearances of shapes {tuple(pred.shape)} and {tuple(memory.shape)}; "
+                f"allowed: two of (N, {c})"
             )
-        pred, memory = clearance[:, :c], clearance[:, c : 2 * c]
         change = (memory - pred).clamp(-self.res_m, self.res_m) / self.dt
         change = torch.where(self._fresh[:, None], torch.zeros_like(change), change)
         self.speed = (1.0 - self.alpha) * self.speed + self.alpha * change
@@ -132,4 +161,4 @@ class ClosingSpeed:
         return self.speed
 
 
-__all__ = ["CLEARANCE_KINDS", "ClosingSpeed", "clearance_dim", "perceived_clearances"]
+__all__ = ["CLEARANCE_KINDS", "ClosingSpeed", "clearance_dim", "perceived_clearances", "shelled_clearances"]

@@ -13,7 +13,7 @@ from typing import Any, Protocol
 import torch
 
 from toolaware_core.errors import ToolawareError
-from toolaware_core.perception.clearance import ClosingSpeed, perceived_clearances
+from toolaware_core.perception.clearance import ClosingSpeed, perceived_clearances, shelled_clearances
 
 
 class PerceptionLike(Protocol):
@@ -40,7 +40,7 @@ class Perceived:
     """(N, nx, ny, nz) predicted obstacle probabilities (the next tick's memory)."""
     clearance: torch.Tensor | None = None
     """(N, 3 (C + 1)) perceived clearances (:func:`~toolaware_core.perception.clearance.perceived_clearances`)
-    when asked for (always while closing speeds are tracked)."""
+    when asked for."""
     closing: torch.Tensor | None = None
     """(N, C + 1) closing-speed estimate (:class:`~toolaware_core.perception.clearance.ClosingSpeed`) [m/s]
     while :meth:`PerceptionMemory.track_closing` is on."""
@@ -77,8 +77,8 @@ class PerceptionMemory:
         """The closing-speed estimate (allocated on the first :meth:`observe` after :meth:`track_closing`)."""
 
     def track_closing(self, res_m: float, dt: float, tau_s: float = 0.5) -> None:
-        """From now on also estimate each env's closing speeds (``Perceived.closing``; the clearances are
-        then computed every tick): grid resolution ``res_m`` [m], control period ``dt`` and averaging time
+        """From now on also estimate each env's closing speeds (``Perceived.closing``, from
+        :func:`~toolaware_core.perception.clearance.shelled_clearances` every tick): grid resolution ``res_m`` [m], control period ``dt`` and averaging time
         ``tau_s`` [s]."""
         self._closing_args = (float(res_m), float(dt), float(tau_s))
         self.closing = None
@@ -113,12 +113,14 @@ class PerceptionMemory:
                 raise ToolawareError(
                     "perceived clearances need a perception model with a self-distance channel"
                 )
-            clr = perceived_clearances(sd, voxels, prev, occ, proprio)
-        if self._closing_args is not None:
-            assert clr is not None
-            if self.closing is None:
-                res_m, dt, tau_s = self._closing_args
-                parts = clr.shape[-1] // 3
-                self.closing = ClosingSpeed(clr.shape[0], parts, res_m, dt, tau_s, device=clr.device)
-            closing = self.closing.update(clr)
+            if clearance:
+                clr = perceived_clearances(sd, voxels, prev, occ, proprio)
+            if self._closing_args is not None:
+                pred, mem = shelled_clearances(sd, prev, occ, proprio)
+                if self.closing is None:
+                    res_m, dt, tau_s = self._closing_args
+                    self.closing = ClosingSpeed(
+                        pred.shape[0], pred.shape[1], res_m, dt, tau_s, device=pred.device
+                    )
+                closing = self.closing.update(pred, mem)
         return Perceived(out.latent, out.v_body, out.v_tool, occ, clr, closing)
