@@ -84,6 +84,9 @@ def test_a_policy_with_new_inputs_acts_as_the_one_it_was_loaded_from() -> None:
     torch.testing.assert_close(c_new, c_old)
     with pytest.raises(ToolawareError, match="not a subset"):
         old.load_with_fewer_inputs(new.state_dict(), names_new, C)
+    partial = {k: v for k, v in old.state_dict().items() if k != "ac.log_std"}
+    with pytest.raises(ToolawareError, match="lacks"):
+        new.load_with_fewer_inputs(partial, names_old, C)
 
 
 def test_policy_observation_with_inputs_and_old_hparams() -> None:

@@ -105,7 +105,7 @@ def shelled_clearances(
 
 class ClosingSpeed:
     """Per env, the averaged closing speed of the perceived obstacles toward each capsule and the tool
-    box [m/s] (module docstring), from consecutive :func:`perceived_clearances` vectors.
+    box [m/s] (module docstring), from each tick's :func:`shelled_clearances` pair.
 
     Args:
         num_envs: N.

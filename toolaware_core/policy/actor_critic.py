@@ -289,6 +289,9 @@ class Policy(nn.Module):
             idx += list(range(base + s_new.start, base + s_new.stop))
         cols = torch.tensor(idx, dtype=torch.long)
         wide = {k: v.clone() for k, v in self.state_dict().items()}
+        missing = sorted(set(wide) - set(state))
+        if missing:
+            raise ToolawareError(f"policy init: the state lacks {missing}")
         first = ("ac.actor.0.weight", "ac.critic_trunk.0.weight")
         for k, v in state.items():
             if k not in wide:

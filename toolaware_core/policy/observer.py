@@ -78,8 +78,8 @@ class PerceptionMemory:
 
     def track_closing(self, res_m: float, dt: float, tau_s: float = 0.5) -> None:
         """From now on also estimate each env's closing speeds (``Perceived.closing``, from
-        :func:`~toolaware_core.perception.clearance.shelled_clearances` every tick): grid resolution ``res_m`` [m], control period ``dt`` and averaging time
-        ``tau_s`` [s]."""
+        :func:`~toolaware_core.perception.clearance.shelled_clearances` every tick): grid resolution
+        ``res_m`` [m], control period ``dt`` and averaging time ``tau_s`` [s]."""
         self._closing_args = (float(res_m), float(dt), float(tau_s))
         self.closing = None
 
