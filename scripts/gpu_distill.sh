@@ -6,6 +6,7 @@
 #   INPUTS   policy inputs (default ik_step,clearance,closing)
 #   INIT     bundle whose policy starts the run when there is no checkpoint (default models/indy7_paper.pt)
 #   EPS      evaluation episodes per mode (default 250)
+#   CALL_S   seconds the whole call may take; the evaluation gets what training left (default 570)
 #   EVAL_EXTRA  extra eval flags (default --perceived-teacher --teacher-clearance 0.1)
 set -uo pipefail
 W=workcells/indy7_paper.yaml
@@ -20,7 +21,7 @@ python -m app train policy --workcell $W --bundle models/indy7_paper.pt "${INIT_
 echo "train wall $(( $(date +%s) - t0 )) s"
 t1=$(date +%s)
 # shellcheck disable=SC2086
-timeout $(( 570 - t1 + t0 )) python -m app eval policy --workcell $W --bundle "$OUT/d/bundle.pt" \
+timeout $(( ${CALL_S:-570} - t1 + t0 )) python -m app eval policy --workcell $W --bundle "$OUT/d/bundle.pt" \
   --episodes "${EPS:-250}" --device cuda ${EVAL_EXTRA:---perceived-teacher --teacher-clearance 0.1} --json \
   > "$OUT/d/eval.json" 2>"$OUT/d/eval.err"
 echo "eval rc $? wall $(( $(date +%s) - t1 )) s"
