@@ -38,6 +38,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the body clearance d0 of --teacher and --perceived-teacher [m] (default 0.05)",
     )
     p.add_argument(
+        "--teacher-near-target",
+        default=None,
+        metavar="R[,D]",
+        help="within R of the target the teachers' body d0 falls linearly to D at the target [m] (D default "
+        "0.03; default: one d0 everywhere)",
+    )
+    p.add_argument(
         "--gt-switch",
         action="store_true",
         help="also evaluate ours with a ground-truth switch (the policy acts within 5 cm of an obstacle "
@@ -55,6 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from app.commands.train_policy import parse_near_target
     from toolaware_core.errors import ToolawareError
     from toolaware_core.jobs.train_pipeline import evaluate_bundle, plain_json, resolve_device
     from toolaware_core.perception.bundle import ModelBundle
@@ -84,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         raise ToolawareError(f"--teacher-clearance: got {d0}; allowed: a clearance in (0, 1) [m]")
     res = evaluate_bundle(
         wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr,
-        teacher_clearance=d0,
+        teacher_clearance=d0, teacher_near_target=parse_near_target(args.teacher_near_target),
     )  # fmt: skip
     print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

@@ -104,6 +104,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "for a static scene (default: preset, 0.5)",
     )
     p.add_argument(
+        "--teacher-near-target",
+        default=None,
+        metavar="R[,D]",
+        help="with --imitation teacher: within R of the target the body d0 falls linearly to D at the target "
+        "[m] (D default 0.03; default: one d0 everywhere)",
+    )
+    p.add_argument(
         "--distill",
         action="store_true",
         help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
@@ -128,6 +135,26 @@ def parse_cost_limits(text: str | None) -> tuple[float, float, float, float] | N
             f"{len(COST_NAMES)} finite rates >= 0, comma-separated, for {', '.join(COST_NAMES)}",
         )
     return (vals[0], vals[1], vals[2], vals[3])
+
+
+def parse_near_target(text: str | None) -> tuple[float, float] | None:
+    """``"R[,D]"`` -> (near_target_m, clearance_near_m) (D default 0.03; None: not given); a clear error
+    otherwise."""
+    from toolaware_core.errors import ToolawareError
+
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) == 1:
+        vals.append(0.03)
+    if len(vals) != 2 or not all(0.0 < v < 1.0 for v in vals):
+        raise ToolawareError(
+            f"--teacher-near-target: got {text!r}; allowed: R or R,D, distances in (0, 1) [m]"
+        )
+    return vals[0], vals[1]
 
 
 def parse_policy_inputs(text: str | None) -> tuple[str, ...] | None:
@@ -202,6 +229,9 @@ def run(args: argparse.Namespace) -> int:
                 f"--teacher-closing-tau: got {args.teacher_closing_tau!r}; allowed: a time > 0 [s] or 'none'"
             ) from None
         teacher = dataclasses.replace(teacher, closing_tau_s=tau_v)
+    near = parse_near_target(args.teacher_near_target)
+    if near is not None:
+        teacher = dataclasses.replace(teacher, near_target_m=near[0], clearance_near_m=near[1])
     if teacher != cfg.teacher:
         changes["teacher"] = teacher
     cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]

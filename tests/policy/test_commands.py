@@ -93,3 +93,22 @@ def test_perceived_teacher_options_are_checked(capsys: pytest.CaptureFixture[str
     for bad in ("0", "1.5", "nan"):
         assert main(["eval", "policy", "--teacher-clearance", bad, "--device", "cpu"]) == 2
         assert "--teacher-clearance" in capsys.readouterr().err
+
+
+def test_teacher_near_target_parsed_and_checked(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    from app.commands.train_policy import parse_near_target
+    from toolaware_core.errors import ToolawareError
+
+    assert parse_near_target(None) is None
+    assert parse_near_target("0.15") == (0.15, 0.03)
+    assert parse_near_target("0.2,0.02") == (0.2, 0.02)
+    for bad in ("x", "0.15,2", "0,0.03", "0.1,0.02,0.3"):
+        with pytest.raises(ToolawareError, match="--teacher-near-target"):
+            parse_near_target(bad)
+    # D above the body d0 is refused by the teacher's own check
+    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
+            "--teacher-clearance", "0.05", "--device", "cpu", "--run-dir", str(tmp_path)]  # fmt: skip
+    assert main([*base, "--teacher-near-target", "0.15,0.08"]) == 2
+    assert "clearance_near_m: got 0.08" in capsys.readouterr().err
+    assert main(["eval", "policy", "--teacher-near-target", "2", "--device", "cpu"]) == 2
+    assert "--teacher-near-target" in capsys.readouterr().err

@@ -13,7 +13,13 @@ from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE, pro
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.runner import imitation_weight, train_policy
-from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig, select_step, teacher_costs
+from toolaware_core.policy.teacher import (
+    SamplingTeacher,
+    TeacherConfig,
+    body_clearance,
+    select_step,
+    teacher_costs,
+)
 from toolaware_core.workcell import Workcell
 from toolaware_core.world import BatchedWorld, WorldConfig
 from toolaware_core.world.scene import pack_prism
@@ -47,6 +53,38 @@ def test_costs_by_hand() -> None:
     c0 = 2.0 * ((0.02**2 + 0.01**2) / 0.05**2 + 0.01**2 / 0.02**2)
     c1 = 1.0 + 0.25 + 2.0 * (0.08**2 + 0.1**2) / 0.05**2
     torch.testing.assert_close(c, torch.tensor([[c0, c1]]))
+    # a body d0 of 2 cm for this env (near its target): ref min(0.02, c_now) = 0.02 on both capsules;
+    # candidate 0 ReLU(0.02 - 0.01)^2 / 0.02^2; candidate 1 self-collides at -0.02: 2 x (0.04)^2 / 0.02^2
+    c = teacher_costs(
+        step,
+        d_ik,
+        bound,
+        body_now,
+        tool_now,
+        body,
+        tool,
+        hits,
+        torch.tensor([False]),
+        cfg,
+        torch.tensor([0.02]),
+    )
+    torch.testing.assert_close(
+        c, torch.tensor([[2.0 * 0.01**2 / 0.02**2, 1.25 + 2.0 * 2 * 0.04**2 / 0.02**2]])
+    )
+
+
+def test_body_clearance_near_the_target_by_hand() -> None:
+    cfg = TeacherConfig(clearance_m=0.1, near_target_m=0.15, clearance_near_m=0.03)
+    got = body_clearance(torch.tensor([0.0, 0.075, 0.15, 0.3]), cfg)
+    torch.testing.assert_close(got, torch.tensor([0.03, 0.065, 0.1, 0.1]))
+    torch.testing.assert_close(
+        body_clearance(torch.tensor([0.0]), TeacherConfig(clearance_m=0.1)), torch.tensor([0.1])
+    )
+    with pytest.raises(ToolawareError, match="near_target_m"):
+        TeacherConfig(near_target_m=0.0)
+    with pytest.raises(ToolawareError, match="clearance_near_m"):
+        TeacherConfig(clearance_m=0.05, near_target_m=0.1, clearance_near_m=0.06)
+    TeacherConfig(clearance_m=0.02)  # without near_target_m the near d0 is not checked against it
 
 
 def test_config_is_checked() -> None:
@@ -130,6 +168,13 @@ def test_teacher_keeps_the_nominal_step_when_nothing_is_near(
     q_ik = w.nominal_action()
     d_ik = torch.maximum(torch.minimum(q_ik - w.q, bound), -bound)
     torch.testing.assert_close(t.act(w.q, w.mode), w.q + d_ik)
+    # with a near-target d0 and nothing near, the same step; without the target error, a clear error
+    near = SamplingTeacher(
+        w, bound, TeacherConfig(candidates=16, softmin_temperature=temperature, near_target_m=0.1)
+    )
+    torch.testing.assert_close(near.act(w.q, w.mode, target_error=torch.tensor([0.0, 0.05, 0.5])), w.q + d_ik)
+    with pytest.raises(ToolawareError, match="target error"):
+        near.act(w.q, w.mode)
 
 
 def test_teacher_backs_off_from_an_approaching_obstacle(tiny_workcell: Workcell) -> None:

@@ -180,10 +180,12 @@ def evaluate_bundle(
     show_progress: bool = True,
     switch_threshold: float | None = None,
     teacher_clearance: float | None = None,
+    teacher_near_target: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
     """Table II metrics of a bundle with a policy (see :func:`toolaware_core.policy.evaluate.evaluate`);
     ``switch_threshold``: the critic threshold of ``ours`` (default the workcell's); ``teacher_clearance``:
-    the teachers' body d0 (default :class:`TeacherConfig`'s)."""
+    the teachers' body d0 (default :class:`TeacherConfig`'s); ``teacher_near_target``: (near_target_m,
+    clearance_near_m) of the teachers (default: one d0 everywhere)."""
     policy = load_policy(bundle, device)
     model = bundle.perception.to(device)
     sec = bundle.policy or {}
@@ -199,6 +201,13 @@ def evaluate_bundle(
     if teacher_clearance is not None:
         cfg = dataclasses.replace(
             cfg, teacher=dataclasses.replace(cfg.teacher, clearance_m=teacher_clearance)
+        )
+    if teacher_near_target is not None:
+        cfg = dataclasses.replace(
+            cfg,
+            teacher=dataclasses.replace(
+                cfg.teacher, near_target_m=teacher_near_target[0], clearance_near_m=teacher_near_target[1]
+            ),
         )
     t0 = time.perf_counter()
     res = evaluate(

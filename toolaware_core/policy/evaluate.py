@@ -193,7 +193,7 @@ def run_episodes(
             if scene is not None:
                 assert feat is not None
                 scene.update(feat.occupancy, obs.proprio, reset=fresh)
-            q_des = teacher.act(obs.q, obs.mode)
+            q_des = teacher.act(obs.q, obs.mode, target_error=pe)
         elif controller == "random":
             scale = workcell.limits.joint_speed_fraction * dq_max * dt
             u = torch.rand(N, nq, generator=gen, device=device) * 2.0 - 1.0

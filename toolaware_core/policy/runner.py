@@ -253,7 +253,11 @@ def train_policy(
                 value, cost_values = policy.ac.values(o)
                 if scene is not None:
                     scene.update(feat.occupancy, obs.proprio, reset=fresh)
-                q_nominal = teacher.act(obs.q, obs.mode, q_ik) if teacher is not None else q_ik
+                if teacher is not None:
+                    pe = (obs.T_base_ee[:, :3, 3] - obs.T_base_target[:, :3, 3]).norm(dim=-1)
+                    q_nominal = teacher.act(obs.q, obs.mode, q_ik, target_error=pe)
+                else:
+                    q_nominal = q_ik
                 u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
                 imitation_w = None
                 if teacher is not None:

@@ -16,7 +16,8 @@ on any obstacle:
    sum_capsules ReLU(min(d0, c_now) - c)^2 (+ the same for the tool box in Protective mode, with its own
    ``d0 = tool_clearance_m``, and a self-collision counted as c = -d0 on every capsule): a capsule may
    not come closer than it is now
-   while it is within ``d0 = clearance_m`` of an obstacle, and is free farther out. Measured per capsule
+   while it is within ``d0 = clearance_m`` of an obstacle, and is free farther out (with
+   ``near_target_m``, d0 shrinks near the target: :func:`body_clearance`). Measured per capsule
    against its own current clearance, a pair that never changes (a link resting next to a fixture) costs
    nothing.
 4. The cheapest candidate wins; ties (nothing near) pick the nominal IK step exactly. With
@@ -90,6 +91,16 @@ class TeacherConfig:
     perceived scene. On the 50 CPU episodes per mode (d0 10 cm), static: Protective 63.04 / 17.39 /
     19.56 %, Engage 55.55 / 16.66 %; 0.5 s: 47.82 / 0.0 / 6.52 %, 40.74 / 1.85 % (docs/policy.md,
     session 10)."""
+    near_target_m: float | None = None
+    """Within this distance of the target (the flange's position error) the body d0 falls linearly from
+    ``clearance_m`` to ``clearance_near_m`` [m]; None: one d0 everywhere. Targets lie in free space but
+    often beside an obstacle, and with one d0 of 10 cm the rule "do not close in" stopped the perceived
+    teacher a median 2.3 cm short of such targets. On the 50 CPU episodes per mode (perceived, closing
+    speeds over 0.5 s, d0 10 cm), Protective success / collision / tool violation and Engage success /
+    collision: without it 47.82 / 0.0 / 6.52 % and 40.74 / 1.85 %; with 0.15 m and 3 cm 56.52 / 2.17 /
+    8.69 % and 68.51 / 1.85 % (docs/policy.md, session 11)."""
+    clearance_near_m: float = 0.03
+    """The body d0 at the target itself when ``near_target_m`` is set [m]."""
     softmin_temperature: float | None = None
     """None: the cheapest candidate wins (step 4). A temperature T > 0: the step is the mean of the
     candidates weighted by softmax(-(cost - min cost) / T), a smoother function of the state, wherever
@@ -108,6 +119,13 @@ class TeacherConfig:
             v = getattr(self, name)
             if not v > 0:
                 raise ToolawareError(f"teacher {name}: got {v}; allowed: > 0")
+        if self.near_target_m is not None and not self.near_target_m > 0:
+            raise ToolawareError(f"teacher near_target_m: got {self.near_target_m}; allowed: > 0 [m] or none")
+        if self.near_target_m is not None and not 0 < self.clearance_near_m <= self.clearance_m:
+            raise ToolawareError(
+                f"teacher clearance_near_m: got {self.clearance_near_m}; allowed: in (0, clearance_m = "
+                f"{self.clearance_m}] [m]"
+            )
         if self.tool_clearance_m is not None and not self.tool_clearance_m > 0:
             raise ToolawareError(
                 f"teacher tool_clearance_m: got {self.tool_clearance_m}; allowed: > 0 or none"
@@ -135,6 +153,7 @@ def teacher_costs(
     self_hit: list[torch.Tensor],
     protective: torch.Tensor,
     cfg: TeacherConfig,
+    d0_body: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Cost (N, K) of candidate steps (N, K, nq) (module docstring, step 3).
 
@@ -143,19 +162,32 @@ def teacher_costs(
         body_now: (N, C) capsule clearances now; tool_now: (N,) tool margin now [m].
         body, tool, self_hit: per horizon, (N, K, C), (N, K), (N, K) (:meth:`BatchedWorld.clearances_at`).
         protective: (N,) bool, the tool box counts.
+        d0_body: (N,) the body d0 per env [m] (:func:`body_clearance`); None: ``cfg.clearance_m``.
     """
-    d0 = cfg.clearance_m
+    d0 = (torch.full_like(tool_now, cfg.clearance_m) if d0_body is None else d0_body.to(tool_now.dtype))[
+        :, None
+    ]  # (N, 1)
     d0_t = cfg.clearance_m if cfg.tool_clearance_m is None else cfg.tool_clearance_m
     track = ((step - d_ik[:, None]) / bound).square().sum(-1)
-    ref_b = body_now.clamp(max=d0)[:, None]  # (N, 1, C)
+    ref_b = torch.minimum(body_now, d0)[:, None]  # (N, 1, C)
     ref_t = tool_now.clamp(max=d0_t)[:, None]  # (N, 1)
     pen_b = torch.zeros_like(track)
     pen_t = torch.zeros_like(track)
     for b, t, s in zip(body, tool, self_hit, strict=True):
-        b = torch.where(s[..., None], torch.full_like(b, -d0), b)
+        b = torch.where(s[..., None], -d0[:, :, None].expand_as(b), b)
         pen_b = pen_b + torch.relu(ref_b - b).square().sum(-1)
         pen_t = pen_t + torch.where(protective[:, None], torch.relu(ref_t - t).square(), torch.zeros_like(t))
-    return track + cfg.clearance_weight * (pen_b / d0**2 + pen_t / d0_t**2)
+    return track + cfg.clearance_weight * (pen_b / d0.square() + pen_t / d0_t**2)
+
+
+def body_clearance(target_error: torch.Tensor, cfg: TeacherConfig) -> torch.Tensor:
+    """(N,) the body d0 [m] at a flange position error (N,) [m]: ``clearance_m``, falling linearly to
+    ``clearance_near_m`` at the target within ``near_target_m`` of it (``TeacherConfig.near_target_m``)."""
+    far = torch.full_like(target_error, cfg.clearance_m)
+    if cfg.near_target_m is None:
+        return far
+    frac = (target_error / cfg.near_target_m).clamp(0.0, 1.0)
+    return cfg.clearance_near_m + (cfg.clearance_m - cfg.clearance_near_m) * frac
 
 
 def select_step(step: torch.Tensor, cost: torch.Tensor, temperature: float | None) -> torch.Tensor:
@@ -212,9 +244,18 @@ class SamplingTeacher:
         return torch.maximum(torch.minimum(step, self.bound), -self.bound)
 
     @torch.no_grad()
-    def act(self, q: torch.Tensor, mode: torch.Tensor, q_ik: torch.Tensor | None = None) -> torch.Tensor:
+    def act(
+        self,
+        q: torch.Tensor,
+        mode: torch.Tensor,
+        q_ik: torch.Tensor | None = None,
+        target_error: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """q_des (N, nq) [rad] for the world's current state (q (N, nq), mode (N,)); ``q_ik``: the world's
-        ``nominal_action()`` of this state when the caller has it already (None: computed here)."""
+        ``nominal_action()`` of this state when the caller has it already (None: computed here);
+        ``target_error``: (N,) the flange's distance to its target [m] (needed with ``near_target_m``)."""
+        if self.cfg.near_target_m is not None and target_error is None:
+            raise ToolawareError("teacher near_target_m: act() needs the target error (N,) [m]")
         w = self.world
         dt = float(w.dt)
         q_ik = w.nominal_action() if q_ik is None else q_ik
@@ -232,9 +273,17 @@ class SamplingTeacher:
         cost = teacher_costs(
             step, d_ik, self.bound, body_now[:, 0], tool_now[:, 0], bodies, tools, hits,
             mode == MODE_PROTECTIVE, self.cfg,
+            None if target_error is None else body_clearance(target_error.to(q.dtype), self.cfg),
         )  # fmt: skip
         chosen = select_step(step, cost, self.cfg.softmin_temperature)
         return torch.minimum(torch.maximum(q + chosen, self.q_lower), self.q_upper)
 
 
-__all__ = ["TEACHER_SCENES", "SamplingTeacher", "TeacherConfig", "select_step", "teacher_costs"]
+__all__ = [
+    "TEACHER_SCENES",
+    "SamplingTeacher",
+    "TeacherConfig",
+    "body_clearance",
+    "select_step",
+    "teacher_costs",
+]
