@@ -8,7 +8,7 @@
 #   EPS      evaluation episodes per mode (default 250)
 #   NEAR     the teacher's near-target d0 R,D (default 0.15,0.03; "none": one d0 everywhere)
 #   CALL_S   seconds the whole call may take; the evaluation gets what training left (default 570)
-#   EVAL_EXTRA  extra eval flags (default --perceived-teacher --teacher-clearance 0.1)
+#   EVAL_EXTRA  extra eval flags (default: --perceived-teacher with the training teacher's d0)
 set -uo pipefail
 W=workcells/indy7_paper.yaml
 OUT=${OUT:?set OUT}
@@ -24,7 +24,7 @@ echo "train wall $(( $(date +%s) - t0 )) s"
 t1=$(date +%s)
 # shellcheck disable=SC2086
 timeout $(( ${CALL_S:-570} - t1 + t0 )) python -m app eval policy --workcell $W --bundle "$OUT/d/bundle.pt" \
-  --episodes "${EPS:-250}" --device cuda ${EVAL_EXTRA:---perceived-teacher --teacher-clearance 0.1 --teacher-near-target ${NEAR:-0.15,0.03}} --json \
+  --episodes "${EPS:-250}" --device cuda ${EVAL_EXTRA:---perceived-teacher --teacher-clearance 0.1 ${NEAR_ARG[*]}} --json \
   > "$OUT/d/eval.json" 2>"$OUT/d/eval.err"
 echo "eval rc $? wall $(( $(date +%s) - t1 )) s"
 python - "$OUT/d/eval.json" <<'PY'
