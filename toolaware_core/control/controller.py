@@ -37,7 +37,12 @@ from toolaware_core.control.inputs import (
 from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinematics
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
-from toolaware_core.perception.clearance import ClosingSpeed, perceived_clearances, shelled_clearances
+from toolaware_core.perception.clearance import (
+    ClosingSpeed,
+    part_distances,
+    perceived_clearances,
+    shelled_clearances,
+)
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
 from toolaware_core.perception.voxelizer import (
     Backend,
@@ -496,12 +501,15 @@ class ToolAwareController:
             T = torch.as_tensor(T_base_target, dtype=torch.float32)[None]
             q_ik = self._nominal(q_t.cpu(), T).to(self.device)
         clr = closing = None
+        sd = self._self_distance
+        needs = "clearance" in self._inputs or self._closing is not None
+        parts = part_distances(sd, proprio) if needs and sd is not None else None  # shared by both features
         if "clearance" in self._inputs:
-            assert self._self_distance is not None  # checked by the constructor
-            clr = perceived_clearances(self._self_distance, vox.float(), self._prev_occ, occ, proprio)
+            assert sd is not None  # checked by the constructor
+            clr = perceived_clearances(sd, vox.float(), self._prev_occ, occ, proprio, parts=parts)
         if self._closing is not None:
-            assert self._self_distance is not None
-            pred, mem = shelled_clearances(self._self_distance, self._prev_occ, occ, proprio)
+            assert sd is not None
+            pred, mem = shelled_clearances(sd, self._prev_occ, occ, proprio, parts=parts)
             closing = self._closing.update(pred, mem)
         out = policy_inputs(
             self._inputs, q=q_t, q_ik=q_ik, action_scale=self.policy.action_scale, clearance=clr,

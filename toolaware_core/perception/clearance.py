@@ -49,6 +49,7 @@ def perceived_clearances(
     inner_m: float = 0.055,
     far_m: float = 0.3,
     clip_low_m: float = 0.05,
+    parts: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """(N, 3 (C + 1)) clearances [m]: per source (``CLEARANCE_KINDS``), the C capsules then the tool box.
 
@@ -61,14 +62,21 @@ def perceived_clearances(
         inner_m: measured cells closer than this to body or tool box are left out.
         far_m: value when no cell qualifies, and the upper clip [m].
         clip_low_m: lower clip (inside a capsule) [m].
+        parts: :func:`part_distances` of ``proprio`` when the caller has them (None: computed here).
     """
     n = voxels.shape[0]
-    d_caps, d_tool = self_distance.capsule_parts(proprio)
-    d = torch.cat([d_caps, d_tool[:, None]], dim=1)  # (N, C + 1, M)
+    d, d_self = part_distances(self_distance, proprio) if parts is None else parts
     feats = [_nearest(d, grid.reshape(n, 1, -1) > 0.5, far_m) for grid in (occ, prev_occ)]
-    d_self = torch.minimum(d_caps.amin(1), d_tool)[:, None]  # (N, 1, M)
     feats.append(_nearest(d, (voxels.reshape(n, 1, -1) > 0.5) & (d_self > inner_m), far_m))
     return torch.cat(feats, dim=-1).clamp(-clip_low_m, far_m)
+
+
+def part_distances(self_distance: SelfDistance, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each voxel centre's distance to the capsules and the tool box, (N, C + 1, M) [m], and to the
+    nearest of them, (N, 1, M): what :func:`perceived_clearances` and :func:`shelled_clearances` share."""
+    d_caps, d_tool = self_distance.capsule_parts(proprio)
+    d = torch.cat([d_caps, d_tool[:, None]], dim=1)
+    return d, torch.minimum(d_caps.amin(1), d_tool)[:, None]
 
 
 def _nearest(d: torch.Tensor, hit: torch.Tensor, far_m: float) -> torch.Tensor:
@@ -84,6 +92,7 @@ def shelled_clearances(
     shell_m: float = 0.055,
     far_m: float = 0.3,
     clip_low_m: float = 0.05,
+    parts: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``pred`` and ``memory`` clearances (each (N, C + 1) [m]) to the predicted cells farther than
     ``shell_m`` from body and tool box now, the input of :class:`ClosingSpeed`.
@@ -93,9 +102,8 @@ def shelled_clearances(
     The perceived teacher's scene leaves the same shell out. Arguments as :func:`perceived_clearances`.
     """
     n = occ.shape[0]
-    d_caps, d_tool = self_distance.capsule_parts(proprio)
-    d = torch.cat([d_caps, d_tool[:, None]], dim=1)  # (N, C + 1, M)
-    outside = torch.minimum(d_caps.amin(1), d_tool)[:, None] > shell_m  # (N, 1, M)
+    d, d_self = part_distances(self_distance, proprio) if parts is None else parts
+    outside = d_self > shell_m  # (N, 1, M)
     pred, memory = (
         _nearest(d, (grid.reshape(n, 1, -1) > 0.5) & outside, far_m).clamp(-clip_low_m, far_m)
         for grid in (occ, prev_occ)
@@ -161,4 +169,11 @@ class ClosingSpeed:
         return self.speed
 
 
-__all__ = ["CLEARANCE_KINDS", "ClosingSpeed", "clearance_dim", "perceived_clearances", "shelled_clearances"]
+__all__ = [
+    "CLEARANCE_KINDS",
+    "ClosingSpeed",
+    "clearance_dim",
+    "part_distances",
+    "perceived_clearances",
+    "shelled_clearances",
+]

@@ -13,7 +13,12 @@ from typing import Any, Protocol
 import torch
 
 from toolaware_core.errors import ToolawareError
-from toolaware_core.perception.clearance import ClosingSpeed, perceived_clearances, shelled_clearances
+from toolaware_core.perception.clearance import (
+    ClosingSpeed,
+    part_distances,
+    perceived_clearances,
+    shelled_clearances,
+)
 
 
 class PerceptionLike(Protocol):
@@ -113,10 +118,11 @@ class PerceptionMemory:
                 raise ToolawareError(
                     "perceived clearances need a perception model with a self-distance channel"
                 )
+            parts = part_distances(sd, proprio)  # shared by both features
             if clearance:
-                clr = perceived_clearances(sd, voxels, prev, occ, proprio)
+                clr = perceived_clearances(sd, voxels, prev, occ, proprio, parts=parts)
             if self._closing_args is not None:
-                pred, mem = shelled_clearances(sd, prev, occ, proprio)
+                pred, mem = shelled_clearances(sd, prev, occ, proprio, parts=parts)
                 if self.closing is None:
                     res_m, dt, tau_s = self._closing_args
                     self.closing = ClosingSpeed(
