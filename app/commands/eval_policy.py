@@ -51,6 +51,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "or 0.5 s of contact): the outcome a perfect critic of that kind would give with this policy",
     )
     p.add_argument(
+        "--guarded",
+        action="store_true",
+        help="also evaluate ours with a guarded switch: the policy acts also where the perceived teacher's "
+        "check of the nominal IK step fails (its d0: --teacher-clearance, --teacher-near-target)",
+    )
+    p.add_argument(
+        "--guard-cost",
+        type=float,
+        default=0.0,
+        metavar="C",
+        help="--guarded: the nominal step's teacher cost above which the policy acts (default 0: any "
+        "clearance penalty)",
+    )
+    p.add_argument(
         "--switch-threshold",
         type=float,
         default=None,
@@ -83,16 +97,20 @@ def run(args: argparse.Namespace) -> int:
     ctrls = (
         CONTROLLERS
         + (("gt_switch",) if args.gt_switch else ())
+        + (("guarded",) if args.guarded else ())
         + (("teacher",) if args.teacher else ())
         + (("perceived_teacher",) if args.perceived_teacher else ())
         + (("random",) if args.random else ())
     )
+    if not args.guard_cost >= 0.0:
+        raise ToolawareError(f"--guard-cost: got {args.guard_cost}; allowed: a cost >= 0")
     d0 = args.teacher_clearance
     if d0 is not None and not 0.0 < d0 < 1.0:
         raise ToolawareError(f"--teacher-clearance: got {d0}; allowed: a clearance in (0, 1) [m]")
     res = evaluate_bundle(
         wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr,
         teacher_clearance=d0, teacher_near_target=parse_near_target(args.teacher_near_target),
+        guard_cost=args.guard_cost,
     )  # fmt: skip
     print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

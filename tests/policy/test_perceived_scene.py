@@ -17,7 +17,7 @@ from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.evaluate import EvalConfig, evaluate
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.perceived_scene import FAR_M, PerceivedScene, PerceivedSceneConfig
-from toolaware_core.policy.runner import train_policy
+from toolaware_core.policy.runner import make_policy, train_policy
 from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig
 from toolaware_core.workcell import Workcell
 from toolaware_core.world import BatchedWorld, WorldConfig
@@ -214,3 +214,34 @@ def test_closing_speed_by_hand(tiny_workcell: Workcell) -> None:
     torch.testing.assert_close(tool1, ref_t)
     scene.update(one(near), proprio, reset=torch.tensor([True, False, False]))
     assert bool((scene.closing[0] == 0).all()) and bool((scene.closing[1:] != 0).any())
+
+
+@pytest.mark.parametrize("critic_bias", [20.0, -20.0])
+def test_guarded_switch_only_takes_ik_ticks_away(tiny_workcell: Workcell, critic_bias: float) -> None:
+    """``guarded`` is ours with a veto: where the critic already hands the robot to the policy (V ~ 1) the
+    outcomes are ours' episode for episode; where the critic says "safe" everywhere (V ~ 0) the guard can
+    only take IK ticks away (the IK branch's share is at most ours')."""
+    wc = dataclasses.replace(tiny_workcell, control=dataclasses.replace(tiny_workcell.control, episode_s=0.6))
+
+    def make(n: int, seed: int, mode: float | None) -> BatchedWorld:
+        return BatchedWorld(wc, n, seed=seed, mode=mode, config=WorldConfig(target_pool=64, labels=False))
+
+    torch.manual_seed(0)
+    model = TinyPerception(proprio_dim(6), workcell=wc)
+    with torch.no_grad():
+        model.net.bias[-2:] = critic_bias
+    pcfg = P3OConfig(num_envs=4, num_steps=2, num_minibatches=1, actor_hidden=(16,), critic_hidden=(16,))
+    world = make(1, 0, None)
+    policy = make_policy(wc, world.chain, model.latent_dim, proprio_dim(6), pcfg)
+    cfg = EvalConfig(episodes=3, hold_s=0.2, teacher=TeacherConfig(candidates=4))
+    res = evaluate(
+        make, wc, cfg, policy=policy, make_perception=lambda n: PerceptionMemory(model, n, wc.grid_shape, "cpu"),
+        controllers=("ours", "guarded"), show_progress=False,
+    )  # fmt: skip
+    for mode in ("protective", "engage"):
+        if critic_bias > 0:
+            assert res["guarded"][mode] == pytest.approx(res[mode], nan_ok=True)
+            assert res["guarded"][mode]["ik_branch"] == 0.0
+        else:
+            assert res[mode]["ik_branch"] > 50.0
+            assert res["guarded"][mode]["ik_branch"] <= res[mode]["ik_branch"] + 1e-6

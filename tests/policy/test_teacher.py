@@ -253,3 +253,35 @@ def test_distillation_imitates_the_teacher(tiny_workcell: Workcell, tmp_path: Pa
                  on_iteration=record)  # fmt: skip
     assert math.isfinite(hist[-1]) and hist[-1] < 0.5 * hist[0], hist
     assert departed == [0.0] * 12
+
+
+def test_nominal_cost_flags_the_nominal_step_closing_in(tiny_workcell: Workcell) -> None:
+    """``nominal_cost`` is 0 with nothing near. With a box closing in on the forearm it is > 0 exactly where
+    the nominal step, extrapolated to some horizon, leaves a capsule closer than min(d0, its clearance
+    now) (checked here with ``clearances_at`` directly), and it equals candidate 0's cost among the K."""
+    w = _world(tiny_workcell)
+    bound = 0.95 * 0.8 * torch.as_tensor(w.chain.dq_max).float() * w.dt
+    cfg = TeacherConfig(candidates=8, tool_clearance_m=None)
+    t = SamplingTeacher(w, bound, cfg)
+    w.mode = torch.full((3,), float(MODE_ENGAGE))
+    w.obst_on = torch.zeros_like(w.obst_on)
+    w.fixture_mask = torch.zeros_like(w.fixture_mask)  # the table alone could be near a low link
+    assert bool((t.nominal_cost(w.q, w.mode) == 0).all())
+    a, b, _ = w._capsules(w.q)
+    mid = (a[:, 3] + b[:, 3]) / 2
+    _box_at(w, mid[:, :2] + torch.tensor([[0.0, 0.09 + 0.04], [0.0, 0.30 + 0.04], [0.0, 0.05 + 0.04]]))
+    w.obst_vel[:, 0] = torch.tensor([0.0, -0.2])
+    cost = t.nominal_cost(w.q, w.mode)
+    d_ik = torch.maximum(torch.minimum(w.nominal_action() - w.q, bound), -bound)
+    now, _, _ = w.clearances_at(w.q[:, None])
+    fires = torch.zeros(3, dtype=torch.bool)
+    for h in cfg.horizons_s:
+        q_h = w.q + d_ik * min(h, cfg.robot_horizon_s) / w.dt
+        c, _, hit = w.clearances_at(q_h[:, None], ahead_s=h)
+        fires |= (c[:, 0] < torch.minimum(now[:, 0], torch.tensor(cfg.clearance_m)) - 1e-7).any(-1) | hit[
+            :, 0
+        ]
+    assert bool(fires[0]) and not bool(fires[1]) and bool(fires[2])
+    assert ((cost > 0) == fires).all(), (cost, fires)
+    cand = t.candidates(d_ik)
+    torch.testing.assert_close(cost, t.costs(w.q, w.mode, cand, d_ik)[:, 0])

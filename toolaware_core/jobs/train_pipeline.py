@@ -181,11 +181,13 @@ def evaluate_bundle(
     switch_threshold: float | None = None,
     teacher_clearance: float | None = None,
     teacher_near_target: tuple[float, float] | None = None,
+    guard_cost: float = 0.0,
 ) -> dict[str, Any]:
     """Table II metrics of a bundle with a policy (see :func:`toolaware_core.policy.evaluate.evaluate`);
     ``switch_threshold``: the critic threshold of ``ours`` (default the workcell's); ``teacher_clearance``:
     the teachers' body d0 (default :class:`TeacherConfig`'s); ``teacher_near_target``: (near_target_m,
-    clearance_near_m) of the teachers (default: one d0 everywhere)."""
+    clearance_near_m) of the teachers (default: one d0 everywhere); ``guard_cost``: the ``guarded``
+    switch's cost threshold."""
     policy = load_policy(bundle, device)
     model = bundle.perception.to(device)
     sec = bundle.policy or {}
@@ -197,6 +199,7 @@ def evaluate_bundle(
             workcell.control.critic_threshold if switch_threshold is None else switch_threshold
         ),
         ik_iterations=int(p3o.get("ik_iterations", 3)),
+        guard_cost=guard_cost,
     )
     if teacher_clearance is not None:
         cfg = dataclasses.replace(

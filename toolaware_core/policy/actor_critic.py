@@ -300,11 +300,11 @@ class Policy(nn.Module):
                 if v.shape != (wide[k].shape[0], len(idx)):
                     raise ToolawareError(f"policy init: {k} has shape {tuple(v.shape)}")
                 w = torch.zeros_like(wide[k])
-                w[:, cols] = v.to(w.dtype)
+                w[:, cols.to(w.device)] = v.to(w.device, w.dtype)
                 wide[k] = w
             elif k in ("normalizer.mean", "normalizer.var"):
                 stat = torch.zeros_like(wide[k]) if k.endswith("mean") else torch.ones_like(wide[k])
-                stat[cols] = v.to(stat.dtype)
+                stat[cols.to(stat.device)] = v.to(stat.device, stat.dtype)
                 wide[k] = stat
             else:
                 wide[k] = v

@@ -42,7 +42,7 @@ from toolaware_core.workcell.schema import Workcell
 
 CONTROLLERS = ("ours", "rl_only", "ik_only")
 """Controllers evaluated by default, in report order."""
-DIAGNOSTIC_CONTROLLERS = ("gt_switch", "teacher", "perceived_teacher", "random")
+DIAGNOSTIC_CONTROLLERS = ("gt_switch", "guarded", "teacher", "perceived_teacher", "random")
 """Controllers evaluated on request: ``gt_switch`` is ours with the critic replaced by ground truth
 (the RL branch while the body, or in Protective mode the tool box, is within ``gt_switch_clearance_m``
 of an obstacle or closing in on it faster than ``gt_switch_ttc_s`` would allow): what a perfect critic
@@ -50,8 +50,11 @@ of that kind would give with this policy. ``teacher``: the privileged sampling t
 (:mod:`toolaware_core.policy.teacher`, ground truth), a reference of what evasion in these scenes can
 reach. ``perceived_teacher``: the same teacher measuring against the frozen perception's predicted cells
 (:mod:`toolaware_core.policy.perceived_scene`): what that sampling controller reaches with this perception.
+``guarded``: ours whose switch also hands the robot to the policy where the perceived teacher's check of
+the nominal IK step alone fails (its cost, :meth:`SamplingTeacher.nominal_cost`, above
+``EvalConfig.guard_cost``): the learned critic with a model-based veto on the perceived cells.
 ``random``: uniformly random residuals."""
-POLICY_CONTROLLERS = ("ours", "rl_only", "gt_switch")
+POLICY_CONTROLLERS = ("ours", "rl_only", "gt_switch", "guarded")
 """Controllers that run the policy on the perception latent (they need both)."""
 PERCEPTION_CONTROLLERS = (*POLICY_CONTROLLERS, "perceived_teacher")
 """Controllers that run the frozen perception."""
@@ -90,7 +93,9 @@ class EvalConfig:
     gt_switch_ttc_s: float = 0.5
     """``gt_switch``: time to contact (clearance over its closing speed) below which the policy acts [s]."""
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
-    """``teacher``: the privileged teacher's constants."""
+    """``teacher``, ``perceived_teacher`` and ``guarded``: the teacher's constants."""
+    guard_cost: float = 0.0
+    """``guarded``: the nominal step's perceived teacher cost above which the policy acts."""
 
 
 def gt_danger(
@@ -167,11 +172,15 @@ def run_episodes(
     ik_ticks = torch.zeros(N, device=device)
     scene = None
     fresh = torch.ones(N, dtype=torch.bool, device=device)  # envs whose episode begins this tick
-    if controller == "perceived_teacher":
+    if controller in ("perceived_teacher", "guarded"):
         assert perception is not None
         scene_cfg = PerceivedSceneConfig(closing_tau_s=cfg.teacher.closing_tau_s)
         scene = PerceivedScene.for_perception(world, perception.model, workcell, scene_cfg)
-    if controller in ("teacher", "perceived_teacher"):  # the bound of a default-configured policy's actions
+    if controller in (
+        "teacher",
+        "perceived_teacher",
+        "guarded",
+    ):  # the bound of a default-configured policy's actions
         teacher = SamplingTeacher(
             scene or world, action_scale_for(workcell, dq_max, P3OConfig()), cfg.teacher
         )
@@ -216,6 +225,11 @@ def run_episodes(
                     v = danger.to(obs.q.dtype)  # 1 = the policy acts (any threshold in (0, 1) splits it)
                 else:
                     v = critic_value(feat.v_body, feat.v_tool, obs.mode)
+                if controller == "guarded":
+                    assert scene is not None
+                    scene.update(feat.occupancy, obs.proprio, reset=fresh)
+                    unsafe = teacher.nominal_cost(obs.q, obs.mode, world.nominal_action(), target_error=pe)
+                    v = torch.where(unsafe > cfg.guard_cost, torch.ones_like(v), v)
                 q_des, use_ik = switch_command(
                     world.kin, obs.q, a, obs.T_base_target, v, cfg.switch_threshold, q_lower, q_upper,
                     max_joint_step, max_ee_step, cfg.ik_iterations,

@@ -243,6 +243,46 @@ class SamplingTeacher:
         step = self.alpha * d_ik[:, None] + self.noisy * self.cfg.noise * noise * self.bound
         return torch.maximum(torch.minimum(step, self.bound), -self.bound)
 
+    def _nominal_step(
+        self,
+        q: torch.Tensor,
+        mode: torch.Tensor,
+        q_ik: torch.Tensor | None,
+        target_error: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """(N, nq) the nominal IK step of the state, clipped to the bound."""
+        if self.cfg.near_target_m is not None and target_error is None:
+            raise ToolawareError("teacher near_target_m: act() needs the target error (N,) [m]")
+        q_ik = self.world.nominal_action() if q_ik is None else q_ik
+        return torch.maximum(torch.minimum(q_ik - q, self.bound), -self.bound)
+
+    def costs(
+        self,
+        q: torch.Tensor,
+        mode: torch.Tensor,
+        step: torch.Tensor,
+        d_ik: torch.Tensor,
+        target_error: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """(N, K) cost of candidate steps (N, K, nq) from joint positions q (N, nq) (module docstring,
+        steps 2-3)."""
+        w = self.world
+        dt = float(w.dt)
+        body_now, tool_now, _ = w.clearances_at(q[:, None])
+        bodies, tools, hits = [], [], []
+        for h in self.cfg.horizons_s:
+            reach = min(h, self.cfg.robot_horizon_s) / dt
+            qc = torch.minimum(torch.maximum(q[:, None] + step * reach, self.q_lower), self.q_upper)
+            b, t, s = w.clearances_at(qc, ahead_s=h)
+            bodies.append(b)
+            tools.append(t)
+            hits.append(s)
+        return teacher_costs(
+            step, d_ik, self.bound, body_now[:, 0], tool_now[:, 0], bodies, tools, hits,
+            mode == MODE_PROTECTIVE, self.cfg,
+            None if target_error is None else body_clearance(target_error.to(q.dtype), self.cfg),
+        )  # fmt: skip
+
     @torch.no_grad()
     def act(
         self,
@@ -254,29 +294,26 @@ class SamplingTeacher:
         """q_des (N, nq) [rad] for the world's current state (q (N, nq), mode (N,)); ``q_ik``: the world's
         ``nominal_action()`` of this state when the caller has it already (None: computed here);
         ``target_error``: (N,) the flange's distance to its target [m] (needed with ``near_target_m``)."""
-        if self.cfg.near_target_m is not None and target_error is None:
-            raise ToolawareError("teacher near_target_m: act() needs the target error (N,) [m]")
-        w = self.world
-        dt = float(w.dt)
-        q_ik = w.nominal_action() if q_ik is None else q_ik
-        d_ik = torch.maximum(torch.minimum(q_ik - q, self.bound), -self.bound)
+        d_ik = self._nominal_step(q, mode, q_ik, target_error)
         step = self.candidates(d_ik)
-        body_now, tool_now, _ = w.clearances_at(q[:, None])
-        bodies, tools, hits = [], [], []
-        for h in self.cfg.horizons_s:
-            reach = min(h, self.cfg.robot_horizon_s) / dt
-            qc = torch.minimum(torch.maximum(q[:, None] + step * reach, self.q_lower), self.q_upper)
-            b, t, s = w.clearances_at(qc, ahead_s=h)
-            bodies.append(b)
-            tools.append(t)
-            hits.append(s)
-        cost = teacher_costs(
-            step, d_ik, self.bound, body_now[:, 0], tool_now[:, 0], bodies, tools, hits,
-            mode == MODE_PROTECTIVE, self.cfg,
-            None if target_error is None else body_clearance(target_error.to(q.dtype), self.cfg),
-        )  # fmt: skip
+        cost = self.costs(q, mode, step, d_ik, target_error)
         chosen = select_step(step, cost, self.cfg.softmin_temperature)
         return torch.minimum(torch.maximum(q + chosen, self.q_lower), self.q_upper)
+
+    @torch.no_grad()
+    def nominal_cost(
+        self,
+        q: torch.Tensor,
+        mode: torch.Tensor,
+        q_ik: torch.Tensor | None = None,
+        target_error: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """(N,) the cost of the nominal IK step alone (its tracking term is 0, so this is its clearance
+        penalty: > 0 where that step would bring a capsule, or in Protective mode the tool box, closer to
+        an obstacle than ``min(d0, clearance now)`` within the horizons). Arguments as :meth:`act`; one
+        candidate instead of K, so it costs a K-th of a teacher step."""
+        d_ik = self._nominal_step(q, mode, q_ik, target_error)
+        return self.costs(q, mode, d_ik[:, None], d_ik, target_error)[:, 0]
 
 
 __all__ = [
