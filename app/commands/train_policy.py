@@ -60,6 +60,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "step (default: preset, 0)",
     )
     p.add_argument(
+        "--rollout-guard",
+        type=float,
+        default=None,
+        metavar="C",
+        help="with --distill and --imitation teacher: the rollouts run the guarded switch (the IK branch "
+        "where the teacher's cost of the nominal step is at most C, the student elsewhere), as eval policy "
+        "--guarded does (default: the student acts on every tick)",
+    )
+    p.add_argument(
         "--policy-inputs",
         default=None,
         metavar="NAMES",
@@ -234,6 +243,8 @@ def run(args: argparse.Namespace) -> int:
         teacher = dataclasses.replace(teacher, near_target_m=near[0], clearance_near_m=near[1])
     if teacher != cfg.teacher:
         changes["teacher"] = teacher
+    if args.rollout_guard is not None:
+        changes["rollout_guard_cost"] = float(args.rollout_guard)
     cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
     res = train_policy_phase(
         wc, bundle, cfg, run_dir, device, resume=not args.no_resume, max_iterations=args.max_iterations,

@@ -13,6 +13,7 @@ from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE, pro
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.runner import imitation_weight, train_policy
+from toolaware_core.policy.switch import switch_command
 from toolaware_core.policy.teacher import (
     SamplingTeacher,
     TeacherConfig,
@@ -285,3 +286,70 @@ def test_nominal_cost_flags_the_nominal_step_closing_in(tiny_workcell: Workcell)
     assert ((cost > 0) == fires).all(), (cost, fires)
     cand = t.candidates(d_ik)
     torch.testing.assert_close(cost, t.costs(w.q, w.mode, cand, d_ik)[:, 0])
+
+
+def test_rollout_guard_runs_the_ik_branch_where_the_nominal_step_is_safe(
+    tiny_workcell: Workcell, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``rollout_guard_cost``: every rollout tick executes the switch's command, with the IK branch exactly
+    where the teacher's nominal-step cost is at most the guard (a cost no step exceeds: IK on every tick,
+    guarded share 0; cost 0: the branch follows the cost). Outside teacher distillation it is refused."""
+    import toolaware_core.policy.runner as runner_mod
+
+    calls: list[tuple[torch.Tensor, torch.Tensor]] = []  # (v given to the switch, its command)
+
+    def spy(*args: object, **kw: object) -> tuple[torch.Tensor, torch.Tensor]:
+        out = switch_command(*args, **kw)  # type: ignore[arg-type]
+        calls.append((args[4].clone(), out[0].clone()))  # type: ignore[union-attr]
+        return out
+
+    monkeypatch.setattr(runner_mod, "switch_command", spy)
+
+    def run(guard: float, sub: str) -> tuple[dict[str, float], list[torch.Tensor], list[torch.Tensor]]:
+        calls.clear()
+        world = BatchedWorld(tiny_workcell, 8, seed=2, config=WorldConfig(target_pool=64, labels=False))
+        stepped: list[torch.Tensor] = []
+        costs: list[torch.Tensor] = []
+        real_step = world.step
+
+        def step(q_des: torch.Tensor) -> object:
+            stepped.append(q_des.clone())
+            return real_step(q_des)
+
+        world.step = step  # type: ignore[method-assign]
+        perc = PerceptionMemory(
+            TinyPerception(proprio_dim(6), workcell=tiny_workcell), 8, tiny_workcell.grid_shape, "cpu"
+        )
+        teacher_cfg = TeacherConfig(candidates=4, horizons_s=(0.1,), clearance_m=0.3)
+        real_cost = SamplingTeacher.nominal_cost
+
+        def cost_spy(self: SamplingTeacher, *a: object, **k: object) -> torch.Tensor:
+            c = real_cost(self, *a, **k)  # type: ignore[arg-type]
+            costs.append(c.clone())
+            return c
+
+        monkeypatch.setattr(SamplingTeacher, "nominal_cost", cost_spy)
+        cfg = P3OConfig(
+            num_envs=8, num_steps=4, num_minibatches=1, num_epochs=1, actor_hidden=(16,),
+            critic_hidden=(16,), save_interval=100, imitation_target="teacher", rl_loss_weight=0.0,
+            desired_kl=0.0, teacher=teacher_cfg, rollout_guard_cost=guard,
+        )  # fmt: skip
+        seen: list[dict[str, float]] = []
+        train_policy(world, perc, tiny_workcell, cfg, tmp_path / sub, max_iterations=1, show_progress=False,
+                     on_iteration=lambda it, s: seen.append(dict(s)))  # fmt: skip
+        return seen[-1], stepped, costs
+
+    for guard in (1e9, 0.0):
+        scalars, stepped, costs = run(guard, str(guard))
+        assert len(calls) == len(stepped) == len(costs) == 4  # one switch command per rollout tick
+        share = 0.0
+        for (v, cmd), q_des, c in zip(calls, stepped, costs, strict=True):
+            torch.testing.assert_close(q_des, cmd)  # the world executes the switch's command
+            assert torch.equal(v, (c > guard).float())  # the policy acts exactly where the guard fires
+            share += float(v.sum())
+        assert scalars["train/guarded_share"] == pytest.approx(share / 32)
+        assert (share == 0.0) if guard > 1 else (0.0 < share < 32.0)  # both branches ran with cost 0
+    with pytest.raises(ToolawareError, match="rollout_guard_cost"):
+        P3OConfig(rollout_guard_cost=0.0)  # P3O with rl terms: the executed actions must be the policy's
+    with pytest.raises(ToolawareError, match="rollout_guard_cost"):
+        P3OConfig(imitation_target="teacher", rl_loss_weight=0.0, rollout_guard_cost=-1.0)

@@ -86,6 +86,12 @@ class P3OConfig:
     small share, so the plain mean is dominated by tracking)."""
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     """Constants of the teacher (``imitation_target = "teacher"``)."""
+    rollout_guard_cost: float | None = None
+    """Distillation only (``rl_loss_weight = 0``, teacher target): the rollouts execute the guarded switch
+    of the evaluation (``eval policy --guarded``) instead of the student's action: the IK branch
+    (:func:`~toolaware_core.policy.switch.switch_command`) wherever the teacher's cost of the nominal step
+    is at most this, the student's action elsewhere; the labels stay the teacher's everywhere. The student
+    then learns in the states the guarded switch visits. None: the student's action on every tick."""
 
     # --- optimisation --------------------------------------------------------------------------
     learning_rate: float = 3e-4
@@ -186,6 +192,14 @@ class P3OConfig:
             if not v >= 0:  # NaN refused too
                 raise PolicyConfigError(name, v, ">= 0")
         check_inputs(self.policy_inputs)
+        if self.rollout_guard_cost is not None:
+            if not self.rollout_guard_cost >= 0:
+                raise PolicyConfigError("rollout_guard_cost", self.rollout_guard_cost, ">= 0 or none")
+            if self.imitation_target != "teacher" or self.rl_loss_weight != 0:
+                raise PolicyConfigError(
+                    "rollout_guard_cost", self.rollout_guard_cost,
+                    "none unless distilling from the teacher (imitation_target teacher, rl_loss_weight 0)",
+                )  # fmt: skip
         if not 0.0 < self.switch_threshold < 1.0:
             raise PolicyConfigError("switch_threshold", self.switch_threshold, "a value in (0, 1)")
 

@@ -37,6 +37,7 @@ from toolaware_core.policy.p3o import (
 )
 from toolaware_core.policy.perceived_scene import PerceivedScene, PerceivedSceneConfig
 from toolaware_core.policy.storage import RolloutStorage
+from toolaware_core.policy.switch import switch_command
 from toolaware_core.policy.teacher import SamplingTeacher
 from toolaware_core.workcell.schema import Workcell
 
@@ -206,6 +207,11 @@ def train_policy(
         if cfg.imitation_target == "teacher"
         else None
     )
+    if cfg.rollout_guard_cost is not None:  # the guarded switch executes the rollouts (P3OConfig)
+        assert teacher is not None  # checked by P3OConfig
+        dq_max = torch.as_tensor(world.chain.dq_max, dtype=torch.float32, device=device)
+        max_joint_step = workcell.limits.joint_speed_fraction * dq_max * workcell.dt
+        max_ee_step = workcell.limits.ee_speed * workcell.dt
     storage = RolloutStorage(cfg.num_steps, N, policy.obs_dim, nq, len(COST_NAMES), device)
     cost_limits_j = torch.tensor(cfg.cost_limits, device=device) / (
         1.0 - cfg.gamma
@@ -238,6 +244,7 @@ def train_policy(
         sums: dict[str, torch.Tensor] = {}
         fin = torch.zeros(3, device=device)  # finished episodes: sum of returns, sum of lengths, count
         departures = torch.zeros((), device=device)  # ticks where the teacher left the IK step
+        guarded = torch.zeros((), device=device)  # ticks the guarded switch gave to the student
         # ---------------- rollout: buffers (num_steps, num_envs, ...) ----------------
         storage.clear()
         with torch.no_grad():
@@ -266,6 +273,16 @@ def train_policy(
                     departures += departed.sum()
                     imitation_w = 1.0 + cfg.imitation_evasion_weight * departed.float()
                 q_des = torch.minimum(torch.maximum(obs.q + policy.to_residual(u), q_lower), q_upper)
+                if cfg.rollout_guard_cost is not None:
+                    assert teacher is not None
+                    unsafe = (
+                        teacher.nominal_cost(obs.q, obs.mode, q_ik, target_error=pe) > cfg.rollout_guard_cost
+                    )
+                    guarded += unsafe.sum()
+                    q_des, _ = switch_command(
+                        world.kin, obs.q, policy.to_residual(u), obs.T_base_target, unsafe.float(), 0.5,
+                        q_lower, q_upper, max_joint_step, max_ee_step, cfg.ik_iterations,
+                    )  # fmt: skip
                 out = world.step(q_des)
                 reward = out.reward.float()
                 costs = out.costs.float()
@@ -325,6 +342,8 @@ def train_policy(
         scalars["train/imitation_weight"] = w_imitation
         if teacher is not None:
             scalars["train/teacher_departure_share"] = float(departures) / steps
+        if cfg.rollout_guard_cost is not None:
+            scalars["train/guarded_share"] = float(guarded) / steps
         scalars["perf/steps_per_s"] = steps / dt_iter
         scalars["perf/collect_s"] = t_collect
         scalars["perf/update_s"] = dt_iter - t_collect
@@ -357,6 +376,8 @@ def train_policy(
         if teacher is not None:
             postfix["imit"] = f"{stats['imitation']:.4f}"
             postfix["evade"] = f"{scalars['train/teacher_departure_share']:.3f}"
+        if cfg.rollout_guard_cost is not None:
+            postfix["guard"] = f"{scalars['train/guarded_share']:.3f}"
         bar.set_postfix(postfix)
         if it % cfg.log_interval == 0:
             lo, hi = progress_span
