@@ -154,3 +154,39 @@ def test_policy_with_inputs_runs_frozen_and_eager_alike(workcell: Workcell, inpu
             assert c._closing is None
     for a, f in zip(*runs):
         np.testing.assert_allclose(f, a, atol=1e-6)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_switch_guard_hands_the_robot_to_the_policy(workcell: Workcell) -> None:
+    """``switch_guard_cost``: with the critic saying "safe" on every tick (threshold 1), the branch is the
+    policy's exactly on the ticks the guard fires, the IK's on the others; the guard sees this tick's
+    occupancy, joints, target, tool box and mode; reset restarts its closing-speed estimate; without a
+    self-distance channel the option is refused."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.errors import ToolawareError
+    from toolaware_core.perception.bundle import ModelBundle
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    depth = bench_frames(workcell, 1)[0][0]
+    c = ToolAwareController(workcell, b, config=ControllerConfig(critic_threshold=1.0, switch_guard_cost=0.0))
+    assert c._guard is not None
+    real = c._guard.unsafe
+    seen: list[tuple[tuple[int, ...], str]] = []
+    answers = iter([True, False, True, False])
+
+    def scripted(occ: torch.Tensor, proprio: torch.Tensor, q: np.ndarray, T: np.ndarray, box: ToolBox,
+                 mode: str) -> bool:  # fmt: skip
+        real(occ, proprio, q, T, box, mode)  # the real check runs on the controller's inputs
+        seen.append((tuple(occ.shape), mode))
+        return next(answers)
+
+    c._guard.unsafe = scripted  # type: ignore[method-assign]
+    cmds, _, _ = _drive(c, depth, 4)
+    assert [m.diag.branch for m in cmds] == ["rl", "ik", "rl", "ik"]
+    assert [m.diag.guard for m in cmds] == [True, False, True, False]
+    assert all("guard_ms" in m.diag.timings for m in cmds)
+    assert seen == [((1, *workcell.grid_shape), c.mode)] * 4
+    c.reset()
+    assert c._guard._fresh
+    with pytest.raises(ToolawareError, match="switch_guard_cost"):
+        ToolAwareController(workcell, perception=object(), config=ControllerConfig(switch_guard_cost=0.0))

@@ -212,6 +212,14 @@ def test_closing_speed_by_hand(tiny_workcell: Workcell) -> None:
     ref_t = torch.minimum((cells_t - v[:, -1]).view_as(tool1), fx_t + w.res / 2) - w.res / 2
     torch.testing.assert_close(body1, ref_b)
     torch.testing.assert_close(tool1, ref_t)
+    # one time per candidate: the same as one query per time
+    times = torch.tensor([0.0, 0.3])
+    body_t, tool_t, hit_t = scene.clearances_at(q, ahead_s=times)
+    for m, h in enumerate(times.tolist()):
+        b_m, t_m, s_m = scene.clearances_at(q[:, m : m + 1], ahead_s=h)
+        torch.testing.assert_close(body_t[:, m : m + 1], b_m)
+        torch.testing.assert_close(tool_t[:, m : m + 1], t_m)
+        assert torch.equal(hit_t[:, m : m + 1], s_m)
     scene.update(one(near), proprio, reset=torch.tensor([True, False, False]))
     assert bool((scene.closing[0] == 0).all()) and bool((scene.closing[1:] != 0).any())
 

@@ -152,6 +152,9 @@ def test_clearances_at_against_the_current_pose(tiny_workcell: Workcell) -> None
     assert bool((body <= body_o + 1e-6).all())  # the fixtures only add pairs
     w.obst_vel[:, 0] = torch.tensor([-0.2, 0.0])
     moving, _, _ = w.clearances_at(w.q[:, None], ahead_s=0.5)
+    per_candidate, _, _ = w.clearances_at(w.q[:, None].expand(-1, 2, -1), ahead_s=torch.tensor([0.0, 0.5]))
+    torch.testing.assert_close(per_candidate[:, 1:], moving)  # one time per candidate
+    torch.testing.assert_close(per_candidate[:, :1], w.clearances_at(w.q[:, None])[0])
     _box_at(w, mid[:, :2] + torch.tensor([0.05, 0.0]))
     shifted, _, _ = w.clearances_at(w.q[:, None])
     torch.testing.assert_close(moving, shifted)

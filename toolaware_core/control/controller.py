@@ -77,6 +77,11 @@ class ControllerConfig:
     freeze: bool = True
     """On the CPU, run a bundle's PerceptionModel as a traced, frozen TorchScript copy
     (``FrozenPerception``: same outputs, less dispatch overhead at batch 1)."""
+    switch_guard_cost: float | None = None
+    """Guard the switch (docs/policy.md, session 12): the policy also acts where the perceived teacher's
+    check of the nominal IK step fails, its cost above this (0: any clearance penalty;
+    :mod:`toolaware_core.policy.guard`); None: the paper's switch, the critic alone. Needs a perception
+    model with the self-distance channel."""
     torch_threads: int | None = 1
     """torch.set_num_threads at construction (process-wide); None leaves it. One thread: the
     networks are small, and on a busy 2-core machine two intra-op threads made one inference take
@@ -260,6 +265,21 @@ class ToolAwareController:
             raise ToolawareError(
                 "the policy reads perceived clearances; the perception model has no self-distance"
             )
+        self._guard: Any = None
+        if self.cfg.switch_guard_cost is not None:
+            from toolaware_core.policy.guard import RuntimeGuard
+
+            if self._self_distance is None:
+                raise ToolawareError(
+                    "switch_guard_cost: the perception model has no self-distance channel; allowed: none"
+                )
+            bound = getattr(self.policy, "action_scale", None)
+            if bound is None:
+                raise ToolawareError("switch_guard_cost: the guard needs a policy (its action bound)")
+            self._guard = RuntimeGuard(
+                workcell, self.perception, bound.detach().float(), cost=self.cfg.switch_guard_cost,
+                device=self.device,
+            )  # fmt: skip
         self._fused: Any = None  # perception + policy in one frozen graph (CPU), else separate calls
         if self.cfg.freeze and self.device.type == "cpu":
             self._fused = _fused_step(self.perception, self.policy)
@@ -320,6 +340,8 @@ class ToolAwareController:
         self._last_cmd = q0.copy() if np.all(np.isfinite(q0)) else None
         if self._closing is not None:
             self._closing.reset()
+        if self._guard is not None:
+            self._guard.reset()
 
     def set_mode(self, mode: ModeName) -> None:
         """Switch the interaction mode (``engage`` or ``protective``)."""
@@ -427,7 +449,12 @@ class ToolAwareController:
         t = time.perf_counter()
         if not np.all(np.isfinite(q_policy)):
             return self._hold("non_finite_input", "the policy returned NaN or infinity", timings, t0)
-        if v < self.threshold:
+        guard = False
+        if self._guard is not None and v < self.threshold:
+            guard = self._guard.unsafe(occ, proprio, q, inp.T_base_target, self.tool_box, self.mode)
+            timings["guard_ms"] = (time.perf_counter() - t) * 1e3
+            t = time.perf_counter()
+        if v < self.threshold and not guard:
             branch = "ik"
             q_goal, ok, ik_err = self.kin.ik(inp.T_base_target, q_policy)
             timings["ik_ms"] = (time.perf_counter() - t) * 1e3
@@ -461,6 +488,7 @@ class ToolAwareController:
             occupancy=self._occ_np,
             ik_pos_err=ik_err,
             mode=self.mode,
+            guard=guard,
         )
         return ControlCommand(q_des=q_des.copy(), hold=False, diag=diag)
 

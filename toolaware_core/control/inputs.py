@@ -86,6 +86,9 @@ class Diagnostics:
     """Position error left by the IK refinement [m] (NaN when IK did not run)."""
     mode: ModeName = "protective"
     """Mode in effect on this tick."""
+    guard: bool = False
+    """The switch guard fired (the policy acts although V is below the threshold; ``ControllerConfig.
+    switch_guard_cost``)."""
 
 
 @dataclass(frozen=True)

@@ -156,4 +156,7 @@ def _ours(workcell: Workcell, robot: object, **options: Any) -> Controller:
 
 
 register_controller("ours", _ours)
+register_controller(
+    "ours-guard", lambda workcell, robot, **o: _ours(workcell, robot, **{"switch_guard_cost": 0.0, **o})
+)  # the guarded switch (docs/policy.md, session 12)
 register_controller("ik", lambda workcell, robot, **_: IKController(workcell, robot))

@@ -93,7 +93,7 @@ def _options(
         opts["device"] = device
     if method.startswith("lsdf"):
         opts["lsdf_path"] = str(lsdf)
-    if method == "ours" and bundle.is_file():
+    if method.startswith("ours") and bundle.is_file():
         opts["bundle"] = str(bundle)
     return opts
 
@@ -217,7 +217,7 @@ def run_paper_bench(
                 child["device"] = device
             if m.startswith("lsdf"):
                 child["lsdf_path"] = str(lsdf)
-            if m == "ours" and bundle.is_file():
+            if m.startswith("ours") and bundle.is_file():
                 child["bundle"] = str(bundle)
             methods[m] = (m.replace("+", "-"), child)
         if progress is not None:

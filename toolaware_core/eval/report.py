@@ -24,6 +24,7 @@ _ROW_NAMES = {
     "lsdf+apf": ("Learned SDF", "APF"),
     "lsdf+mppi": ("Learned SDF", "MPPI"),
     "ours": ("Ours (occupancy grid)", "RL"),
+    "ours+guard": ("Ours (occupancy grid)", "RL, guarded switch"),
 }
 
 

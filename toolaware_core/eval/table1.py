@@ -25,8 +25,11 @@ from toolaware_core.workcell.schema import Workcell
 CONDITIONS: dict[str, str] = {"static": "dynamic_static", "0.2": "dynamic_0.2", "0.4": "dynamic_0.4"}
 """Table I column -> scenario name."""
 
-METHODS: tuple[str, ...] = ("gt+apf", "gt+mppi", "hull+apf", "hull+mppi", "lsdf+apf", "lsdf+mppi", "ours")
-"""Table I rows, as JSON keys ``<perception>+<controller>``."""
+METHODS: tuple[str, ...] = (
+    "gt+apf", "gt+mppi", "hull+apf", "hull+mppi", "lsdf+apf", "lsdf+mppi", "ours", "ours+guard",
+)  # fmt: skip
+"""Table I rows, as JSON keys ``<perception>+<controller>``; ``ours+guard`` is ours with the guarded
+switch (``ControllerConfig.switch_guard_cost``, docs/policy.md, session 12), not in the paper."""
 
 PAPER_TABLE1: dict[str, tuple[float, float, float, float]] = {
     "gt+apf": (100, 0, 2, 18),

@@ -32,6 +32,7 @@ from tqdm import tqdm
 from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE
 from toolaware_core.policy.actor_critic import Policy
 from toolaware_core.policy.config import P3OConfig
+from toolaware_core.policy.guard import SwitchGuard
 from toolaware_core.policy.inputs import CLOSING_TAU_S, policy_inputs
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.perceived_scene import PerceivedScene, PerceivedSceneConfig
@@ -172,15 +173,16 @@ def run_episodes(
     ik_ticks = torch.zeros(N, device=device)
     scene = None
     fresh = torch.ones(N, dtype=torch.bool, device=device)  # envs whose episode begins this tick
-    if controller in ("perceived_teacher", "guarded"):
+    guard = None
+    if controller == "guarded":
+        assert perception is not None
+        bound = action_scale_for(workcell, dq_max, P3OConfig())
+        guard = SwitchGuard(world, perception.model, workcell, bound, cfg.teacher, cfg.guard_cost)
+    if controller == "perceived_teacher":
         assert perception is not None
         scene_cfg = PerceivedSceneConfig(closing_tau_s=cfg.teacher.closing_tau_s)
         scene = PerceivedScene.for_perception(world, perception.model, workcell, scene_cfg)
-    if controller in (
-        "teacher",
-        "perceived_teacher",
-        "guarded",
-    ):  # the bound of a default-configured policy's actions
+    if controller in ("teacher", "perceived_teacher"):  # the bound of a default-configured policy's actions
         teacher = SamplingTeacher(
             scene or world, action_scale_for(workcell, dq_max, P3OConfig()), cfg.teacher
         )
@@ -225,11 +227,10 @@ def run_episodes(
                     v = danger.to(obs.q.dtype)  # 1 = the policy acts (any threshold in (0, 1) splits it)
                 else:
                     v = critic_value(feat.v_body, feat.v_tool, obs.mode)
-                if controller == "guarded":
-                    assert scene is not None
-                    scene.update(feat.occupancy, obs.proprio, reset=fresh)
-                    unsafe = teacher.nominal_cost(obs.q, obs.mode, world.nominal_action(), target_error=pe)
-                    v = torch.where(unsafe > cfg.guard_cost, torch.ones_like(v), v)
+                if guard is not None:
+                    unsafe = guard.unsafe(feat.occupancy, obs.proprio, obs.q, obs.mode, world.nominal_action(),
+                                          pe, reset=fresh)  # fmt: skip
+                    v = torch.where(unsafe, torch.ones_like(v), v)
                 q_des, use_ik = switch_command(
                     world.kin, obs.q, a, obs.T_base_target, v, cfg.switch_threshold, q_lower, q_upper,
                     max_joint_step, max_ee_step, cfg.ik_iterations,

@@ -228,20 +228,25 @@ class PerceivedScene:
 
     @torch.no_grad()
     def clearances_at(
-        self, q: torch.Tensor, ahead_s: float = 0.0
+        self, q: torch.Tensor, ahead_s: float | torch.Tensor = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Clearances of candidate configurations q (N, M, nq) [rad], in the layout of
         :meth:`BatchedWorld.clearances_at`: body (N, M, C) [m] (perceived cells and fixtures), tool
         (N, M) (the tool box corners' distance less the tool constraint's half-voxel margin) [m],
         self_hit (N, M) bool. The cells move toward each capsule by its closing speed times ``ahead_s``
-        (``closing_tau_s``; otherwise ``ahead_s`` is ignored)."""
+        (``closing_tau_s``; otherwise ``ahead_s`` is ignored); ``ahead_s`` may be an (M,) tensor, one time
+        per candidate."""
         w = self.world
         N, M, nq = q.shape
         if N != self.points.shape[0]:
             raise ToolawareError(f"q: got {N} envs; allowed: {self.points.shape[0]} (the last update's)")
         body, tool, (a, b, corners) = self._point_clearances(q, self.points, self.valid)
-        if ahead_s and self.cfg.closing_tau_s is not None:
-            v = self.closing.clamp(min=0.0).repeat_interleave(M, 0) * ahead_s
+        if isinstance(ahead_s, torch.Tensor) and self.cfg.closing_tau_s is not None:
+            v = (self.closing.clamp(min=0.0)[:, None] * ahead_s.to(body)[None, :, None]).reshape(N * M, -1)
+            body = body - v[:, :-1]
+            tool = tool - v[:, -1]
+        elif ahead_s and self.cfg.closing_tau_s is not None:
+            v = self.closing.clamp(min=0.0).repeat_interleave(M, 0) * float(ahead_s)
             body = body - v[:, :-1]
             tool = tool - v[:, -1]
         if w.fixtures.shape[0]:

@@ -313,7 +313,25 @@ class SamplingTeacher:
         an obstacle than ``min(d0, clearance now)`` within the horizons). Arguments as :meth:`act`; one
         candidate instead of K, so it costs a K-th of a teacher step."""
         d_ik = self._nominal_step(q, mode, q_ik, target_error)
-        return self.costs(q, mode, d_ik[:, None], d_ik, target_error)[:, 0]
+        cfg = self.cfg
+        dt = float(self.world.dt)
+        # the pose now and the step at every horizon in one clearance query (one time per configuration)
+        reach = torch.tensor(
+            [0.0] + [min(h, cfg.robot_horizon_s) / dt for h in cfg.horizons_s], device=q.device
+        )
+        ahead = torch.tensor([0.0, *cfg.horizons_s], device=q.device)
+        qc = torch.minimum(
+            torch.maximum(q[:, None] + d_ik[:, None] * reach[None, :, None], self.q_lower), self.q_upper
+        )
+        qc[:, 0] = q
+        b, t, s = self.world.clearances_at(qc, ahead_s=ahead)
+        H = len(cfg.horizons_s)
+        return teacher_costs(
+            d_ik[:, None], d_ik, self.bound, b[:, 0], t[:, 0],
+            [b[:, 1 + i : 2 + i] for i in range(H)], [t[:, 1 + i : 2 + i] for i in range(H)],
+            [s[:, 1 + i : 2 + i] for i in range(H)], mode == MODE_PROTECTIVE, cfg,
+            None if target_error is None else body_clearance(target_error.to(q.dtype), cfg),
+        )[:, 0]  # fmt: skip
 
 
 __all__ = [

@@ -549,10 +549,11 @@ class BatchedWorld:
         return body, tool
 
     def clearances_at(
-        self, q: torch.Tensor, ahead_s: float = 0.0
+        self, q: torch.Tensor, ahead_s: float | torch.Tensor = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Ground-truth clearances of candidate configurations ``q`` (N, M, nq) [rad], with every obstacle
-        moved ``ahead_s`` [s] along its current velocity (a straight line: no bounce).
+        moved ``ahead_s`` [s] along its current velocity (a straight line: no bounce); ``ahead_s`` may be
+        an (M,) tensor, one time per candidate.
 
         Returns:
             body (N, M, C): each capsule's signed distance to the obstacles and fixtures, over the pairs
@@ -567,9 +568,14 @@ class BatchedWorld:
             raise ToolawareError(f"q: got shape {tuple(q.shape)}; allowed: ({self.num_envs}, M, {self.nq})")
         a, b, T_we = self.capsules_at(q.reshape(N * M, nq))
         obst = self.obst
-        if ahead_s and self.K:
-            obst = torch.cat([obst[..., :2] + self.obst_vel * ahead_s, obst[..., 2:]], -1)
-        obst_m = obst.repeat_interleave(M, 0)
+        if isinstance(ahead_s, torch.Tensor) and self.K:  # one time per candidate
+            xy = obst[:, None, :, :2] + self.obst_vel[:, None] * ahead_s.to(obst)[None, :, None, None]
+            rest = obst[:, None, :, 2:].expand(N, M, *obst.shape[1:-1], obst.shape[-1] - 2)
+            obst_m = torch.cat([xy, rest], -1).reshape(N * M, *obst.shape[1:])
+        else:
+            if ahead_s and self.K:
+                obst = torch.cat([obst[..., :2] + self.obst_vel * float(ahead_s), obst[..., 2:]], -1)
+            obst_m = obst.repeat_interleave(M, 0)
         on_m = self.obst_on.repeat_interleave(M, 0)
         body = C.capsule_clearance(a, b, self.cap_r, obst_m, on_m, self.fixtures, self.fixture_mask)
         self_hit = C.self_collision(a, b, self.cap_r, self.self_pairs)

@@ -1,0 +1,61 @@
+"""The switch guard: the runtime's one-env guard agrees with the batched one on the same states."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.features import MODE_PROTECTIVE, proprio_dim
+from toolaware_core.policy.guard import GUARD_TEACHER, RuntimeGuard, SwitchGuard
+from toolaware_core.workcell import Workcell
+from toolaware_core.workcell.schema import ToolBox
+from toolaware_core.world import BatchedWorld, WorldConfig
+
+from .reach_world import TinyPerception
+
+
+def test_runtime_guard_matches_the_batched_guard(tiny_workcell: Workcell) -> None:
+    """Eight states of a batched world (random joints, targets, tool boxes and modes; a random 4 % of the
+    cells predicted occupied): the one-env runtime guard, given each state as the controller has it
+    (joints, target pose, tool box, mode), fires exactly where the batched guard does, on both the
+    first tick (no closing speed yet) and a second one with other cells; both answers occur."""
+    wc = dataclasses.replace(
+        tiny_workcell, obstacles=dataclasses.replace(tiny_workcell.obstacles, count_min=0, count_max=0)
+    )
+    n = 8
+    world = BatchedWorld(wc, n, seed=4, config=WorldConfig(target_pool=64, labels=False))
+    obs = world.reset(seed=4)
+    model = TinyPerception(proprio_dim(world.nq), workcell=wc)
+    bound = 0.95 * 0.8 * torch.as_tensor(world.chain.dq_max).float() * world.dt
+    batched = SwitchGuard(world, model, wc, bound)
+    runtime = [RuntimeGuard(wc, model, bound) for _ in range(n)]
+    gen = torch.Generator().manual_seed(0)
+    fired: list[bool] = []
+    for tick in range(2):
+        occ = (torch.rand(n, *wc.grid_shape, generator=gen) < 0.04).float()
+        pe = (obs.T_base_ee[:, :3, 3] - obs.T_base_target[:, :3, 3]).norm(dim=-1)
+        want = batched.unsafe(occ, obs.proprio, obs.q, obs.mode, world.nominal_action(), pe,
+                              reset=torch.full((n,), tick == 0))  # fmt: skip
+        for i in range(n):
+            box = ToolBox(
+                size=tuple(float(v) for v in world.tool.size[i]),  # type: ignore[arg-type]
+                offset=tuple(float(v) for v in world.tool.offset[i]),  # type: ignore[arg-type]
+            )
+            mode = "protective" if float(obs.mode[i]) == MODE_PROTECTIVE else "engage"
+            got = runtime[i].unsafe(
+                occ[i : i + 1],
+                obs.proprio[i : i + 1],
+                obs.q[i].numpy(),
+                obs.T_base_target[i].numpy(),
+                box,
+                mode,
+            )
+            assert got == bool(want[i]), (tick, i)
+            fired.append(got)
+        obs = world.step(world.nominal_action()).obs
+    assert any(fired) and not all(fired)
+    with pytest.raises(ToolawareError, match="guard cost"):
+        SwitchGuard(world, model, wc, bound, GUARD_TEACHER, cost=float("nan"))
