@@ -65,6 +65,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "clearance penalty)",
     )
     p.add_argument(
+        "--guard-hold",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="--guarded: once fired, the guard stays on this long [s] (default 0)",
+    )
+    p.add_argument(
         "--switch-threshold",
         type=float,
         default=None,
@@ -104,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if not args.guard_cost >= 0.0:
         raise ToolawareError(f"--guard-cost: got {args.guard_cost}; allowed: a cost >= 0")
+    if not args.guard_hold >= 0.0:
+        raise ToolawareError(f"--guard-hold: got {args.guard_hold}; allowed: a time >= 0 [s]")
     d0 = args.teacher_clearance
     if d0 is not None and not 0.0 < d0 < 1.0:
         raise ToolawareError(f"--teacher-clearance: got {d0}; allowed: a clearance in (0, 1) [m]")
@@ -111,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr,
         teacher_clearance=d0, teacher_near_target=parse_near_target(args.teacher_near_target),
         guard_cost=args.guard_cost,
+        guard_hold_s=args.guard_hold,
     )  # fmt: skip
     print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

@@ -59,3 +59,29 @@ def test_runtime_guard_matches_the_batched_guard(tiny_workcell: Workcell) -> Non
     assert any(fired) and not all(fired)
     with pytest.raises(ToolawareError, match="guard cost"):
         SwitchGuard(world, model, wc, bound, GUARD_TEACHER, cost=float("nan"))
+
+
+def test_guard_hold_by_hand(tiny_workcell: Workcell, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hold_s`` = two ticks: a firing keeps the guard on for the next two ticks; a new episode (reset)
+    ends the hold at once. The costs are scripted per tick (one env fires, the other never)."""
+    world = BatchedWorld(tiny_workcell, 2, seed=1, config=WorldConfig(target_pool=64, labels=False))
+    obs = world.reset(seed=1)
+    model = TinyPerception(proprio_dim(world.nq), workcell=tiny_workcell)
+    bound = 0.95 * 0.8 * torch.as_tensor(world.chain.dq_max).float() * world.dt
+    g = SwitchGuard(world, model, tiny_workcell, bound, cost=0.5, hold_s=2 * world.dt)
+    fires = [1, 0, 0, 0, 1, 0, 0]
+    resets = [0, 0, 0, 0, 0, 1, 0]
+    costs = iter(torch.tensor([[f, 0.0]], dtype=torch.float32)[0] for f in fires)
+    monkeypatch.setattr(g.teacher, "nominal_cost", lambda *a, **k: next(costs))
+    occ = torch.zeros(2, *tiny_workcell.grid_shape)
+    pe = torch.ones(2)
+    on = [
+        g.unsafe(
+            occ, obs.proprio, obs.q, obs.mode, obs.q, pe, reset=torch.tensor([bool(r), bool(r)])
+        ).tolist()
+        for r in resets
+    ]
+    assert [o[0] for o in on] == [True, True, True, False, True, False, False]
+    assert not any(o[1] for o in on)
+    with pytest.raises(ToolawareError, match="hold_s"):
+        SwitchGuard(world, model, tiny_workcell, bound, hold_s=-1.0)

@@ -182,12 +182,13 @@ def evaluate_bundle(
     teacher_clearance: float | None = None,
     teacher_near_target: tuple[float, float] | None = None,
     guard_cost: float = 0.0,
+    guard_hold_s: float = 0.0,
 ) -> dict[str, Any]:
     """Table II metrics of a bundle with a policy (see :func:`toolaware_core.policy.evaluate.evaluate`);
     ``switch_threshold``: the critic threshold of ``ours`` (default the workcell's); ``teacher_clearance``:
     the teachers' body d0 (default :class:`TeacherConfig`'s); ``teacher_near_target``: (near_target_m,
     clearance_near_m) of the teachers (default: one d0 everywhere); ``guard_cost``: the ``guarded``
-    switch's cost threshold."""
+    switch's cost threshold; ``guard_hold_s``: how long its guard stays on once fired [s]."""
     policy = load_policy(bundle, device)
     model = bundle.perception.to(device)
     sec = bundle.policy or {}
@@ -200,6 +201,7 @@ def evaluate_bundle(
         ),
         ik_iterations=int(p3o.get("ik_iterations", 3)),
         guard_cost=guard_cost,
+        guard_hold_s=guard_hold_s,
     )
     if teacher_clearance is not None:
         cfg = dataclasses.replace(

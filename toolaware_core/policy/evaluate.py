@@ -97,6 +97,8 @@ class EvalConfig:
     """``teacher``, ``perceived_teacher`` and ``guarded``: the teacher's constants."""
     guard_cost: float = 0.0
     """``guarded``: the nominal step's perceived teacher cost above which the policy acts."""
+    guard_hold_s: float = 0.0
+    """``guarded``: once fired, the guard stays on this long [s]."""
 
 
 def gt_danger(
@@ -177,7 +179,9 @@ def run_episodes(
     if controller == "guarded":
         assert perception is not None
         bound = action_scale_for(workcell, dq_max, P3OConfig())
-        guard = SwitchGuard(world, perception.model, workcell, bound, cfg.teacher, cfg.guard_cost)
+        guard = SwitchGuard(
+            world, perception.model, workcell, bound, cfg.teacher, cfg.guard_cost, cfg.guard_hold_s
+        )
     if controller == "perceived_teacher":
         assert perception is not None
         scene_cfg = PerceivedSceneConfig(closing_tau_s=cfg.teacher.closing_tau_s)

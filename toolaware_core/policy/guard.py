@@ -45,6 +45,7 @@ class SwitchGuard:
         bound: (nq,) the policy's action bound [rad per tick] (the nominal step is clipped to it).
         teacher: the teacher constants (d0, horizons, closing-speed time).
         cost: the nominal step's cost above which the guard fires (0: any clearance penalty).
+        hold_s: once fired, the guard stays on this long [s] (0: it decides every tick afresh).
     """
 
     def __init__(
@@ -55,10 +56,16 @@ class SwitchGuard:
         bound: torch.Tensor,
         teacher: TeacherConfig = GUARD_TEACHER,
         cost: float = 0.0,
+        hold_s: float = 0.0,
     ) -> None:
         if not cost >= 0:
             raise ToolawareError(f"switch guard cost: got {cost}; allowed: >= 0")
+        if not hold_s >= 0:
+            raise ToolawareError(f"switch guard hold_s: got {hold_s}; allowed: >= 0 [s]")
         self.cost = float(cost)
+        self.hold_ticks = int(round(hold_s / float(world.dt)))
+        self.left = torch.zeros(int(world.num_envs), dtype=torch.long, device=world.cap_r.device)
+        """(N,) ticks the guard stays on after its last firing."""
         scene_cfg = PerceivedSceneConfig(closing_tau_s=teacher.closing_tau_s)
         self.scene = PerceivedScene.for_perception(world, perception_model, workcell, scene_cfg)
         self.teacher = SamplingTeacher(self.scene, bound, teacher)
@@ -78,7 +85,14 @@ class SwitchGuard:
         (N, P), the joints q (N, nq), mode (N,), the nominal IK target q_ik (N, nq), the flange's
         distance to its target (N,) [m] and ``reset`` (N,) bool (envs whose episode just began)."""
         self.scene.update(occupancy, proprio, reset=reset)
-        return self.teacher.nominal_cost(q, mode, q_ik, target_error=target_error) > self.cost
+        fires = self.teacher.nominal_cost(q, mode, q_ik, target_error=target_error) > self.cost
+        if reset is not None:
+            self.left = torch.where(reset, torch.zeros_like(self.left), self.left)
+        on = fires | (self.left > 0)
+        self.left = torch.where(
+            fires, torch.full_like(self.left, self.hold_ticks), (self.left - 1).clamp(min=0)
+        )
+        return on
 
 
 class RuntimeGuard:
@@ -86,8 +100,8 @@ class RuntimeGuard:
 
     Args:
         workcell: the cell; perception_model: the frozen perception model (with ``self_distance``);
-        bound: (nq,) the policy's action bound [rad per tick]; teacher, cost: as :class:`SwitchGuard`;
-        device: torch device.
+        bound: (nq,) the policy's action bound [rad per tick]; teacher, cost, hold_s: as
+        :class:`SwitchGuard`; device: torch device.
     """
 
     def __init__(
@@ -98,6 +112,7 @@ class RuntimeGuard:
         teacher: TeacherConfig = GUARD_TEACHER,
         cost: float = 0.0,
         device: str | torch.device = "cpu",
+        hold_s: float = 0.0,
     ) -> None:
         from toolaware_core.world import BatchedWorld, WorldConfig
 
@@ -105,7 +120,9 @@ class RuntimeGuard:
             workcell, obstacles=dataclasses.replace(workcell.obstacles, count_min=0, count_max=0)
         )
         self.world = BatchedWorld(wc, 1, device=device, config=WorldConfig(target_pool=16, labels=False))
-        self.guard = SwitchGuard(self.world, perception_model, workcell, bound.to(device), teacher, cost)
+        self.guard = SwitchGuard(
+            self.world, perception_model, workcell, bound.to(device), teacher, cost, hold_s
+        )
         self._fresh = True
 
     def reset(self) -> None:
