@@ -82,6 +82,8 @@ class ControllerConfig:
     check of the nominal IK step fails, its cost above this (0: any clearance penalty;
     :mod:`toolaware_core.policy.guard`); None: the paper's switch, the critic alone. Needs a perception
     model with the self-distance channel."""
+    switch_guard_hold_s: float = 0.0
+    """With ``switch_guard_cost``: once fired, the guard stays on this long [s]."""
     torch_threads: int | None = 1
     """torch.set_num_threads at construction (process-wide); None leaves it. One thread: the
     networks are small, and on a busy 2-core machine two intra-op threads made one inference take
@@ -278,7 +280,7 @@ class ToolAwareController:
                 raise ToolawareError("switch_guard_cost: the guard needs a policy (its action bound)")
             self._guard = RuntimeGuard(
                 workcell, self.perception, bound.detach().float(), cost=self.cfg.switch_guard_cost,
-                device=self.device,
+                device=self.device, hold_s=self.cfg.switch_guard_hold_s,
             )  # fmt: skip
         self._fused: Any = None  # perception + policy in one frozen graph (CPU), else separate calls
         if self.cfg.freeze and self.device.type == "cpu":

@@ -244,15 +244,13 @@ class SamplingTeacher:
         return torch.maximum(torch.minimum(step, self.bound), -self.bound)
 
     def _nominal_step(
-        self,
-        q: torch.Tensor,
-        mode: torch.Tensor,
-        q_ik: torch.Tensor | None,
-        target_error: torch.Tensor | None,
+        self, q: torch.Tensor, q_ik: torch.Tensor | None, target_error: torch.Tensor | None
     ) -> torch.Tensor:
         """(N, nq) the nominal IK step of the state, clipped to the bound."""
         if self.cfg.near_target_m is not None and target_error is None:
-            raise ToolawareError("teacher near_target_m: act() needs the target error (N,) [m]")
+            raise ToolawareError(
+                "teacher near_target_m: act() and nominal_cost() need the target error (N,) [m]"
+            )
         q_ik = self.world.nominal_action() if q_ik is None else q_ik
         return torch.maximum(torch.minimum(q_ik - q, self.bound), -self.bound)
 
@@ -294,7 +292,7 @@ class SamplingTeacher:
         """q_des (N, nq) [rad] for the world's current state (q (N, nq), mode (N,)); ``q_ik``: the world's
         ``nominal_action()`` of this state when the caller has it already (None: computed here);
         ``target_error``: (N,) the flange's distance to its target [m] (needed with ``near_target_m``)."""
-        d_ik = self._nominal_step(q, mode, q_ik, target_error)
+        d_ik = self._nominal_step(q, q_ik, target_error)
         step = self.candidates(d_ik)
         cost = self.costs(q, mode, step, d_ik, target_error)
         chosen = select_step(step, cost, self.cfg.softmin_temperature)
@@ -310,9 +308,9 @@ class SamplingTeacher:
     ) -> torch.Tensor:
         """(N,) the cost of the nominal IK step alone (its tracking term is 0, so this is its clearance
         penalty: > 0 where that step would bring a capsule, or in Protective mode the tool box, closer to
-        an obstacle than ``min(d0, clearance now)`` within the horizons). Arguments as :meth:`act`; one
-        candidate instead of K, so it costs a K-th of a teacher step."""
-        d_ik = self._nominal_step(q, mode, q_ik, target_error)
+        an obstacle than ``min(d0, clearance now)`` within the horizons). Arguments as :meth:`act`; the pose
+        now and the step at every horizon go into one clearance query of H + 1 configurations."""
+        d_ik = self._nominal_step(q, q_ik, target_error)
         cfg = self.cfg
         dt = float(self.world.dt)
         # the pose now and the step at every horizon in one clearance query (one time per configuration)
