@@ -169,7 +169,7 @@ def test_switch_guard_hands_the_robot_to_the_policy(workcell: Workcell) -> None:
     b = ModelBundle.load(SHIPPED, workcell)
     depth = bench_frames(workcell, 1)[0][0]
     c = ToolAwareController(workcell, b, config=ControllerConfig(critic_threshold=1.0, switch_guard_cost=0.0))
-    assert c._guard is not None
+    assert c._guard is not None and c.name == "ours-guard"
     real = c._guard.unsafe
     seen: list[tuple[tuple[int, ...], str]] = []
     answers = iter([True, False, True, False])

@@ -271,6 +271,8 @@ class ToolAwareController:
         if self.cfg.switch_guard_cost is not None:
             from toolaware_core.policy.guard import RuntimeGuard
 
+            self.name = "ours-guard"
+
             if self._self_distance is None:
                 raise ToolawareError(
                     "switch_guard_cost: the perception model has no self-distance channel; allowed: none"
