@@ -253,3 +253,18 @@ def test_guarded_switch_only_takes_ik_ticks_away(tiny_workcell: Workcell, critic
         else:
             assert res[mode]["ik_branch"] > 50.0
             assert res["guarded"][mode]["ik_branch"] <= res[mode]["ik_branch"] + 1e-6
+
+
+def test_per_candidate_times_on_a_static_scene(tiny_workcell: Workcell) -> None:
+    """Without closing speeds the scene is static: per-candidate times give the same clearances as none;
+    a times tensor of another length is refused."""
+    w, proprio, scene = _setup(tiny_workcell)
+    occ = torch.zeros(3, *tiny_workcell.grid_shape)
+    occ.view(3, -1)[:, ::37] = 0.9
+    scene.update(occ, proprio)
+    q = _candidates(w, 2)
+    got = scene.clearances_at(q, ahead_s=torch.tensor([0.0, 0.5]))
+    for a, b in zip(got, scene.clearances_at(q), strict=True):
+        torch.testing.assert_close(a, b)
+    with pytest.raises(ToolawareError, match="ahead_s"):
+        scene.clearances_at(q, ahead_s=torch.tensor([0.5]))

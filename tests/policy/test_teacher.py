@@ -155,9 +155,16 @@ def test_clearances_at_against_the_current_pose(tiny_workcell: Workcell) -> None
     per_candidate, _, _ = w.clearances_at(w.q[:, None].expand(-1, 2, -1), ahead_s=torch.tensor([0.0, 0.5]))
     torch.testing.assert_close(per_candidate[:, 1:], moving)  # one time per candidate
     torch.testing.assert_close(per_candidate[:, :1], w.clearances_at(w.q[:, None])[0])
+    with pytest.raises(ToolawareError, match="ahead_s"):
+        w.clearances_at(w.q[:, None], ahead_s=torch.tensor([0.0, 0.5]))  # one time per candidate
     _box_at(w, mid[:, :2] + torch.tensor([0.05, 0.0]))
     shifted, _, _ = w.clearances_at(w.q[:, None])
     torch.testing.assert_close(moving, shifted)
+    w.K, w.obst, w.obst_on, w.obst_vel = 0, w.obst[:, :0], w.obst_on[:, :0], w.obst_vel[:, :0]  # no slots
+    torch.testing.assert_close(
+        w.clearances_at(w.q[:, None].expand(-1, 2, -1), ahead_s=torch.tensor([0.0, 0.5]))[0][:, 1:],
+        w.clearances_at(w.q[:, None])[0],
+    )
 
 
 @pytest.mark.parametrize("temperature", [None, 0.3])

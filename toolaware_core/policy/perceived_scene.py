@@ -240,12 +240,14 @@ class PerceivedScene:
         N, M, nq = q.shape
         if N != self.points.shape[0]:
             raise ToolawareError(f"q: got {N} envs; allowed: {self.points.shape[0]} (the last update's)")
+        if isinstance(ahead_s, torch.Tensor) and ahead_s.shape != (M,):
+            raise ToolawareError(f"ahead_s: got shape {tuple(ahead_s.shape)}; allowed: a float or ({M},)")
         body, tool, (a, b, corners) = self._point_clearances(q, self.points, self.valid)
         if isinstance(ahead_s, torch.Tensor) and self.cfg.closing_tau_s is not None:
             v = (self.closing.clamp(min=0.0)[:, None] * ahead_s.to(body)[None, :, None]).reshape(N * M, -1)
             body = body - v[:, :-1]
             tool = tool - v[:, -1]
-        elif ahead_s and self.cfg.closing_tau_s is not None:
+        elif not isinstance(ahead_s, torch.Tensor) and ahead_s and self.cfg.closing_tau_s is not None:
             v = self.closing.clamp(min=0.0).repeat_interleave(M, 0) * float(ahead_s)
             body = body - v[:, :-1]
             tool = tool - v[:, -1]

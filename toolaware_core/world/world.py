@@ -568,12 +568,14 @@ class BatchedWorld:
             raise ToolawareError(f"q: got shape {tuple(q.shape)}; allowed: ({self.num_envs}, M, {self.nq})")
         a, b, T_we = self.capsules_at(q.reshape(N * M, nq))
         obst = self.obst
+        if isinstance(ahead_s, torch.Tensor) and ahead_s.shape != (M,):
+            raise ToolawareError(f"ahead_s: got shape {tuple(ahead_s.shape)}; allowed: a float or ({M},)")
         if isinstance(ahead_s, torch.Tensor) and self.K:  # one time per candidate
             xy = obst[:, None, :, :2] + self.obst_vel[:, None] * ahead_s.to(obst)[None, :, None, None]
             rest = obst[:, None, :, 2:].expand(N, M, *obst.shape[1:-1], obst.shape[-1] - 2)
             obst_m = torch.cat([xy, rest], -1).reshape(N * M, *obst.shape[1:])
         else:
-            if ahead_s and self.K:
+            if self.K and not isinstance(ahead_s, torch.Tensor) and ahead_s:
                 obst = torch.cat([obst[..., :2] + self.obst_vel * float(ahead_s), obst[..., 2:]], -1)
             obst_m = obst.repeat_interleave(M, 0)
         on_m = self.obst_on.repeat_interleave(M, 0)
