@@ -1,15 +1,16 @@
 """The guarded switch's veto: the perceived teacher's check of the nominal IK step (docs/policy.md, session 12).
 
 The paper's switch hands the robot to the iterative IK wherever the learned critic says it is safe. In the
-random scenes of the batched world that critic misses most body collisions (docs/perception.md: AUROC
-0.85), so the IK branch drives the arm into obstacles it could see. The guard adds a model-based check on
+random scenes of the batched world the body value stays below the 0.8 threshold before most collisions
+(docs/perception.md), so the IK branch drives the arm into obstacles the perception does show. The guard adds a model-based check on
 the same perception: the perceived teacher's scene (:class:`~toolaware_core.policy.perceived_scene.PerceivedScene`,
 the cells the perception model predicts occupied, their closing speeds, the known robot and fixtures) scores
 the nominal IK step alone (:meth:`~toolaware_core.policy.teacher.SamplingTeacher.nominal_cost`); where that
 step would bring a capsule, or in Protective mode the tool box, closer than ``min(d0, its clearance now)``
 within the teacher's horizons (cost above ``cost``), the policy acts whatever the critic says.
 
-:class:`SwitchGuard` does this for a batched world (evaluation, training rollouts). :class:`RuntimeGuard`
+:class:`SwitchGuard` does this for a batched world (``eval policy --guarded``; training rollouts with
+``P3OConfig.rollout_guard_cost`` use the training teacher's own ``nominal_cost``). :class:`RuntimeGuard`
 keeps a one-env batched world of the robot and the fixtures (no obstacles) whose state it sets from the
 runtime controller's inputs every tick.
 """
