@@ -54,7 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--guarded",
         action="store_true",
         help="also evaluate ours with a guarded switch: the policy acts also where the perceived teacher's "
-        "check of the nominal IK step fails (its d0: --teacher-clearance, --teacher-near-target)",
+        "check of the nominal IK step fails (its d0: --teacher-clearance, --teacher-near-target; the runtime "
+        "guard's are --teacher-clearance 0.1 --teacher-near-target 0.15,0.03)",
     )
     p.add_argument(
         "--guard-cost",
