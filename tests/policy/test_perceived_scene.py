@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -228,14 +229,23 @@ def test_closing_speed_by_hand(tiny_workcell: Workcell) -> None:
 def test_guarded_switch_only_takes_ik_ticks_away(tiny_workcell: Workcell, critic_bias: float) -> None:
     """``guarded`` is ours with a veto: where the critic already hands the robot to the policy (V ~ 1) the
     outcomes are ours' episode for episode; where the critic says "safe" everywhere (V ~ 0) the guard can
-    only take IK ticks away (the IK branch's share is at most ours')."""
+    only take IK ticks away (the IK branch's share is at most ours'), and with the measured cells as the
+    prediction (the random scenes' obstacles) it does take some away."""
     wc = dataclasses.replace(tiny_workcell, control=dataclasses.replace(tiny_workcell.control, episode_s=0.6))
 
     def make(n: int, seed: int, mode: float | None) -> BatchedWorld:
         return BatchedWorld(wc, n, seed=seed, mode=mode, config=WorldConfig(target_pool=64, labels=False))
 
+    class Seeing(TinyPerception):  # predicts the measured cells occupied
+        def forward(
+            self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+        ) -> SimpleNamespace:
+            out = super().forward(voxels, prev_occ, proprio)
+            out.occ_logits = 8.0 * (voxels > 0.5).float() - 4.0
+            return out
+
     torch.manual_seed(0)
-    model = TinyPerception(proprio_dim(6), workcell=wc)
+    model = Seeing(proprio_dim(6), workcell=wc)
     with torch.no_grad():
         model.net.bias[-2:] = critic_bias
     pcfg = P3OConfig(num_envs=4, num_steps=2, num_minibatches=1, actor_hidden=(16,), critic_hidden=(16,))
@@ -253,6 +263,10 @@ def test_guarded_switch_only_takes_ik_ticks_away(tiny_workcell: Workcell, critic
         else:
             assert res[mode]["ik_branch"] > 50.0
             assert res["guarded"][mode]["ik_branch"] <= res[mode]["ik_branch"] + 1e-6
+    if critic_bias < 0:
+        assert any(
+            res["guarded"][m]["ik_branch"] < res[m]["ik_branch"] - 1.0 for m in ("protective", "engage")
+        )
 
 
 def test_per_candidate_times_on_a_static_scene(tiny_workcell: Workcell) -> None:

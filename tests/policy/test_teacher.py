@@ -296,6 +296,7 @@ def test_nominal_cost_flags_the_nominal_step_closing_in(tiny_workcell: Workcell)
     assert ((cost > 0) == fires).all(), (cost, fires)
     cand = t.candidates(d_ik)
     torch.testing.assert_close(cost, t.costs(w.q, w.mode, cand, d_ik)[:, 0])
+    torch.testing.assert_close(cost, t.act_and_nominal_cost(w.q, w.mode)[1])
 
 
 def test_rollout_guard_runs_the_ik_branch_where_the_nominal_step_is_safe(
@@ -331,14 +332,14 @@ def test_rollout_guard_runs_the_ik_branch_where_the_nominal_step_is_safe(
             TinyPerception(proprio_dim(6), workcell=tiny_workcell), 8, tiny_workcell.grid_shape, "cpu"
         )
         teacher_cfg = TeacherConfig(candidates=4, horizons_s=(0.1,), clearance_m=0.3)
-        real_cost = SamplingTeacher.nominal_cost
+        real_act = SamplingTeacher.act_and_nominal_cost
 
-        def cost_spy(self: SamplingTeacher, *a: object, **k: object) -> torch.Tensor:
-            c = real_cost(self, *a, **k)  # type: ignore[arg-type]
+        def cost_spy(self: SamplingTeacher, *a: object, **k: object) -> tuple[torch.Tensor, torch.Tensor]:
+            q_des, c = real_act(self, *a, **k)  # type: ignore[arg-type]
             costs.append(c.clone())
-            return c
+            return q_des, c
 
-        monkeypatch.setattr(SamplingTeacher, "nominal_cost", cost_spy)
+        monkeypatch.setattr(SamplingTeacher, "act_and_nominal_cost", cost_spy)
         cfg = P3OConfig(
             num_envs=8, num_steps=4, num_minibatches=1, num_epochs=1, actor_hidden=(16,),
             critic_hidden=(16,), save_interval=100, imitation_target="teacher", rl_loss_weight=0.0,

@@ -177,10 +177,15 @@ def run_episodes(
     fresh = torch.ones(N, dtype=torch.bool, device=device)  # envs whose episode begins this tick
     guard = None
     if controller == "guarded":
-        assert perception is not None
-        bound = action_scale_for(workcell, dq_max, P3OConfig())
-        guard = SwitchGuard(
-            world, perception.model, workcell, bound, cfg.teacher, cfg.guard_cost, cfg.guard_hold_s
+        assert perception is not None and policy is not None
+        guard = SwitchGuard(  # the policy's action bound, as the runtime guard's
+            world,
+            perception.model,
+            workcell,
+            policy.action_scale,
+            cfg.teacher,
+            cfg.guard_cost,
+            cfg.guard_hold_s,
         )
     if controller == "perceived_teacher":
         assert perception is not None
@@ -215,9 +220,10 @@ def run_episodes(
             q_des = torch.minimum(torch.maximum(obs.q + u * scale, q_lower), q_upper)
         else:
             assert policy is not None and feat is not None
+            q_ik = world.nominal_action() if ("ik_step" in policy.inputs or guard is not None) else None
             extra = policy_inputs(
-                policy.inputs, q=obs.q, q_ik=world.nominal_action() if "ik_step" in policy.inputs else None,
-                action_scale=policy.action_scale, clearance=feat.clearance, closing=feat.closing,
+                policy.inputs, q=obs.q, q_ik=q_ik, action_scale=policy.action_scale, clearance=feat.clearance,
+                closing=feat.closing,
             )  # fmt: skip
             a = policy.act(feat.latent, obs.proprio, deterministic=True, extra=extra)
             if controller == "rl_only":
@@ -232,8 +238,8 @@ def run_episodes(
                 else:
                     v = critic_value(feat.v_body, feat.v_tool, obs.mode)
                 if guard is not None:
-                    unsafe = guard.unsafe(feat.occupancy, obs.proprio, obs.q, obs.mode, world.nominal_action(),
-                                          pe, reset=fresh)  # fmt: skip
+                    assert q_ik is not None
+                    unsafe = guard.unsafe(feat.occupancy, obs.proprio, obs.q, obs.mode, q_ik, pe, reset=fresh)
                     v = torch.where(unsafe, torch.ones_like(v), v)
                 q_des, use_ik = switch_command(
                     world.kin, obs.q, a, obs.T_base_target, v, cfg.switch_threshold, q_lower, q_upper,

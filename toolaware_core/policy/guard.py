@@ -10,7 +10,8 @@ step would bring a capsule, or in Protective mode the tool box, closer than ``mi
 within the teacher's horizons (cost above ``cost``), the policy acts whatever the critic says.
 
 :class:`SwitchGuard` does this for a batched world (``eval policy --guarded``; training rollouts with
-``P3OConfig.rollout_guard_cost`` use the training teacher's own ``nominal_cost``). :class:`RuntimeGuard`
+``P3OConfig.rollout_guard_cost`` take the same cost from the training teacher's own step,
+``SamplingTeacher.act_and_nominal_cost``). :class:`RuntimeGuard`
 keeps a one-env batched world of the robot and the fixtures (no obstacles) whose state it sets from the
 runtime controller's inputs every tick.
 """

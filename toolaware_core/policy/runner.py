@@ -262,7 +262,9 @@ def train_policy(
                     scene.update(feat.occupancy, obs.proprio, reset=fresh)
                 if teacher is not None:
                     pe = (obs.T_base_ee[:, :3, 3] - obs.T_base_target[:, :3, 3]).norm(dim=-1)
-                    q_nominal = teacher.act(obs.q, obs.mode, q_ik, target_error=pe)
+                    q_nominal, nominal_cost = teacher.act_and_nominal_cost(
+                        obs.q, obs.mode, q_ik, target_error=pe
+                    )
                 else:
                     q_nominal = q_ik
                 u_nominal = ((q_nominal - obs.q) / policy.action_scale).clamp(-1.0, 1.0)
@@ -274,10 +276,7 @@ def train_policy(
                     imitation_w = 1.0 + cfg.imitation_evasion_weight * departed.float()
                 q_des = torch.minimum(torch.maximum(obs.q + policy.to_residual(u), q_lower), q_upper)
                 if cfg.rollout_guard_cost is not None:
-                    assert teacher is not None
-                    unsafe = (
-                        teacher.nominal_cost(obs.q, obs.mode, q_ik, target_error=pe) > cfg.rollout_guard_cost
-                    )
+                    unsafe = nominal_cost > cfg.rollout_guard_cost  # the teacher's own cost of the IK step
                     guarded += unsafe.sum()
                     q_des, _ = switch_command(
                         world.kin, obs.q, policy.to_residual(u), obs.T_base_target, unsafe.float(), 0.5,

@@ -292,11 +292,23 @@ class SamplingTeacher:
         """q_des (N, nq) [rad] for the world's current state (q (N, nq), mode (N,)); ``q_ik``: the world's
         ``nominal_action()`` of this state when the caller has it already (None: computed here);
         ``target_error``: (N,) the flange's distance to its target [m] (needed with ``near_target_m``)."""
+        return self.act_and_nominal_cost(q, mode, q_ik, target_error)[0]
+
+    @torch.no_grad()
+    def act_and_nominal_cost(
+        self,
+        q: torch.Tensor,
+        mode: torch.Tensor,
+        q_ik: torch.Tensor | None = None,
+        target_error: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`act`'s q_des (N, nq) and the cost (N,) of its candidate 0, the nominal step itself (what
+        :meth:`nominal_cost` computes, from the per-horizon queries of the K candidates)."""
         d_ik = self._nominal_step(q, q_ik, target_error)
         step = self.candidates(d_ik)
         cost = self.costs(q, mode, step, d_ik, target_error)
         chosen = select_step(step, cost, self.cfg.softmin_temperature)
-        return torch.minimum(torch.maximum(q + chosen, self.q_lower), self.q_upper)
+        return torch.minimum(torch.maximum(q + chosen, self.q_lower), self.q_upper), cost[:, 0]
 
     @torch.no_grad()
     def nominal_cost(
