@@ -45,6 +45,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "0.03; default: one d0 everywhere)",
     )
     p.add_argument(
+        "--near-points",
+        action="store_true",
+        help="--perceived-teacher and --guarded also see the measured obstacle returns next to the robot "
+        "(robot points removed with the robot model), inside the cells' 5.5 cm shell",
+    )
+    p.add_argument(
         "--gt-switch",
         action="store_true",
         help="also evaluate ours with a ground-truth switch (the policy acts within 5 cm of an obstacle "
@@ -121,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
         wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr,
         teacher_clearance=d0, teacher_near_target=parse_near_target(args.teacher_near_target),
         guard_cost=args.guard_cost,
-        guard_hold_s=args.guard_hold,
+        guard_hold_s=args.guard_hold, near_points=args.near_points,
     )  # fmt: skip
     print(json.dumps(plain_json(res), indent=2, allow_nan=False))
     return 0

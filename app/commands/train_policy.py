@@ -120,6 +120,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "[m] (D default 0.03; default: one d0 everywhere)",
     )
     p.add_argument(
+        "--teacher-near-points",
+        action="store_true",
+        help="with --teacher-scene perceived: the teacher also sees the measured obstacle returns next to the "
+        "robot (robot points removed with the robot model), inside the cells' 5.5 cm shell",
+    )
+    p.add_argument(
         "--distill",
         action="store_true",
         help="pure distillation: the P3O policy terms off, the imitation weight held, a fixed learning rate "
@@ -241,6 +247,8 @@ def run(args: argparse.Namespace) -> int:
     near = parse_near_target(args.teacher_near_target)
     if near is not None:
         teacher = dataclasses.replace(teacher, near_target_m=near[0], clearance_near_m=near[1])
+    if args.teacher_near_points:
+        teacher = dataclasses.replace(teacher, near_points=True)
     if teacher != cfg.teacher:
         changes["teacher"] = teacher
     if args.rollout_guard is not None:

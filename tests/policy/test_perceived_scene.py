@@ -198,15 +198,15 @@ def test_closing_speed_by_hand(tiny_workcell: Workcell) -> None:
 
     scene.update(one(far), proprio)
     assert torch.equal(scene.closing, torch.zeros_like(scene.closing))  # no previous tick yet
-    c_far = scene._clear_now(w.q, scene.points, scene.valid)
+    c_far = scene._clear_now(w.q, scene.points, scene.valid, scene.margin)
     scene.update(one(near), proprio)
-    c_near = scene._clear_now(w.q, scene.points, scene.valid)
+    c_near = scene._clear_now(w.q, scene.points, scene.valid, scene.margin)
     change = (c_far - c_near).clamp(-w.res, w.res) / w.dt
     torch.testing.assert_close(scene.closing, (w.dt / 0.5) * change)
     assert bool((scene.closing[:, 3] > 0).all())  # the forearm's cell came nearer
     q = _candidates(w, 2)
     body1, tool1, _ = scene.clearances_at(q, ahead_s=0.3)
-    cells_b, cells_t, _ = scene._point_clearances(q, scene.points, scene.valid)
+    cells_b, cells_t, _ = scene._point_clearances(q, scene.points, scene.valid, scene.margin)
     v = scene.closing.clamp(min=0).repeat_interleave(2, 0) * 0.3  # (N M, C + 1)
     fx_b, fx_t, _ = w.clearances_at(q)  # no obstacles in the world: the fixtures alone, which do not move
     ref_b = torch.minimum((cells_b - v[:, :-1]).view_as(body1), fx_b)
@@ -282,3 +282,42 @@ def test_per_candidate_times_on_a_static_scene(tiny_workcell: Workcell) -> None:
         torch.testing.assert_close(a, b)
     with pytest.raises(ToolawareError, match="ahead_s"):
         scene.clearances_at(q, ahead_s=torch.tensor([0.5]))
+
+
+def test_a_measured_point_inside_the_shell_by_brute_force(tiny_workcell: Workcell) -> None:
+    """A measured obstacle point 3 cm from a capsule's surface (inside the 5.5 cm shell, where no cell
+    counts): each capsule's clearance is its distance to the point less radius and ``point_margin_m``,
+    or the fixtures' if nearer; the tool box's from its corners; a row of inf is no point."""
+    cfg = PerceivedSceneConfig(point_margin_m=0.01)
+    w, proprio, scene = _setup(tiny_workcell, cfg)
+    a, b, _ = w.capsules_at(w.q)
+    mid = (a[:, 3] + b[:, 3]) / 2
+    away = torch.cross(b[:, 3] - a[:, 3], torch.tensor([[0.0, 0.0, 1.0]]).expand(3, 3), dim=-1)
+    away = away / away.norm(dim=-1, keepdim=True)
+    point = mid + (w.cap_r[3] + 0.03) * away  # (3, 3)
+    near = torch.full((3, 4, 3), float("inf"))
+    near[:, 1] = point
+    near[2] = float("inf")  # env 2: no point
+    occ = torch.zeros(3, *tiny_workcell.grid_shape)
+    occ.view(3, -1)[:, scene.not_fixture] = (
+        0.9  # every cell occupied: the shell still hides them near the arm
+    )
+    scene.update(occ, proprio, near_points=near)
+    q = w.q[:, None]  # the pose now: the shell is measured from it
+    body, tool, _ = scene.clearances_at(q)
+    only_cells = PerceivedScene(w, scene.self_distance, voxel_centres_world(tiny_workcell), cfg)
+    only_cells.update(occ, proprio)
+    cb, ct, _ = only_cells.clearances_at(q)
+    a2, b2, T_we = w.capsules_at(w.q)
+    t = torch.linspace(0, 1, 4001)
+    seg = a2[:, :, None] + t[:, None] * (b2 - a2)[:, :, None]
+    d = (seg - point[:, None, None]).norm(dim=-1).amin(-1) - w.cap_r - 0.01
+    ref_b = torch.minimum(d, cb[:, 0])
+    torch.testing.assert_close(body[:2, 0], ref_b[:2], atol=2e-4, rtol=0)
+    torch.testing.assert_close(body[2], cb[2])  # no point: the cells alone
+    assert body[0, 0, 3] == pytest.approx(0.02, abs=1e-4)  # 3 cm from the surface, less the 1 cm margin
+    assert (cb[:2, 0, 3] > 0.02).all()  # the cells alone do not see it
+    corners = w.tool.corners()
+    cw = (T_we[:, None, :3, :3] @ corners[..., None]).squeeze(-1) + T_we[:, None, :3, 3]
+    d_t = (cw - point[:, None]).norm(dim=-1).amin(-1) - 0.01 - w.res / 2
+    torch.testing.assert_close(tool[:2, 0], torch.minimum(d_t, ct[:, 0])[:2], atol=1e-5, rtol=0)

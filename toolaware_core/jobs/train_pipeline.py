@@ -114,13 +114,21 @@ def make_world(
     seed: int,
     mode: float | None = None,
     training: bool = False,
+    near_points: bool = False,
 ) -> Any:
     """The batched world for policy training (``training``: with static obstacles across the EE path,
     :func:`toolaware_core.world.training_world_config`) and evaluation (random scenes, the Table II
-    protocol); labels off (not needed here)."""
+    protocol); labels off (not needed here); ``near_points``: each frame also keeps the measured obstacle
+    returns next to the robot (:mod:`toolaware_core.perception.near_points`, default constants)."""
+    from toolaware_core.perception.near_points import NearPointsConfig
     from toolaware_core.world import BatchedWorld, WorldConfig, training_world_config
 
-    cfg = training_world_config(labels=False) if training else WorldConfig(labels=False)
+    near = NearPointsConfig() if near_points else None
+    cfg = (
+        training_world_config(labels=False, near_points=near)
+        if training
+        else WorldConfig(labels=False, near_points=near)
+    )
     return BatchedWorld(workcell, num_envs, device=device, seed=seed, mode=mode, config=cfg)
 
 
@@ -161,7 +169,9 @@ def train_policy_phase(
 ) -> TrainResult:
     """P3O on the batched world with the bundle's perception frozen (``init_section``: a policy
     section to fine-tune when no checkpoint is resumed, see :func:`train_policy`)."""
-    world = make_world(workcell, cfg.num_envs, device, cfg.seed + 17, training=True)
+    world = make_world(
+        workcell, cfg.num_envs, device, cfg.seed + 17, training=True, near_points=cfg.teacher.near_points
+    )
     perception = PerceptionMemory(bundle.perception.to(device), cfg.num_envs, workcell.grid_shape, device)
     return train_policy(
         world, perception, workcell, cfg, run_dir, device=device, resume=resume,
@@ -183,12 +193,15 @@ def evaluate_bundle(
     teacher_near_target: tuple[float, float] | None = None,
     guard_cost: float = 0.0,
     guard_hold_s: float = 0.0,
+    near_points: bool = False,
 ) -> dict[str, Any]:
     """Table II metrics of a bundle with a policy (see :func:`toolaware_core.policy.evaluate.evaluate`);
     ``switch_threshold``: the critic threshold of ``ours`` (default the workcell's); ``teacher_clearance``:
     the teachers' body d0 (default :class:`TeacherConfig`'s); ``teacher_near_target``: (near_target_m,
     clearance_near_m) of the teachers (default: one d0 everywhere); ``guard_cost``: the ``guarded``
-    switch's cost threshold; ``guard_hold_s``: how long its guard stays on once fired [s]."""
+    switch's cost threshold; ``guard_hold_s``: how long its guard stays on once fired [s];
+    ``near_points``: the perceived teacher and the guard also see the measured obstacle points next to
+    the robot (:func:`make_world`)."""
     policy = load_policy(bundle, device)
     model = bundle.perception.to(device)
     sec = bundle.policy or {}
@@ -214,9 +227,11 @@ def evaluate_bundle(
                 cfg.teacher, near_target_m=teacher_near_target[0], clearance_near_m=teacher_near_target[1]
             ),
         )
+    if near_points:
+        cfg = dataclasses.replace(cfg, teacher=dataclasses.replace(cfg.teacher, near_points=True))
     t0 = time.perf_counter()
     res = evaluate(
-        lambda n, seed, mode: make_world(workcell, n, device, seed, mode),
+        lambda n, seed, mode: make_world(workcell, n, device, seed, mode, near_points=near_points),
         workcell, cfg, policy=policy,
         make_perception=lambda n: PerceptionMemory(model, n, workcell.grid_shape, device),
         controllers=controllers, show_progress=show_progress,

@@ -212,7 +212,7 @@ def run_episodes(
         elif controller in ("teacher", "perceived_teacher"):
             if scene is not None:
                 assert feat is not None
-                scene.update(feat.occupancy, obs.proprio, reset=fresh)
+                scene.update(feat.occupancy, obs.proprio, reset=fresh, near_points=obs.near_points)
             q_des = teacher.act(obs.q, obs.mode, target_error=pe)
         elif controller == "random":
             scale = workcell.limits.joint_speed_fraction * dq_max * dt
@@ -239,7 +239,10 @@ def run_episodes(
                     v = critic_value(feat.v_body, feat.v_tool, obs.mode)
                 if guard is not None:
                     assert q_ik is not None
-                    unsafe = guard.unsafe(feat.occupancy, obs.proprio, obs.q, obs.mode, q_ik, pe, reset=fresh)
+                    unsafe = guard.unsafe(
+                        feat.occupancy, obs.proprio, obs.q, obs.mode, q_ik, pe, reset=fresh,
+                        near_points=obs.near_points,
+                    )  # fmt: skip
                     v = torch.where(unsafe, torch.ones_like(v), v)
                 q_des, use_ik = switch_command(
                     world.kin, obs.q, a, obs.T_base_target, v, cfg.switch_threshold, q_lower, q_upper,

@@ -82,11 +82,13 @@ class SwitchGuard:
         q_ik: torch.Tensor,
         target_error: torch.Tensor,
         reset: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """(N,) bool: the guard fires. Takes this tick's predicted occupancy (N, nx, ny, nz) at proprio
         (N, P), the joints q (N, nq), mode (N,), the nominal IK target q_ik (N, nq), the flange's
-        distance to its target (N,) [m] and ``reset`` (N,) bool (envs whose episode just began)."""
-        self.scene.update(occupancy, proprio, reset=reset)
+        distance to its target (N,) [m], ``reset`` (N,) bool (envs whose episode just began) and the
+        measured obstacle points next to the robot (N, K, 3) (``PerceivedScene.update``), if any."""
+        self.scene.update(occupancy, proprio, reset=reset, near_points=near_points)
         fires = self.teacher.nominal_cost(q, mode, q_ik, target_error=target_error) > self.cost
         if reset is not None:
             self.left = torch.where(reset, torch.zeros_like(self.left), self.left)

@@ -60,6 +60,9 @@ class PerceivedSceneConfig:
     instead) [m]."""
     max_points: int = 64
     """Occupied cells kept per env (the nearest to the body)."""
+    point_margin_m: float = 0.01
+    """A capsule's distance to a measured point next to the robot (``update``'s ``near_points``) is that
+    to the point less this [m] (the camera's noise)."""
     closing_tau_s: float | None = None
     """Averaging time of the closing-speed estimate [s] (module docstring); None: a static scene."""
     clip_m: float = 0.3
@@ -68,7 +71,7 @@ class PerceivedSceneConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
             raise ToolawareError(f"perceived scene threshold: got {self.threshold}; allowed: in (0, 1)")
-        for name in ("shell_m", "cell_margin_m", "fixture_margin_m"):
+        for name in ("shell_m", "cell_margin_m", "fixture_margin_m", "point_margin_m"):
             v = getattr(self, name)
             if not v >= 0:
                 raise ToolawareError(f"perceived scene {name}: got {v}; allowed: >= 0 [m]")
@@ -118,10 +121,14 @@ class PerceivedScene:
         n = int(world.num_envs)
         self.points = torch.zeros(n, 1, 3, device=dev)
         self.valid = torch.zeros(n, 1, dtype=torch.bool, device=dev)
+        self.margin = torch.zeros(n, 1, device=dev)
+        """(N, P) what each point's distance is reduced by [m] (cells: ``cell_margin_m``; measured
+        points: ``point_margin_m``)."""
         nc = int(world.cap_r.shape[0])
         self.closing = torch.zeros(n, nc + 1, device=dev)
         """(N, C + 1) estimated closing speed of the obstacles toward each capsule and the tool box [m/s]."""
         self._prev_occ: torch.Tensor | None = None
+        self._prev_near: torch.Tensor | None = None
 
     @classmethod
     def for_perception(
@@ -151,34 +158,52 @@ class PerceivedScene:
         """The world's nominal differential-IK step (q_des (N, nq))."""
         return self.world.nominal_action()  # type: ignore[no-any-return]
 
-    def _cells(self, occupancy: torch.Tensor, d_self: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The kept cells (N, k, 3) and their validity (N, k) of an occupancy grid."""
+    def _cells(
+        self, occupancy: torch.Tensor, d_self: torch.Tensor, near_points: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The kept cells (N, k, 3) of an occupancy grid, and after them the measured points
+        ``near_points`` (N, K, 3) where given; their validity (N, k + K) and margins (N, k + K) [m]."""
         n = occupancy.shape[0]
         ok = (occupancy.reshape(n, -1) > self.cfg.threshold) & self.not_fixture[None]
         ok &= d_self > self.cfg.shell_m
         k = min(self.cfg.max_points, d_self.shape[1])
         key = torch.where(ok, d_self, torch.full_like(d_self, float("inf")))
         near, idx = torch.topk(key, k, dim=1, largest=False)
-        return self.centres[idx], torch.isfinite(near)
+        pts, valid = self.centres[idx], torch.isfinite(near)
+        margin = torch.full_like(near, self.cfg.cell_margin_m)
+        if near_points is None or near_points.shape[1] == 0:
+            return pts, valid, margin
+        seen = torch.isfinite(near_points).all(-1)
+        return (
+            torch.cat([pts, torch.where(seen[..., None], near_points, torch.zeros_like(near_points))], 1),
+            torch.cat([valid, seen], 1),
+            torch.cat([margin, torch.full_like(seen, self.cfg.point_margin_m, dtype=margin.dtype)], 1),
+        )
 
     @torch.no_grad()
     def update(
-        self, occupancy: torch.Tensor, proprio: torch.Tensor, reset: torch.Tensor | None = None
+        self,
+        occupancy: torch.Tensor,
+        proprio: torch.Tensor,
+        reset: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> None:
         """Take this tick's predicted occupancy (N, nx, ny, nz) (probabilities) at proprio (N, P) (the
         world's current state); ``reset`` (N,) bool: envs whose episode just began (their closing-speed
-        estimate restarts)."""
+        estimate restarts); ``near_points`` (N, K, 3): the measured obstacle returns next to the robot
+        (:mod:`toolaware_core.perception.near_points`; rows of inf: none), which count besides the cells
+        and see inside the shell."""
         n = occupancy.shape[0]
         d_self = self.self_distance(proprio).reshape(n, -1)
-        self.points, self.valid = self._cells(occupancy, d_self)
+        self.points, self.valid, self.margin = self._cells(occupancy, d_self, near_points)
         tau = self.cfg.closing_tau_s
         if tau is None:
             return
         if self._prev_occ is not None:
             q = self.world.q
             geom = self._geometry(q[:, None])  # both ticks' cells are measured from the current pose
-            c_new = self._clear_now(q, self.points, self.valid, geom)
-            c_old = self._clear_now(q, *self._cells(self._prev_occ, d_self), geom)
+            c_new = self._clear_now(q, self.points, self.valid, self.margin, geom)
+            c_old = self._clear_now(q, *self._cells(self._prev_occ, d_self, self._prev_near), geom)
             res = float(self.world.res)
             change = (c_old - c_new).clamp(-res, res) / self.dt
             alpha = min(1.0, self.dt / tau)
@@ -186,17 +211,19 @@ class PerceivedScene:
         if reset is not None:
             self.closing = torch.where(reset[:, None], torch.zeros_like(self.closing), self.closing)
         self._prev_occ = occupancy
+        self._prev_near = near_points
 
     def _clear_now(
         self,
         q: torch.Tensor,
         points: torch.Tensor,
         valid: torch.Tensor,
+        margin: torch.Tensor,
         geom: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """(N, C + 1) clipped clearances of the capsules and the tool box at q (N, nq) to given cells
         (``geom``: :meth:`_geometry` of ``q[:, None]`` when the caller has it)."""
-        body, tool, _ = self._point_clearances(q[:, None], points, valid, geom)
+        body, tool, _ = self._point_clearances(q[:, None], points, valid, margin, geom)
         return torch.cat([body, tool[:, None]], 1).clamp(-0.05, self.cfg.clip_m)
 
     def _geometry(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -212,17 +239,20 @@ class PerceivedScene:
         q: torch.Tensor,
         points: torch.Tensor,
         valid: torch.Tensor,
+        margin: torch.Tensor,
         geom: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-        """Capsule (N M, C) and tool-corner (N M,) distances [m] at q (N, M, nq) to the cells alone,
-        and the geometry they were measured on (:meth:`_geometry`; ``geom``: given, not recomputed)."""
+        """Capsule (N M, C) and tool-corner (N M,) distances [m] at q (N, M, nq) to the points alone
+        (each less its ``margin`` (N, P)), and the geometry they were measured on (:meth:`_geometry`;
+        ``geom``: given, not recomputed)."""
         M = q.shape[1]
         a, b, corners = self._geometry(q) if geom is None else geom
         pts = points.repeat_interleave(M, 0)
         ok = valid.repeat_interleave(M, 0)
-        d = segment_point_distance(a, b, pts) - self.world.cap_r[None, :, None] - self.cfg.cell_margin_m
+        mg = margin.repeat_interleave(M, 0)[:, None]  # (B, 1, P)
+        d = segment_point_distance(a, b, pts) - self.world.cap_r[None, :, None] - mg
         body = torch.where(ok[:, None], d, torch.full_like(d, FAR_M)).amin(-1)
-        dc = (corners[:, :, None] - pts[:, None]).norm(dim=-1) - self.cfg.cell_margin_m  # (B, 8, P)
+        dc = (corners[:, :, None] - pts[:, None]).norm(dim=-1) - mg  # (B, 8, P)
         tool = torch.where(ok[:, None], dc, torch.full_like(dc, FAR_M)).amin(-1).amin(-1)
         return body, tool, (a, b, corners)
 
@@ -242,7 +272,7 @@ class PerceivedScene:
             raise ToolawareError(f"q: got {N} envs; allowed: {self.points.shape[0]} (the last update's)")
         if isinstance(ahead_s, torch.Tensor) and ahead_s.shape != (M,):
             raise ToolawareError(f"ahead_s: got shape {tuple(ahead_s.shape)}; allowed: a float or ({M},)")
-        body, tool, (a, b, corners) = self._point_clearances(q, self.points, self.valid)
+        body, tool, (a, b, corners) = self._point_clearances(q, self.points, self.valid, self.margin)
         if isinstance(ahead_s, torch.Tensor) and self.cfg.closing_tau_s is not None:
             v = (self.closing.clamp(min=0.0)[:, None] * ahead_s.to(body)[None, :, None]).reshape(N * M, -1)
             body = body - v[:, :-1]

@@ -259,7 +259,7 @@ def train_policy(
                 u = dist.sample()
                 value, cost_values = policy.ac.values(o)
                 if scene is not None:
-                    scene.update(feat.occupancy, obs.proprio, reset=fresh)
+                    scene.update(feat.occupancy, obs.proprio, reset=fresh, near_points=obs.near_points)
                 if teacher is not None:
                     pe = (obs.T_base_ee[:, :3, 3] - obs.T_base_target[:, :3, 3]).norm(dim=-1)
                     q_nominal, nominal_cost = teacher.act_and_nominal_cost(

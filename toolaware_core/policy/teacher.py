@@ -101,6 +101,10 @@ class TeacherConfig:
     8.69 % and 68.51 / 1.85 % (docs/policy.md, session 11)."""
     clearance_near_m: float = 0.03
     """The body d0 at the target itself when ``near_target_m`` is set [m]."""
+    near_points: bool = False
+    """``scene = "perceived"`` only: the scene also sees the measured obstacle returns next to the robot
+    (:mod:`toolaware_core.perception.near_points`), inside the cells' 5.5 cm shell; the training world is
+    then built with ``WorldConfig.near_points``."""
     softmin_temperature: float | None = None
     """None: the cheapest candidate wins (step 4). A temperature T > 0: the step is the mean of the
     candidates weighted by softmax(-(cost - min cost) / T), a smoother function of the state, wherever

@@ -320,13 +320,26 @@ class DepthCamera:
 
     def points(self, t_clean: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         """Noisy returns (N, R, 3) world frame [m] (non-finite rows: no return) of the valid rays."""
-        tn, ret = self._returns(t_clean, gen)
+        return self.points_of(*self._returns(t_clean, gen))
+
+    def points_of(self, tn: torch.Tensor, ret: torch.Tensor) -> torch.Tensor:
+        """World-frame points (N, R, 3) [m] of return distances ``tn`` where ``ret`` (:meth:`returns`);
+        non-finite rows where there is no return."""
         return self.origin + (tn / ret)[..., None] * self.dirs_valid  # x / False = inf
+
+    def returns(self, t_clean: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """One frame's noise draw: return distance along each valid ray (N, R) [m] and whether there is
+        a return (N, R) bool, for :meth:`points_of` and :meth:`voxel_indices_of` to share."""
+        return self._returns(t_clean, gen)
 
     def voxel_indices(self, t_clean: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Voxel of each noisy return: ``ok`` (N, R) bool (a return inside the workspace box) and flat
         indices (N, R) long (valid where ok). Works in grid units, one axis at a time (no (N, R, 3))."""
-        tn, ok = self._returns(t_clean, gen)
+        return self.voxel_indices_of(*self._returns(t_clean, gen))
+
+    def voxel_indices_of(self, tn: torch.Tensor, ret: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`voxel_indices` of the returns of one draw (:meth:`returns`)."""
+        ok = ret.clone()
         nx, ny, nz = self.grid_shape
         flat = torch.zeros_like(tn)
         for axis, (n, mul) in enumerate(((nx, ny * nz), (ny, nz), (nz, 1))):

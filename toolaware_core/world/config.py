@@ -6,6 +6,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.near_points import NearPointsConfig
 
 
 class WorldConfigError(ToolawareError, ValueError):
@@ -101,6 +102,10 @@ class WorldConfig:
     """Nominal diff-IK proportional gain [1/s]."""
     ik_speed_margin: float = 0.9
     """The nominal controller commands at most this fraction of the EE and joint speed limits."""
+    near_points: NearPointsConfig | None = None
+    """With it, each camera frame also keeps the obstacle returns next to the robot (robot and fixture
+    points removed with the robot model: :mod:`toolaware_core.perception.near_points`) in
+    ``WorldObs.near_points``; None: not computed (``near_points`` is (N, 0, 3))."""
 
     def __post_init__(self) -> None:
         if self.camera_every < 1:

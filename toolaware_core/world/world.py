@@ -22,6 +22,7 @@ import torch
 from toolaware_core.errors import ToolawareError
 from toolaware_core.geometry.sdf_torch import prism_sdf, segment_prism_distance
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, build_proprio
+from toolaware_core.perception.near_points import near_obstacle_points
 from toolaware_core.robot.chain import KinematicChain, load_chain
 from toolaware_core.robot.fk_torch import BatchedKinematics
 from toolaware_core.workcell.schema import Workcell
@@ -55,6 +56,8 @@ class WorldObs:
         tool_size, tool_offset: (N, 3) tool box edge lengths and centre in the flange frame [m].
         mode: (N,) float, MODE_ENGAGE (0) or MODE_PROTECTIVE (1).
         proprio: (N, P) from ``build_proprio``.
+        near_points: (N, K, 3) world-frame obstacle returns next to the robot in the latest frame
+            (``WorldConfig.near_points``; rows of inf: none; K = 0 when off).
     """
 
     voxels: torch.Tensor
@@ -68,6 +71,7 @@ class WorldObs:
     tool_offset: torch.Tensor
     mode: torch.Tensor
     proprio: torch.Tensor
+    near_points: torch.Tensor
 
 
 @dataclass
@@ -267,6 +271,8 @@ class BatchedWorld:
         self.voxels = z(n, self.n_voxels)
         self.visible = torch.zeros(n, self.n_voxels, dtype=torch.bool, device=dev)
         self.new_frame = torch.zeros(n, dtype=torch.bool, device=dev)
+        k = self.cfg.near_points.count if self.cfg.near_points is not None else 0
+        self.near_points = torch.full((n, k, 3), float("inf"), dtype=f, device=dev)
 
     def reset(self, seed: int | None = None) -> WorldObs:
         """Reset every env (reseeding the generator when ``seed`` is given); returns the first obs."""
@@ -468,25 +474,52 @@ class BatchedWorld:
         if idx.numel() == 0:
             return
         chunk = max(1, self.cfg.camera.env_chunk_rays // max(self.rays_per_frame, 1))
-        occs, viss = [], []
+        occs, viss, nears = [], [], []
         for a in range(0, int(idx.numel()), chunk):
             sub = idx[a : a + chunk]
             prims = self._primitives(sub)
             occ = torch.zeros(sub.numel(), self.n_voxels, device=self.device)
             vis = torch.zeros(sub.numel(), self.n_voxels, dtype=torch.bool, device=self.device)
+            pts = []
             for cam in self.cameras:
                 t_clean = cam.cast(prims)
-                ok, flat = cam.voxel_indices(t_clean, self.gen)
+                tn, ret = cam.returns(t_clean, self.gen)
+                ok, flat = cam.voxel_indices_of(tn, ret)
                 occ = torch.maximum(occ, scatter_occupancy(flat, ok, self.n_voxels))
                 vis |= cam.visible(t_clean)
+                if self.cfg.near_points is not None:
+                    pts.append(cam.points_of(tn, ret))
             occs.append(occ)
             viss.append(vis)
+            if pts:
+                nears.append(self._near_points(sub, torch.cat(pts, 1)))
         occ, vis = (occs[0], viss[0]) if len(occs) == 1 else (torch.cat(occs), torch.cat(viss))
         if idx.numel() == self.num_envs:
             self.voxels, self.visible = occ, vis
         else:
             self.voxels = self.voxels.index_put((idx,), occ)
             self.visible = self.visible.index_put((idx,), vis)
+        if nears:
+            near = torch.cat(nears)
+            self.near_points = (
+                near if idx.numel() == self.num_envs else self.near_points.index_put((idx,), near)
+            )
+
+    def _near_points(self, idx: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """The obstacle returns next to the robot (``WorldConfig.near_points``) of envs ``idx`` among
+        their frame's ``points`` (n, R, 3), at the current joint positions."""
+        a, b, T_we = self.capsules_at(self.q[idx])
+        return near_obstacle_points(
+            points,
+            a,
+            b,
+            self.cap_r,
+            T_we,
+            self.tool.size[idx],
+            self.tool.offset[idx],
+            self.fixtures,
+            self.cfg.near_points,
+        )
 
     def point_cloud(self, env: int = 0) -> torch.Tensor:
         """Noisy world-frame returns (M, 3) [m] of every camera for one env (for pictures and checks)."""
@@ -523,6 +556,7 @@ class BatchedWorld:
             tool_offset=ts.offset,
             mode=self.mode,
             proprio=proprio,
+            near_points=self.near_points,
         )
 
     def capsules_at(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -672,6 +706,7 @@ class BatchedWorld:
             if done_idx.numel():
                 self.voxels = self.voxels.index_fill(0, done_idx, 0.0)
                 self.visible = self.visible.index_fill(0, done_idx, False)
+                self.near_points = self.near_points.index_fill(0, done_idx, float("inf"))
             self.new_frame = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._labels = self._compute_labels()
         return StepOutput(

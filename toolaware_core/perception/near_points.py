@@ -1,0 +1,122 @@
+"""The camera returns next to the robot that are not the robot: obstacle points inside the self-shell.
+
+The perceived scene (:class:`~toolaware_core.policy.perceived_scene.PerceivedScene`) drops every cell
+within 5.5 cm of the body or the tool box, because the robot's own returns fall there. An obstacle inside
+that shell is not seen, and the guarded switch's collisions came from there (docs/policy.md, session 12).
+
+This module separates the points *before* voxelizing, with the robot model the runtime has anyway (the
+capsules at the measured joint positions and the tool box), the way the convex-hull baseline removes the
+robot (:mod:`toolaware_core.baselines.hull`):
+
+* a return within ``capsule radius + robot_margin_m`` of a capsule, or inside the tool box grown by
+  ``robot_margin_m``, is the robot's (sensor noise is about 1 cm at 2 m);
+* a return within ``fixture_margin_m`` of a fixture is the fixture's (its exact geometry counts instead);
+* of the rest, those within ``radius_m`` of the body or the tool box are kept, the ``count`` nearest.
+
+The result is (N, count, 3), world frame; rows of non-finite values mean no point. Each kept point is an
+obstacle surface point measured to about a centimetre, not a 5 cm cell: nothing is learned here, so the
+points keep no occluded space (the perception model's memory does that beyond the shell).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from toolaware_core.errors import ToolawareError
+from toolaware_core.geometry.sdf_torch import box_sdf_local, prism_sdf, segment_point_distance
+
+PAIR_CHUNK = 4_000_000
+"""Point-capsule pairs per chunk of environments (bounds peak memory on large batches)."""
+
+
+@dataclass(frozen=True)
+class NearPointsConfig:
+    """Constants of :func:`near_obstacle_points`."""
+
+    count: int = 64
+    """Points kept per env (the nearest to the body or the tool box)."""
+    robot_margin_m: float = 0.02
+    """A return within a capsule's radius plus this of its segment, or inside the tool box grown by this,
+    is the robot's [m]."""
+    fixture_margin_m: float = 0.02
+    """A return within this of a fixture is the fixture's [m]."""
+    radius_m: float = 0.3
+    """Only returns within this of the body or the tool box are kept [m]."""
+
+    def __post_init__(self) -> None:
+        if int(self.count) != self.count or self.count < 1:
+            raise ToolawareError(f"near points count: got {self.count}; allowed: an integer >= 1")
+        for name in ("robot_margin_m", "fixture_margin_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ToolawareError(f"near points {name}: got {v}; allowed: a distance >= 0 [m]")
+        if not (math.isfinite(self.radius_m) and self.radius_m > self.robot_margin_m):
+            raise ToolawareError(
+                f"near points radius_m: got {self.radius_m}; allowed: > robot_margin_m ({self.robot_margin_m} m)"
+            )
+
+
+def robot_surface_distance(
+    points: torch.Tensor,
+    cap_a: torch.Tensor,
+    cap_b: torch.Tensor,
+    cap_r: torch.Tensor,
+    T_world_ee: torch.Tensor,
+    tool_size: torch.Tensor,
+    tool_offset: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Signed distances (N, P) [m] of points (N, P, 3) to the nearest capsule surface (segments cap_a,
+    cap_b (N, C, 3), radii cap_r (C,)) and to the tool box (edge lengths tool_size, centre tool_offset
+    (N, 3) in the flange frame T_world_ee (N, 4, 4)); world frame."""
+    body = (segment_point_distance(cap_a, cap_b, points) - cap_r[None, :, None]).amin(1)
+    R, t = T_world_ee[:, :3, :3], T_world_ee[:, :3, 3]
+    local = (points - t[:, None]) @ R - tool_offset[:, None]  # R^T (p - t), row vectors
+    tool = box_sdf_local(local, tool_size[:, None] / 2)
+    return body, tool
+
+
+def near_obstacle_points(
+    points: torch.Tensor,
+    cap_a: torch.Tensor,
+    cap_b: torch.Tensor,
+    cap_r: torch.Tensor,
+    T_world_ee: torch.Tensor,
+    tool_size: torch.Tensor,
+    tool_offset: torch.Tensor,
+    fixtures: torch.Tensor,
+    cfg: NearPointsConfig | None = None,
+) -> torch.Tensor:
+    """The obstacle returns next to the robot (module docstring): (N, count, 3) world frame [m], rows of
+    inf where there are fewer. ``points`` (N, P, 3): one frame's returns (non-finite rows: no return);
+    robot geometry as :func:`robot_surface_distance`; ``fixtures`` (F, PRISM_DIM) prisms."""
+    cfg = cfg if cfg is not None else NearPointsConfig()
+    N, P, _ = points.shape
+    k = min(int(cfg.count), P)
+    out = torch.full((N, int(cfg.count), 3), float("inf"), dtype=points.dtype, device=points.device)
+    if N == 0 or k == 0:
+        return out
+    step = max(1, PAIR_CHUNK // max(P * cap_a.shape[1], 1))
+    for s in range(0, N, step):
+        sl = slice(s, s + step)
+        p = points[sl]
+        finite = torch.isfinite(p).all(-1)
+        p0 = torch.where(finite[..., None], p, torch.zeros_like(p))  # no inf through the distance maths
+        body, tool = robot_surface_distance(
+            p0, cap_a[sl], cap_b[sl], cap_r, T_world_ee[sl], tool_size[sl], tool_offset[sl]
+        )
+        keep = finite & (body > cfg.robot_margin_m) & (tool > cfg.robot_margin_m)
+        if fixtures.shape[0]:
+            keep &= prism_sdf(p0[:, :, None], fixtures[None, None]).amin(-1) > cfg.fixture_margin_m
+        key = torch.minimum(body, tool)
+        keep &= key < cfg.radius_m
+        key = torch.where(keep, key, torch.full_like(key, float("inf")))
+        near, idx = torch.topk(key, k, dim=1, largest=False)
+        sel = torch.gather(p0, 1, idx[..., None].expand(-1, -1, 3))
+        out[sl, :k] = torch.where(torch.isfinite(near)[..., None], sel, torch.full_like(sel, float("inf")))
+    return out
+
+
+__all__ = ["NearPointsConfig", "near_obstacle_points", "robot_surface_distance"]
