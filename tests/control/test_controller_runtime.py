@@ -3,6 +3,7 @@ against the plain implementation it replaces."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -175,8 +176,10 @@ def test_switch_guard_hands_the_robot_to_the_policy(workcell: Workcell) -> None:
     answers = iter([True, False, True, False])
 
     def scripted(occ: torch.Tensor, proprio: torch.Tensor, q: np.ndarray, T: np.ndarray, box: ToolBox,
-                 mode: str) -> bool:  # fmt: skip
-        real(occ, proprio, q, T, box, mode)  # the real check runs on the controller's inputs
+                 mode: str, points: np.ndarray | None = None, q_points: np.ndarray | None = None) -> bool:  # fmt: skip
+        real(
+            occ, proprio, q, T, box, mode, points, q_points
+        )  # the real check runs on the controller's inputs
         seen.append((tuple(occ.shape), mode))
         return next(answers)
 
@@ -190,3 +193,41 @@ def test_switch_guard_hands_the_robot_to_the_policy(workcell: Workcell) -> None:
     assert c._guard._fresh
     with pytest.raises(ToolawareError, match="switch_guard_cost"):
         ToolAwareController(workcell, perception=object(), config=ControllerConfig(switch_guard_cost=0.0))
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_switch_guard_near_points_take_the_cloud_at_its_capture_joints(workcell: Workcell) -> None:
+    """``switch_guard_near_points``: the guard gets the tick's cloud and the joints of the history tick
+    nearest to the cloud's stamp (now, one tick back, or the oldest entry when older); a point 3 cm from
+    the forearm's surface makes it fire where an empty cloud, or the same cloud without the option, does
+    not."""
+    from toolaware_core.perception.bundle import ModelBundle
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    cfg = ControllerConfig(critic_threshold=1.0, switch_guard_cost=0.0, switch_guard_near_points=True)
+    c = ToolAwareController(workcell, b, config=cfg)
+    assert c._guard is not None and c._guard.near_points is not None
+    dt = workcell.dt
+    c._q_hist = np.arange(c._q_hist.size, dtype=float).reshape(c._q_hist.shape)
+    np.testing.assert_array_equal(c._q_at(1.0, 1.0), c._q_hist[0])
+    np.testing.assert_array_equal(c._q_at(1.0 - 1.2 * dt, 1.0), c._q_hist[1])
+    np.testing.assert_array_equal(c._q_at(0.0, 1.0), c._q_hist[-1])
+    np.testing.assert_array_equal(c._q_at(None, 1.0), c._q_hist[0])
+    q = c.kin.chain.q_home.copy()
+    c.reset(q)
+    T = c.kin.fk(q)
+    T[0, 3] += 0.1  # the nominal step moves the arm
+    a, b_, _ = c._guard.world.capsules_at(torch.as_tensor(q, dtype=torch.float32)[None])
+    r = float(c._guard.world.cap_r[3])
+    mid = ((a[0, 3] + b_[0, 3]) / 2).numpy()
+    answers = []
+    for cloud in (np.zeros((0, 3), np.float32), np.array([mid + [0.0, 0.0, r + 0.03]], np.float32)):
+        c.reset(q)
+        cmd = c.step(cloud, q, np.zeros(6), T, stamp=0.0, now=0.0)
+        answers.append(cmd.diag.guard)
+    cells_only = ToolAwareController(
+        workcell, b, config=dataclasses.replace(cfg, switch_guard_near_points=False)
+    )
+    cells_only.reset(q)
+    answers.append(cells_only.step(cloud, q, np.zeros(6), T, stamp=0.0, now=0.0).diag.guard)
+    assert answers == [False, True, False]  # the cells alone do not see the point (inside the shell)

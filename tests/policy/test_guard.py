@@ -85,3 +85,48 @@ def test_guard_hold_by_hand(tiny_workcell: Workcell, monkeypatch: pytest.MonkeyP
     assert not any(o[1] for o in on)
     with pytest.raises(ToolawareError, match="hold_s"):
         SwitchGuard(world, model, tiny_workcell, bound, hold_s=-1.0)
+
+
+def test_runtime_guard_with_near_points_matches_the_batched_guard(tiny_workcell: Workcell) -> None:
+    """With no cell predicted occupied, the guards see only the measured obstacle returns next to the
+    robot. The runtime guard gets, as its cloud, the batched world's kept returns plus points on the
+    robot's own capsule surfaces (which its filter must remove): it fires exactly where the batched guard
+    does, and the returns alone make it fire somewhere."""
+    from toolaware_core.perception.near_points import NearPointsConfig
+
+    n = 8
+    npc = NearPointsConfig()
+    world = BatchedWorld(
+        tiny_workcell, n, seed=6, config=WorldConfig(target_pool=64, labels=False, near_points=npc)
+    )
+    obs = world.reset(seed=6)
+    model = TinyPerception(proprio_dim(world.nq), workcell=tiny_workcell)
+    bound = 0.95 * 0.8 * torch.as_tensor(world.chain.dq_max).float() * world.dt
+    batched = SwitchGuard(world, model, tiny_workcell, bound)
+    runtime = [RuntimeGuard(tiny_workcell, model, bound, near_points=npc) for _ in range(n)]
+    occ = torch.zeros(n, *tiny_workcell.grid_shape)
+    fired: list[bool] = []
+    for tick in range(6):
+        pe = (obs.T_base_ee[:, :3, 3] - obs.T_base_target[:, :3, 3]).norm(dim=-1)
+        want = batched.unsafe(occ, obs.proprio, obs.q, obs.mode, world.nominal_action(), pe,
+                              reset=torch.full((n,), tick == 0), near_points=obs.near_points)  # fmt: skip
+        a, b, _ = world.capsules_at(obs.q)
+        for i in range(n):
+            kept = obs.near_points[i][torch.isfinite(obs.near_points[i]).all(-1)]
+            on_robot = (a[i] + b[i]) / 2 + world.cap_r[:, None] * torch.tensor([[0.0, 0.0, 1.0]])
+            cloud = torch.cat([kept, on_robot]).numpy()
+            box = ToolBox(
+                size=tuple(float(v) for v in world.tool.size[i]),  # type: ignore[arg-type]
+                offset=tuple(float(v) for v in world.tool.offset[i]),  # type: ignore[arg-type]
+            )
+            mode = "protective" if float(obs.mode[i]) == MODE_PROTECTIVE else "engage"
+            if tick == 0:
+                runtime[i].reset()
+            got = runtime[i].unsafe(
+                occ[i : i + 1], obs.proprio[i : i + 1], obs.q[i].numpy(), obs.T_base_target[i].numpy(),
+                box, mode, points=cloud,
+            )  # fmt: skip
+            assert got == bool(want[i]), (tick, i)
+            fired.append(got)
+        obs = world.step(world.nominal_action()).obs
+    assert any(fired)

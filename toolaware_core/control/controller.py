@@ -84,6 +84,11 @@ class ControllerConfig:
     model with the self-distance channel."""
     switch_guard_hold_s: float = 0.0
     """With ``switch_guard_cost``: once fired, the guard stays on this long [s]."""
+    switch_guard_near_points: bool = False
+    """With ``switch_guard_cost``: the guard also sees the cloud's obstacle returns next to the robot
+    (robot and tool points removed with the robot model at the joints of the cloud's capture time, from
+    the joint history: :mod:`toolaware_core.perception.near_points`); needs ``points`` in the input (a
+    depth image alone gives the cells only)."""
     torch_threads: int | None = 1
     """torch.set_num_threads at construction (process-wide); None leaves it. One thread: the
     networks are small, and on a busy 2-core machine two intra-op threads made one inference take
@@ -269,6 +274,7 @@ class ToolAwareController:
             )
         self._guard: Any = None
         if self.cfg.switch_guard_cost is not None:
+            from toolaware_core.perception.near_points import NearPointsConfig
             from toolaware_core.policy.guard import RuntimeGuard
 
             self.name = "ours-guard"
@@ -283,6 +289,7 @@ class ToolAwareController:
             self._guard = RuntimeGuard(
                 workcell, self.perception, bound.detach().float(), cost=self.cfg.switch_guard_cost,
                 device=self.device, hold_s=self.cfg.switch_guard_hold_s,
+                near_points=NearPointsConfig() if self.cfg.switch_guard_near_points else None,
             )  # fmt: skip
         self._fused: Any = None  # perception + policy in one frozen graph (CPU), else separate calls
         if self.cfg.freeze and self.device.type == "cpu":
@@ -455,7 +462,10 @@ class ToolAwareController:
             return self._hold("non_finite_input", "the policy returned NaN or infinity", timings, t0)
         guard = False
         if self._guard is not None and v < self.threshold:
-            guard = self._guard.unsafe(occ, proprio, q, inp.T_base_target, self.tool_box, self.mode)
+            guard = self._guard.unsafe(
+                occ, proprio, q, inp.T_base_target, self.tool_box, self.mode, points=inp.points,
+                q_points=self._q_at(inp.stamp, inp.now),
+            )  # fmt: skip
             timings["guard_ms"] = (time.perf_counter() - t) * 1e3
             t = time.perf_counter()
         if v < self.threshold and not guard:
@@ -590,6 +600,15 @@ class ToolAwareController:
             except ImportError:  # no warp-lang
                 self._depth_vox[name] = DepthVoxelizer(spec, cams[name], "torch", str(self.device), k)
         return self._depth_vox[name]
+
+    def _q_at(self, stamp: float | None, now: float | None) -> np.ndarray:
+        """The joints of the history tick nearest to the capture time ``stamp`` (the history is one entry
+        per control tick, newest first; this tick's q already in it)."""
+        if stamp is None:
+            return self._q_hist[0]
+        t_now = time.monotonic() if now is None else now
+        back = int(round(max(0.0, t_now - stamp) / self.workcell.dt))
+        return self._q_hist[min(back, len(self._q_hist) - 1)]
 
     def _proprio(self, T_base_ee: np.ndarray, T_base_target: np.ndarray) -> torch.Tensor:
         """(1, P) float32 proprio on the device: ``build_proprio``'s layout, filled in numpy (each value

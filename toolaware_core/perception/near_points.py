@@ -78,6 +78,17 @@ def robot_surface_distance(
     return body, tool
 
 
+def crop_near(points: torch.Tensor, anchors: torch.Tensor, reach_m: float) -> torch.Tensor:
+    """The points (1, P', 3) of one cloud (1, P, 3) inside the box around ``anchors`` (1, A, 3) grown by
+    ``reach_m`` [m]: a cheap first cut of a camera-sized cloud. With the capsule ends and the tool box
+    corners as anchors and the largest capsule radius plus ``radius_m`` as reach, no point that
+    :func:`near_obstacle_points` keeps is cut. Non-finite points are dropped."""
+    lo, hi = anchors[0].amin(0) - reach_m, anchors[0].amax(0) + reach_m
+    p = points[0]
+    keep = ((p >= lo) & (p <= hi)).all(-1)  # False for NaN
+    return p[keep][None]
+
+
 def near_obstacle_points(
     points: torch.Tensor,
     cap_a: torch.Tensor,
@@ -119,4 +130,4 @@ def near_obstacle_points(
     return out
 
 
-__all__ = ["NearPointsConfig", "near_obstacle_points", "robot_surface_distance"]
+__all__ = ["NearPointsConfig", "crop_near", "near_obstacle_points", "robot_surface_distance"]

@@ -26,6 +26,7 @@ import torch
 
 from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE
+from toolaware_core.perception.near_points import NearPointsConfig, crop_near, near_obstacle_points
 from toolaware_core.policy.perceived_scene import PerceivedScene, PerceivedSceneConfig
 from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig
 from toolaware_core.workcell.schema import ToolBox, Workcell
@@ -117,6 +118,7 @@ class RuntimeGuard:
         cost: float = 0.0,
         device: str | torch.device = "cpu",
         hold_s: float = 0.0,
+        near_points: NearPointsConfig | None = None,
     ) -> None:
         from toolaware_core.world import BatchedWorld, WorldConfig
 
@@ -128,6 +130,9 @@ class RuntimeGuard:
             self.world, perception_model, workcell, bound.to(device), teacher, cost, hold_s
         )
         self._fresh = True
+        self.near_points = near_points
+        """With it, :meth:`unsafe` also takes the cloud and counts its obstacle returns next to the robot
+        (:mod:`toolaware_core.perception.near_points`); None: the cells alone."""
 
     def reset(self) -> None:
         """Restart the closing-speed estimate (a new episode or a jump in the scene)."""
@@ -142,23 +147,38 @@ class RuntimeGuard:
         T_base_target: np.ndarray,
         tool_box: ToolBox,
         mode: str,
+        points: np.ndarray | None = None,
+        q_points: np.ndarray | None = None,
     ) -> bool:
         """Whether the guard fires this tick: occupancy (1, nx, ny, nz) and proprio (1, P) as the
         controller has them, joints q (nq,) [rad], the target flange pose (4, 4) in the base frame,
-        the tool box and the mode (``engage`` or ``protective``)."""
+        the tool box and the mode (``engage`` or ``protective``); with ``near_points`` set, the cloud
+        ``points`` (P, 3) world frame [m] and the joints ``q_points`` (nq,) it was taken at (default q),
+        with which the robot's own returns are removed."""
         w = self.world
         dev = w.q.device
         w.q = torch.as_tensor(q, dtype=torch.float32, device=dev)[None]
         w.T_base_target = torch.as_tensor(T_base_target, dtype=torch.float32, device=dev)[None]
         w.tool.size = torch.as_tensor(tool_box.size, dtype=torch.float32, device=dev)[None]
         w.tool.offset = torch.as_tensor(tool_box.offset, dtype=torch.float32, device=dev)[None]
+        near = None
+        if self.near_points is not None and points is not None:
+            qp = w.q if q_points is None else torch.as_tensor(q_points, dtype=torch.float32, device=dev)[None]
+            a, b, T_we = w.capsules_at(qp)
+            corners = w.tool.corners() @ T_we[:, :3, :3].transpose(-1, -2) + T_we[:, None, :3, 3]
+            pts = torch.as_tensor(np.asarray(points, np.float32).reshape(1, -1, 3), device=dev)
+            reach = float(w.cap_r.max()) + self.near_points.radius_m
+            near = near_obstacle_points(
+                crop_near(pts, torch.cat([a, b, corners], 1), reach),
+                a, b, w.cap_r, T_we, w.tool.size, w.tool.offset, w.fixtures, self.near_points,
+            )  # fmt: skip
         m = torch.full((1,), float(MODE_PROTECTIVE if mode == "protective" else MODE_ENGAGE), device=dev)
         T_ee = w.kin.frame_transforms(w.q)[:, 0]
         err = (T_ee[:, :3, 3] - w.T_base_target[:, :3, 3]).norm(dim=-1)
         reset = torch.full((1,), self._fresh, dtype=torch.bool, device=dev)
         self._fresh = False
         fires = self.guard.unsafe(
-            occupancy.to(dev), proprio.to(dev), w.q, m, w.nominal_action(), err, reset=reset
+            occupancy.to(dev), proprio.to(dev), w.q, m, w.nominal_action(), err, reset=reset, near_points=near
         )
         return bool(fires[0])
 
