@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="free | dynamic_static | dynamic_0.2 | dynamic_0.4 | detour_engage | detour_protective | pick_place",
     )
     p.add_argument(
-        "--controller", default="ours", help="registered controller: ours | ours-guard | ik | apf | mppi ..."
+        "--controller", default="ours", help="registered controller: ours | ours-guard | ours-guard-near | ik | apf | mppi ..."
     )
     p.add_argument(
         "--bundle", default=None, help="model bundle for 'ours' (default: models/<workcell>.pt if present)"
@@ -46,7 +46,7 @@ def _controller_options(args: argparse.Namespace) -> tuple[dict[str, object], st
 
     from toolaware_core.workcell.summary import REPO_ROOT
 
-    if args.controller not in ("ours", "ours-guard"):  # the controllers that take a bundle
+    if not args.controller.startswith("ours"):  # the controllers that take a bundle
         return {}, None
     if args.bundle:
         return {"bundle": args.bundle}, args.bundle

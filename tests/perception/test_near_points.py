@@ -44,11 +44,19 @@ def _brute(points, a, b, r, T, size, offset, fixtures, cfg):  # type: ignore[no-
                 if key < cfg.radius_m:
                     rows.append((key, p))
         rows.sort(key=lambda kp: kp[0])
+        if cfg.min_neighbours:  # the speckle check among the 2 * count nearest candidates
+            pool = [p for _, p in rows[: 2 * cfg.count]]
+            rows = [
+                (0.0, p)
+                for p in pool
+                if sum(np.linalg.norm(p - o) < cfg.neighbour_m for o in pool) - 1 >= cfg.min_neighbours
+            ]
         out.append([p for _, p in rows[: cfg.count]])
     return out
 
 
-def test_filter_against_brute_force() -> None:
+@pytest.mark.parametrize("min_neighbours", [0, 1, 2])
+def test_filter_against_brute_force(min_neighbours: int) -> None:
     g = torch.Generator().manual_seed(0)
     N, P, Cn = 3, 400, 4
     a = torch.rand(N, Cn, 3, generator=g) * 0.4
@@ -65,7 +73,9 @@ def test_filter_against_brute_force() -> None:
     points[0, 5] = float("inf")  # no return
     points[1, 7] = float("nan")
     fixtures = torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.5, 0.5, 0.0, -0.05, 0.05]])  # a slab below z = 0
-    cfg = NearPointsConfig(count=20, robot_margin_m=0.02, fixture_margin_m=0.02, radius_m=0.15)
+    cfg = NearPointsConfig(
+        count=20, robot_margin_m=0.02, fixture_margin_m=0.02, radius_m=0.15, min_neighbours=min_neighbours
+    )
     got = near_obstacle_points(points, a, b, r, T, size, offset, fixtures, cfg)
     assert got.shape == (N, 20, 3)
     ref = _brute(*(x.double().numpy() for x in (points, a, b, r, T, size, offset, fixtures)), cfg)
@@ -82,6 +92,8 @@ def test_config_is_checked() -> None:
         {"robot_margin_m": -0.01},
         {"radius_m": 0.01},
         {"fixture_margin_m": float("nan")},
+        {"min_neighbours": -1},
+        {"neighbour_m": 0.0},
     ):
         with pytest.raises(ToolawareError):
             NearPointsConfig(**bad)  # type: ignore[arg-type]

@@ -277,7 +277,7 @@ class ToolAwareController:
             from toolaware_core.perception.near_points import NearPointsConfig
             from toolaware_core.policy.guard import RuntimeGuard
 
-            self.name = "ours-guard"
+            self.name = "ours-guard-near" if self.cfg.switch_guard_near_points else "ours-guard"
 
             if self._self_distance is None:
                 raise ToolawareError(

@@ -159,4 +159,10 @@ register_controller("ours", _ours)
 register_controller(
     "ours-guard", lambda workcell, robot, **o: _ours(workcell, robot, **{"switch_guard_cost": 0.0, **o})
 )  # the guarded switch (docs/policy.md, session 12)
+register_controller(
+    "ours-guard-near",
+    lambda workcell, robot, **o: _ours(
+        workcell, robot, **{"switch_guard_cost": 0.0, "switch_guard_near_points": True, **o}
+    ),
+)  # the guard also sees the cloud's obstacle returns next to the robot (docs/policy.md, session 13)
 register_controller("ik", lambda workcell, robot, **_: IKController(workcell, robot))

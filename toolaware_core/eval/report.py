@@ -25,6 +25,7 @@ _ROW_NAMES = {
     "lsdf+mppi": ("Learned SDF", "MPPI"),
     "ours": ("Ours (occupancy grid)", "RL"),
     "ours+guard": ("Ours (occupancy grid)", "RL, guarded switch"),
+    "ours+guard-near": ("Ours (occupancy grid + near points)", "RL, guarded switch"),
 }
 
 

@@ -27,9 +27,12 @@ CONDITIONS: dict[str, str] = {"static": "dynamic_static", "0.2": "dynamic_0.2", 
 
 METHODS: tuple[str, ...] = (
     "gt+apf", "gt+mppi", "hull+apf", "hull+mppi", "lsdf+apf", "lsdf+mppi", "ours", "ours+guard",
+    "ours+guard-near",
 )  # fmt: skip
 """Table I rows, as JSON keys ``<perception>+<controller>``; ``ours+guard`` is ours with the guarded
-switch (``ControllerConfig.switch_guard_cost``, docs/policy.md, session 12), not in the paper."""
+switch (``ControllerConfig.switch_guard_cost``, docs/policy.md, session 12), ``ours+guard-near`` the same
+guard also seeing the cloud's obstacle returns next to the robot (``switch_guard_near_points``, session
+13); neither is in the paper."""
 
 PAPER_TABLE1: dict[str, tuple[float, float, float, float]] = {
     "gt+apf": (100, 0, 2, 18),

@@ -11,7 +11,12 @@ robot (:mod:`toolaware_core.baselines.hull`):
 * a return within ``capsule radius + robot_margin_m`` of a capsule, or inside the tool box grown by
   ``robot_margin_m``, is the robot's (sensor noise is about 1 cm at 2 m);
 * a return within ``fixture_margin_m`` of a fixture is the fixture's (its exact geometry counts instead);
-* of the rest, those within ``radius_m`` of the body or the tool box are kept, the ``count`` nearest.
+* of the rest, those within ``radius_m`` of the body or the tool box are candidates, and of the
+  ``2 * count`` nearest candidates those with at least ``min_neighbours`` others within ``neighbour_m``
+  are kept, the ``count`` nearest: a lone return is the camera's speckle (a random depth on 0.2 % of the
+  rays). In the batched world every return kept without this check that was farther than 3 cm from any
+  obstacle was speckle (901 of 42,701 kept on 32 envs x 30 frames; none with the speckle off; one-off
+  count, session 13), and the perceived teacher, stopped by them next to the arm, reached no target.
 
 The result is (N, count, 3), world frame; rows of non-finite values mean no point. Each kept point is an
 obstacle surface point measured to about a centimetre, not a 5 cm cell: nothing is learned here, so the
@@ -45,10 +50,20 @@ class NearPointsConfig:
     """A return within this of a fixture is the fixture's [m]."""
     radius_m: float = 0.3
     """Only returns within this of the body or the tool box are kept [m]."""
+    min_neighbours: int = 1
+    """A kept return has at least this many other candidates within ``neighbour_m`` (0: no check)."""
+    neighbour_m: float = 0.04
+    """Neighbourhood of the speckle check [m] (the simulated cameras' rays are about 2 cm apart at 2 m)."""
 
     def __post_init__(self) -> None:
         if int(self.count) != self.count or self.count < 1:
             raise ToolawareError(f"near points count: got {self.count}; allowed: an integer >= 1")
+        if int(self.min_neighbours) != self.min_neighbours or self.min_neighbours < 0:
+            raise ToolawareError(
+                f"near points min_neighbours: got {self.min_neighbours}; allowed: an integer >= 0"
+            )
+        if not (math.isfinite(self.neighbour_m) and self.neighbour_m > 0):
+            raise ToolawareError(f"near points neighbour_m: got {self.neighbour_m}; allowed: > 0 [m]")
         for name in ("robot_margin_m", "fixture_margin_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -106,6 +121,7 @@ def near_obstacle_points(
     cfg = cfg if cfg is not None else NearPointsConfig()
     N, P, _ = points.shape
     k = min(int(cfg.count), P)
+    pool = min(2 * int(cfg.count), P) if cfg.min_neighbours else k
     out = torch.full((N, int(cfg.count), 3), float("inf"), dtype=points.dtype, device=points.device)
     if N == 0 or k == 0:
         return out
@@ -124,9 +140,15 @@ def near_obstacle_points(
         key = torch.minimum(body, tool)
         keep &= key < cfg.radius_m
         key = torch.where(keep, key, torch.full_like(key, float("inf")))
-        near, idx = torch.topk(key, k, dim=1, largest=False)
+        near, idx = torch.topk(key, pool, dim=1, largest=False)  # ascending
         sel = torch.gather(p0, 1, idx[..., None].expand(-1, -1, 3))
-        out[sl, :k] = torch.where(torch.isfinite(near)[..., None], sel, torch.full_like(sel, float("inf")))
+        ok = torch.isfinite(near)
+        if cfg.min_neighbours:
+            close = (torch.cdist(sel, sel) < cfg.neighbour_m) & ok[:, None] & ok[:, :, None]
+            ok &= (close.sum(-1) - 1) >= cfg.min_neighbours  # less the point itself
+            order = torch.argsort((~ok).to(torch.int8), dim=1, stable=True)[:, :k]  # kept first, nearest first
+            sel, ok = torch.gather(sel, 1, order[..., None].expand(-1, -1, 3)), torch.gather(ok, 1, order)
+        out[sl, : sel.shape[1]] = torch.where(ok[..., None], sel, torch.full_like(sel, float("inf")))
     return out
 
 
