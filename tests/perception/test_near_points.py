@@ -94,6 +94,7 @@ def test_config_is_checked() -> None:
         {"fixture_margin_m": float("nan")},
         {"min_neighbours": -1},
         {"neighbour_m": 0.0},
+        {"cloud_points_max": 0},
     ):
         with pytest.raises(ToolawareError):
             NearPointsConfig(**bad)  # type: ignore[arg-type]

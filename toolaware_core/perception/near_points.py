@@ -54,6 +54,10 @@ class NearPointsConfig:
     """A kept return has at least this many other candidates within ``neighbour_m`` (0: no check)."""
     neighbour_m: float = 0.04
     """Neighbourhood of the speckle check [m] (the simulated cameras' rays are about 2 cm apart at 2 m)."""
+    cloud_points_max: int = 20_000
+    """At run time a larger cloud is first thinned to about this many points, every k-th (a 640 x 480
+    depth image gives 300,000, about 2 mm apart at 2 m; the training world's cameras cast about 5,000
+    rays a frame)."""
 
     def __post_init__(self) -> None:
         if int(self.count) != self.count or self.count < 1:
@@ -61,6 +65,10 @@ class NearPointsConfig:
         if int(self.min_neighbours) != self.min_neighbours or self.min_neighbours < 0:
             raise ToolawareError(
                 f"near points min_neighbours: got {self.min_neighbours}; allowed: an integer >= 0"
+            )
+        if int(self.cloud_points_max) != self.cloud_points_max or self.cloud_points_max < 1:
+            raise ToolawareError(
+                f"near points cloud_points_max: got {self.cloud_points_max}; allowed: an integer >= 1"
             )
         if not (math.isfinite(self.neighbour_m) and self.neighbour_m > 0):
             raise ToolawareError(f"near points neighbour_m: got {self.neighbour_m}; allowed: > 0 [m]")

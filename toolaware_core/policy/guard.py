@@ -166,7 +166,9 @@ class RuntimeGuard:
             qp = w.q if q_points is None else torch.as_tensor(q_points, dtype=torch.float32, device=dev)[None]
             a, b, T_we = w.capsules_at(qp)
             corners = w.tool.corners() @ T_we[:, :3, :3].transpose(-1, -2) + T_we[:, None, :3, 3]
-            pts = torch.as_tensor(np.asarray(points, np.float32).reshape(1, -1, 3), device=dev)
+            cloud = np.asarray(points, np.float32).reshape(-1, 3)
+            step = -(-cloud.shape[0] // self.near_points.cloud_points_max)  # ceil: thinned evenly
+            pts = torch.as_tensor(cloud[::step][None], device=dev)
             reach = float(w.cap_r.max()) + self.near_points.radius_m
             near = near_obstacle_points(
                 crop_near(pts, torch.cat([a, b, corners], 1), reach),
