@@ -19,7 +19,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="free | dynamic_static | dynamic_0.2 | dynamic_0.4 | detour_engage | detour_protective | pick_place",
     )
     p.add_argument(
-        "--controller", default="ours", help="registered controller: ours | ours-guard | ours-guard-near | ik | apf | mppi ..."
+        "--controller",
+        default="ours",
+        help="registered controller: ours | ours-guard | ours-guard-near | ik | apf | mppi ...",
     )
     p.add_argument(
         "--bundle", default=None, help="model bundle for 'ours' (default: models/<workcell>.pt if present)"

@@ -198,9 +198,9 @@ def test_switch_guard_hands_the_robot_to_the_policy(workcell: Workcell) -> None:
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
 def test_switch_guard_near_points_take_the_cloud_at_its_capture_joints(workcell: Workcell) -> None:
     """``switch_guard_near_points``: the guard gets the tick's cloud and the joints of the history tick
-    nearest to the cloud's stamp (now, one tick back, or the oldest entry when older); a point 3 cm from
-    the forearm's surface makes it fire where an empty cloud, or the same cloud without the option, does
-    not."""
+    nearest to the cloud's stamp (now, one tick back, or the oldest entry when older); a patch of three
+    returns 3 cm from the forearm's surface makes it fire where an empty cloud, a lone return (speckle)
+    or the same patch without the option do not."""
     from toolaware_core.perception.bundle import ModelBundle
 
     b = ModelBundle.load(SHIPPED, workcell)
@@ -221,7 +221,9 @@ def test_switch_guard_near_points_take_the_cloud_at_its_capture_joints(workcell:
     r = float(c._guard.world.cap_r[3])
     mid = ((a[0, 3] + b_[0, 3]) / 2).numpy()
     answers = []
-    for cloud in (np.zeros((0, 3), np.float32), np.array([mid + [0.0, 0.0, r + 0.03]], np.float32)):
+    lone = np.array([mid + [0.0, 0.0, r + 0.03]], np.float32)
+    patch = lone + np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0]], np.float32)
+    for cloud in (np.zeros((0, 3), np.float32), lone, patch):
         c.reset(q)
         cmd = c.step(cloud, q, np.zeros(6), T, stamp=0.0, now=0.0)
         answers.append(cmd.diag.guard)
@@ -230,4 +232,5 @@ def test_switch_guard_near_points_take_the_cloud_at_its_capture_joints(workcell:
     )
     cells_only.reset(q)
     answers.append(cells_only.step(cloud, q, np.zeros(6), T, stamp=0.0, now=0.0).diag.guard)
-    assert answers == [False, True, False]  # the cells alone do not see the point (inside the shell)
+    # a lone return is speckle; a patch fires the guard; the cells alone do not see it (inside the shell)
+    assert answers == [False, False, True, False]

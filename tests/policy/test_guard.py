@@ -103,7 +103,10 @@ def test_runtime_guard_with_near_points_matches_the_batched_guard(tiny_workcell:
     model = TinyPerception(proprio_dim(world.nq), workcell=tiny_workcell)
     bound = 0.95 * 0.8 * torch.as_tensor(world.chain.dq_max).float() * world.dt
     batched = SwitchGuard(world, model, tiny_workcell, bound)
-    runtime = [RuntimeGuard(tiny_workcell, model, bound, near_points=npc) for _ in range(n)]
+    # the cloud holds only already-checked returns: the runtime filter's own speckle check is off, so a
+    # kept return whose neighbour was not among the world's 64 stays kept
+    rt_npc = dataclasses.replace(npc, min_neighbours=0)
+    runtime = [RuntimeGuard(tiny_workcell, model, bound, near_points=rt_npc) for _ in range(n)]
     occ = torch.zeros(n, *tiny_workcell.grid_shape)
     fired: list[bool] = []
     for tick in range(6):

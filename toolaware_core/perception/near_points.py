@@ -2,7 +2,8 @@
 
 The perceived scene (:class:`~toolaware_core.policy.perceived_scene.PerceivedScene`) drops every cell
 within 5.5 cm of the body or the tool box, because the robot's own returns fall there. An obstacle inside
-that shell is not seen, and the guarded switch's collisions came from there (docs/policy.md, session 12).
+that shell is not seen; 4 of the 7 guarded collisions traced in session 12 had the guard firing late or not
+at all (docs/policy.md, sessions 12 and 13, which measures what these points change).
 
 This module separates the points *before* voxelizing, with the robot model the runtime has anyway (the
 capsules at the measured joint positions and the tool box), the way the convex-hull baseline removes the
@@ -154,7 +155,8 @@ def near_obstacle_points(
         if cfg.min_neighbours:
             close = (torch.cdist(sel, sel) < cfg.neighbour_m) & ok[:, None] & ok[:, :, None]
             ok &= (close.sum(-1) - 1) >= cfg.min_neighbours  # less the point itself
-            order = torch.argsort((~ok).to(torch.int8), dim=1, stable=True)[:, :k]  # kept first, nearest first
+            order = torch.argsort((~ok).to(torch.int8), dim=1, stable=True)  # kept first, nearest first
+            order = order[:, :k]
             sel, ok = torch.gather(sel, 1, order[..., None].expand(-1, -1, 3)), torch.gather(ok, 1, order)
         out[sl, : sel.shape[1]] = torch.where(ok[..., None], sel, torch.full_like(sel, float("inf")))
     return out

@@ -167,7 +167,7 @@ class RuntimeGuard:
             a, b, T_we = w.capsules_at(qp)
             corners = w.tool.corners() @ T_we[:, :3, :3].transpose(-1, -2) + T_we[:, None, :3, 3]
             cloud = np.asarray(points, np.float32).reshape(-1, 3)
-            step = -(-cloud.shape[0] // self.near_points.cloud_points_max)  # ceil: thinned evenly
+            step = max(1, -(-cloud.shape[0] // self.near_points.cloud_points_max))  # ceil: thinned evenly
             pts = torch.as_tensor(cloud[::step][None], device=dev)
             reach = float(w.cap_r.max()) + self.near_points.radius_m
             near = near_obstacle_points(

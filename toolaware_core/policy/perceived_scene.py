@@ -19,6 +19,10 @@ CPU episodes, derived; docs/policy.md, session 10). An obstacle inside that shel
 rest, the ``max_points`` nearest to the body count (a bound on the cost per tick: a large obstacle next
 to one link can crowd out a second one farther from another).
 
+Near points (``update``'s ``near_points``, :mod:`toolaware_core.perception.near_points`): camera returns
+next to the robot that the robot model says are not the robot's count as obstacle points too, each less
+``point_margin_m``; they see inside the shell (docs/policy.md, session 13).
+
 Motion: with ``closing_tau_s`` set, each capsule's (and the tool box's) closing speed is estimated at the
 current joint positions from two consecutive ticks' cells (both filtered by the current shell, so the
 arm's own motion through the shell does not count), each tick's change clipped to one cell and averaged
