@@ -227,8 +227,6 @@ def evaluate_bundle(
                 cfg.teacher, near_target_m=teacher_near_target[0], clearance_near_m=teacher_near_target[1]
             ),
         )
-    if near_points:
-        cfg = dataclasses.replace(cfg, teacher=dataclasses.replace(cfg.teacher, near_points=True))
     t0 = time.perf_counter()
     res = evaluate(
         lambda n, seed, mode: make_world(workcell, n, device, seed, mode, near_points=near_points),
