@@ -45,6 +45,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "0.03; default: one d0 everywhere)",
     )
     p.add_argument(
+        "--teacher-approach",
+        default=None,
+        metavar="TAU[,FLOOR]",
+        help="the teachers' (and --guarded's check's) velocity-damper rule: at look-ahead h a capsule may "
+        "come as close as FLOOR + (min(d0, now) - FLOOR) exp(-h / TAU) [s, m] (FLOOR default 0.02; "
+        "default: never closer than now within d0)",
+    )
+    p.add_argument(
         "--near-points",
         action="store_true",
         help="--perceived-teacher and --guarded also see the measured obstacle returns next to the robot "
@@ -90,7 +98,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from app.commands.train_policy import parse_near_target
+    from app.commands.train_policy import parse_approach, parse_near_target
     from toolaware_core.errors import ToolawareError
     from toolaware_core.jobs.train_pipeline import evaluate_bundle, plain_json, resolve_device
     from toolaware_core.perception.bundle import ModelBundle
@@ -126,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
     res = evaluate_bundle(
         wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr,
         teacher_clearance=d0, teacher_near_target=parse_near_target(args.teacher_near_target),
+        teacher_approach=parse_approach(args.teacher_approach),
         guard_cost=args.guard_cost,
         guard_hold_s=args.guard_hold, near_points=args.near_points,
     )  # fmt: skip

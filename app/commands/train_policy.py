@@ -120,6 +120,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "[m] (D default 0.03; default: one d0 everywhere)",
     )
     p.add_argument(
+        "--teacher-approach",
+        default=None,
+        metavar="TAU[,FLOOR]",
+        help="with --imitation teacher: the velocity-damper rule instead of 'never close in within d0': at "
+        "look-ahead h a capsule may come as close as FLOOR + (min(d0, now) - FLOOR) exp(-h / TAU) [s, m] "
+        "(FLOOR default 0.02; default: the strict rule)",
+    )
+    p.add_argument(
         "--teacher-near-points",
         action="store_true",
         help="with --teacher-scene perceived: the teacher also sees the measured obstacle returns next to the "
@@ -168,6 +176,27 @@ def parse_near_target(text: str | None) -> tuple[float, float] | None:
     if len(vals) != 2 or not all(0.0 < v < 1.0 for v in vals):
         raise ToolawareError(
             f"--teacher-near-target: got {text!r}; allowed: R or R,D, distances in (0, 1) [m]"
+        )
+    return vals[0], vals[1]
+
+
+def parse_approach(text: str | None) -> tuple[float, float] | None:
+    """``"TAU[,FLOOR]"`` -> (approach_tau_s, approach_floor_m) of the teacher's velocity damper (FLOOR
+    default 0.02; None: not given); a clear error otherwise."""
+    from toolaware_core.errors import ToolawareError
+
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) == 1:
+        vals.append(0.02)
+    if len(vals) != 2 or not (0.0 < vals[0] < 60.0 and 0.0 <= vals[1] < 1.0):
+        raise ToolawareError(
+            f"--teacher-approach: got {text!r}; allowed: TAU or TAU,FLOOR, a time in (0, 60) [s] and a "
+            "clearance in [0, 1) [m] below the teacher's d0"
         )
     return vals[0], vals[1]
 
@@ -247,6 +276,9 @@ def run(args: argparse.Namespace) -> int:
     near = parse_near_target(args.teacher_near_target)
     if near is not None:
         teacher = dataclasses.replace(teacher, near_target_m=near[0], clearance_near_m=near[1])
+    approach = parse_approach(args.teacher_approach)
+    if approach is not None:
+        teacher = dataclasses.replace(teacher, approach_tau_s=approach[0], approach_floor_m=approach[1])
     if args.teacher_near_points:
         teacher = dataclasses.replace(teacher, near_points=True)
     if teacher != cfg.teacher:

@@ -112,3 +112,22 @@ def test_teacher_near_target_parsed_and_checked(capsys: pytest.CaptureFixture[st
     assert "clearance_near_m: got 0.08" in capsys.readouterr().err
     assert main(["eval", "policy", "--teacher-near-target", "2", "--device", "cpu"]) == 2
     assert "--teacher-near-target" in capsys.readouterr().err
+
+
+def test_teacher_approach_parsed_and_checked(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    from app.commands.train_policy import parse_approach
+    from toolaware_core.errors import ToolawareError
+
+    assert parse_approach(None) is None
+    assert parse_approach("0.3") == (0.3, 0.02)
+    assert parse_approach("0.5,0.01") == (0.5, 0.01)
+    for bad in ("x", "0", "0.3,1.5", "0.3,-0.01", "0.3,0.02,1", "nan"):
+        with pytest.raises(ToolawareError, match="--teacher-approach"):
+            parse_approach(bad)
+    # a floor at or above the body d0 is refused by the teacher's own check
+    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
+            "--teacher-clearance", "0.05", "--device", "cpu", "--run-dir", str(tmp_path)]  # fmt: skip
+    assert main([*base, "--teacher-approach", "0.3,0.06"]) == 2
+    assert "approach_floor_m: got 0.06" in capsys.readouterr().err
+    assert main(["eval", "policy", "--teacher-approach", "0.3,2", "--device", "cpu"]) == 2
+    assert "--teacher-approach" in capsys.readouterr().err

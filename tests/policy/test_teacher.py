@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -74,6 +75,43 @@ def test_costs_by_hand() -> None:
     )
 
 
+def test_approach_damper_costs_by_hand() -> None:
+    """The velocity-damper rule (approach_tau_s): 1 env, 1 candidate, 2 capsules, horizons 0.1 and 0.3 s,
+    tau 0.2 s, floor 2 cm, d0 10 cm, weight 1. Capsule 0 is 6 cm away: at h it may come to
+    0.02 + 0.04 exp(-h / 0.2), i.e. 4.4261 cm at 0.1 s and 2.8925 cm at 0.3 s. Capsule 1 is inside the
+    floor (1.5 cm): it may not close in at all."""
+    cfg = TeacherConfig(
+        clearance_m=0.1,
+        clearance_weight=1.0,
+        approach_tau_s=0.2,
+        approach_floor_m=0.02,
+        horizons_s=(0.1, 0.3),
+    )
+    bound = torch.tensor([0.1])
+    d_ik = torch.tensor([[0.1]])
+    step = d_ik[:, None].clone()  # the nominal step: tracking 0
+    body_now = torch.tensor([[0.06, 0.015]])
+    tool_now = torch.tensor([0.05])
+    body = [torch.tensor([[[0.04, 0.015]]]), torch.tensor([[[0.02, 0.012]]])]
+    tool = [torch.tensor([[0.05]]), torch.tensor([[0.05]])]
+    hits = [torch.tensor([[False]]), torch.tensor([[False]])]
+    c = teacher_costs(step, d_ik, bound, body_now, tool_now, body, tool, hits, torch.tensor([False]), cfg)
+    r1 = 0.02 + 0.04 * math.exp(-0.5)  # 0.044261
+    r2 = 0.02 + 0.04 * math.exp(-1.5)  # 0.028925
+    want = ((r1 - 0.04) ** 2 + (r2 - 0.02) ** 2 + (0.015 - 0.012) ** 2) / 0.1**2
+    torch.testing.assert_close(c, torch.tensor([[want]]))
+    assert abs(r1 - 0.044261) < 1e-6 and abs(r2 - 0.028925) < 1e-6
+    # the strict rule on the same numbers: neither capsule may come closer than it is now
+    strict = dataclasses.replace(cfg, approach_tau_s=None)
+    c = teacher_costs(step, d_ik, bound, body_now, tool_now, body, tool, hits, torch.tensor([False]), strict)
+    want = ((0.06 - 0.04) ** 2 + (0.06 - 0.02) ** 2 + (0.015 - 0.012) ** 2) / 0.1**2
+    torch.testing.assert_close(c, torch.tensor([[want]]))
+    with pytest.raises(ToolawareError, match="horizon"):
+        teacher_costs(
+            step, d_ik, bound, body_now, tool_now, body[:1], tool[:1], hits[:1], torch.tensor([False]), cfg
+        )
+
+
 def test_body_clearance_near_the_target_by_hand() -> None:
     cfg = TeacherConfig(clearance_m=0.1, near_target_m=0.15, clearance_near_m=0.03)
     got = body_clearance(torch.tensor([0.0, 0.075, 0.15, 0.3]), cfg)
@@ -91,12 +129,16 @@ def test_body_clearance_near_the_target_by_hand() -> None:
 def test_config_is_checked() -> None:
     for kw in ({"candidates": 1}, {"horizons_s": ()}, {"horizons_s": (0.1, -1.0)}, {"clearance_m": 0.0},
                {"noise": -1.0}, {"robot_horizon_s": float("nan")}, {"tool_clearance_m": 0.0},
-               {"softmin_temperature": 0.0}):  # fmt: skip
+               {"softmin_temperature": 0.0}, {"approach_tau_s": 0.0},
+               {"approach_tau_s": 0.3, "approach_floor_m": 0.05}, {"approach_tau_s": 0.3, "approach_floor_m": -0.01}):  # fmt: skip
         with pytest.raises(ToolawareError, match="teacher"):
             TeacherConfig(**kw)  # type: ignore[arg-type]
     with pytest.raises(ToolawareError, match="imitation_target"):
         P3OConfig(imitation_target="expert")
-    cfg = P3OConfig(imitation_target="teacher", teacher=TeacherConfig(candidates=8, horizons_s=(0.1, 0.2)))
+    cfg = P3OConfig(
+        imitation_target="teacher",
+        teacher=TeacherConfig(candidates=8, horizons_s=(0.1, 0.2), approach_tau_s=0.3, approach_floor_m=0.01),
+    )
     assert P3OConfig.from_dict(cfg.to_dict()) == cfg  # the nested teacher survives a checkpoint
 
 

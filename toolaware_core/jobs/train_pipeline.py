@@ -191,6 +191,7 @@ def evaluate_bundle(
     switch_threshold: float | None = None,
     teacher_clearance: float | None = None,
     teacher_near_target: tuple[float, float] | None = None,
+    teacher_approach: tuple[float, float] | None = None,
     guard_cost: float = 0.0,
     guard_hold_s: float = 0.0,
     near_points: bool = False,
@@ -198,7 +199,9 @@ def evaluate_bundle(
     """Table II metrics of a bundle with a policy (see :func:`toolaware_core.policy.evaluate.evaluate`);
     ``switch_threshold``: the critic threshold of ``ours`` (default the workcell's); ``teacher_clearance``:
     the teachers' body d0 (default :class:`TeacherConfig`'s); ``teacher_near_target``: (near_target_m,
-    clearance_near_m) of the teachers (default: one d0 everywhere); ``guard_cost``: the ``guarded``
+    clearance_near_m) of the teachers (default: one d0 everywhere); ``teacher_approach``:
+    (approach_tau_s, approach_floor_m), the teachers' and the guard's velocity damper (default: the
+    strict rule); ``guard_cost``: the ``guarded``
     switch's cost threshold; ``guard_hold_s``: how long its guard stays on once fired [s];
     ``near_points``: the perceived teacher and the guard also see the measured obstacle points next to
     the robot (:func:`make_world`)."""
@@ -225,6 +228,13 @@ def evaluate_bundle(
             cfg,
             teacher=dataclasses.replace(
                 cfg.teacher, near_target_m=teacher_near_target[0], clearance_near_m=teacher_near_target[1]
+            ),
+        )
+    if teacher_approach is not None:
+        cfg = dataclasses.replace(
+            cfg,
+            teacher=dataclasses.replace(
+                cfg.teacher, approach_tau_s=teacher_approach[0], approach_floor_m=teacher_approach[1]
             ),
         )
     t0 = time.perf_counter()

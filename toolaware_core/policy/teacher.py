@@ -19,7 +19,9 @@ on any obstacle:
    while it is within ``d0 = clearance_m`` of an obstacle, and is free farther out (with
    ``near_target_m``, d0 shrinks near the target: :func:`body_clearance`). Measured per capsule
    against its own current clearance, a pair that never changes (a link resting next to a fixture) costs
-   nothing.
+   nothing. With ``approach_tau_s`` the bound loosens with the horizon h instead (a velocity damper):
+   min(d0, c_now) falls toward ``approach_floor_m`` as exp(-h / tau), so a capsule may close in ever
+   slower and slide along an obstacle.
 4. The cheapest candidate wins; ties (nothing near) pick the nominal IK step exactly. With
    ``softmin_temperature``, where the nominal step is not the cheapest, the step is instead the
    softmin-weighted mean of the candidates (:func:`select_step`).
@@ -36,6 +38,7 @@ teacher's action in the states it visits (DAgger). The evaluation can run it as 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,6 +104,17 @@ class TeacherConfig:
     8.69 % and 68.51 / 1.85 % (docs/policy.md, session 11)."""
     clearance_near_m: float = 0.03
     """The body d0 at the target itself when ``near_target_m`` is set [m]."""
+    approach_tau_s: float | None = None
+    """None: within d0 a capsule may not close in at all (step 3). A time constant tau > 0 [s]: the
+    velocity-damper rule instead (Faverjon and Tournassoud 1987; Kanoun et al. 2011). At horizon h a
+    capsule may come as close as ``floor + (r - floor) * exp(-h / tau)``, where r = min(d0, c_now) and
+    floor = ``approach_floor_m``, so it may close in on an obstacle ever slower as it nears the floor
+    (approach speed at most (d - floor) / tau) and slide along it. With the strict rule the privileged
+    teacher stopped short in 17 of 100 episodes that the nominal IK alone reaches without a collision,
+    passing its obstacle at 1 to 10 cm (docs/policy.md, session 14). The tool box keeps the strict rule."""
+    approach_floor_m: float = 0.02
+    """With ``approach_tau_s``: the clearance the damper lets a capsule approach [m], in [0, d0) (a
+    candidate below it is penalized as before)."""
     near_points: bool = False
     """``scene = "perceived"`` only: the scene also sees the measured obstacle returns next to the robot
     (:mod:`toolaware_core.perception.near_points`), inside the cells' 5.5 cm shell; the training world is
@@ -130,6 +144,15 @@ class TeacherConfig:
                 f"teacher clearance_near_m: got {self.clearance_near_m}; allowed: in (0, clearance_m = "
                 f"{self.clearance_m}] [m]"
             )
+        if self.approach_tau_s is not None and not self.approach_tau_s > 0:
+            raise ToolawareError(
+                f"teacher approach_tau_s: got {self.approach_tau_s}; allowed: > 0 [s] or none"
+            )
+        if self.approach_tau_s is not None and not 0 <= self.approach_floor_m < self.clearance_m:
+            raise ToolawareError(
+                f"teacher approach_floor_m: got {self.approach_floor_m}; allowed: in [0, clearance_m = "
+                f"{self.clearance_m}) [m]"
+            )
         if self.tool_clearance_m is not None and not self.tool_clearance_m > 0:
             raise ToolawareError(
                 f"teacher tool_clearance_m: got {self.tool_clearance_m}; allowed: > 0 or none"
@@ -158,6 +181,7 @@ def teacher_costs(
     protective: torch.Tensor,
     cfg: TeacherConfig,
     d0_body: torch.Tensor | None = None,
+    horizons_s: tuple[float, ...] | None = None,
 ) -> torch.Tensor:
     """Cost (N, K) of candidate steps (N, K, nq) (module docstring, step 3).
 
@@ -167,6 +191,8 @@ def teacher_costs(
         body, tool, self_hit: per horizon, (N, K, C), (N, K), (N, K) (:meth:`BatchedWorld.clearances_at`).
         protective: (N,) bool, the tool box counts.
         d0_body: (N,) the body d0 per env [m] (:func:`body_clearance`); None: ``cfg.clearance_m``.
+        horizons_s: the look-ahead time of each entry of ``body`` [s] (``cfg.approach_tau_s`` needs
+            them); None: ``cfg.horizons_s``.
     """
     d0 = (torch.full_like(tool_now, cfg.clearance_m) if d0_body is None else d0_body.to(tool_now.dtype))[
         :, None
@@ -177,9 +203,20 @@ def teacher_costs(
     ref_t = tool_now.clamp(max=d0_t)[:, None]  # (N, 1)
     pen_b = torch.zeros_like(track)
     pen_t = torch.zeros_like(track)
-    for b, t, s in zip(body, tool, self_hit, strict=True):
+    hs = cfg.horizons_s if horizons_s is None else tuple(horizons_s)
+    if cfg.approach_tau_s is not None and len(hs) != len(body):
+        raise ToolawareError(
+            f"teacher costs: got {len(body)} horizons' clearances for {len(hs)} horizon times"
+        )
+    for j, (b, t, s) in enumerate(zip(body, tool, self_hit, strict=True)):
         b = torch.where(s[..., None], -d0[:, :, None].expand_as(b), b)
-        pen_b = pen_b + torch.relu(ref_b - b).square().sum(-1)
+        ref_h = ref_b
+        if cfg.approach_tau_s is not None:  # the velocity damper: close in toward the floor, ever slower
+            give = (ref_b - cfg.approach_floor_m).clamp(min=0.0) * (
+                1.0 - math.exp(-hs[j] / cfg.approach_tau_s)
+            )
+            ref_h = ref_b - give
+        pen_b = pen_b + torch.relu(ref_h - b).square().sum(-1)
         pen_t = pen_t + torch.where(protective[:, None], torch.relu(ref_t - t).square(), torch.zeros_like(t))
     return track + cfg.clearance_weight * (pen_b / d0.square() + pen_t / d0_t**2)
 
