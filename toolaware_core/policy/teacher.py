@@ -109,9 +109,12 @@ class TeacherConfig:
     velocity-damper rule instead (Faverjon and Tournassoud 1987; Kanoun et al. 2011). At horizon h a
     capsule may come as close as ``floor + (r - floor) * exp(-h / tau)``, where r = min(d0, c_now) and
     floor = ``approach_floor_m``, so it may close in on an obstacle ever slower as it nears the floor
-    (approach speed at most (d - floor) / tau) and slide along it. With the strict rule the privileged
-    teacher stopped short in 17 of 100 episodes that the nominal IK alone reaches without a collision,
-    passing its obstacle at 1 to 10 cm (docs/policy.md, session 14). The tool box keeps the strict rule."""
+    (approach speed at most (d - floor) / tau) and slide along it. The tool box keeps the strict rule.
+    With the strict rule the privileged teacher (d0 10 cm) stopped short in 17 of 100 episodes that the
+    nominal IK alone reaches without a collision. On those 100 (d0 10 cm falling to 3 cm near the target)
+    the damper at 0.3 s raised the privileged teacher's successes from 69 to 78 (collisions 1 -> 2); the
+    perceived teacher's went from 63 to 66, but its collisions from 2 to 10 (floor 2 cm) or 4 (floor
+    4.5 cm) (docs/policy.md, session 14)."""
     approach_floor_m: float = 0.02
     """With ``approach_tau_s``: the clearance the damper lets a capsule approach [m], in [0, d0) (a
     candidate below it is penalized as before)."""
