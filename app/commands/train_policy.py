@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from collections.abc import Callable
 
 COMMAND = ("train", "policy")
 HELP = "train the evasion policy (P3O) on the batched world with the bundle's perception frozen"
@@ -160,45 +161,44 @@ def parse_cost_limits(text: str | None) -> tuple[float, float, float, float] | N
     return (vals[0], vals[1], vals[2], vals[3])
 
 
-def parse_near_target(text: str | None) -> tuple[float, float] | None:
-    """``"R[,D]"`` -> (near_target_m, clearance_near_m) (D default 0.03; None: not given); a clear error
-    otherwise."""
+def _parse_pair(
+    text: str, second: float, ok: Callable[[float, float], bool], flag: str, allowed: str
+) -> tuple[float, float]:
+    """``"A[,B]"`` -> (A, B) (B default ``second``) where ``ok(A, B)``; otherwise a clear error naming
+    ``flag`` and what is ``allowed``."""
     from toolaware_core.errors import ToolawareError
 
-    if text is None:
-        return None
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
         vals = []
     if len(vals) == 1:
-        vals.append(0.03)
-    if len(vals) != 2 or not all(0.0 < v < 1.0 for v in vals):
-        raise ToolawareError(
-            f"--teacher-near-target: got {text!r}; allowed: R or R,D, distances in (0, 1) [m]"
-        )
+        vals.append(second)
+    if len(vals) != 2 or not ok(vals[0], vals[1]):
+        raise ToolawareError(f"{flag}: got {text!r}; allowed: {allowed}")
     return vals[0], vals[1]
+
+
+def parse_near_target(text: str | None) -> tuple[float, float] | None:
+    """``"R[,D]"`` -> (near_target_m, clearance_near_m) (D default 0.03; None: not given); a clear error
+    otherwise."""
+    if text is None:
+        return None
+    return _parse_pair(
+        text, 0.03, lambda r, d: 0.0 < r < 1.0 and 0.0 < d < 1.0, "--teacher-near-target",
+        "R or R,D, distances in (0, 1) [m]",
+    )  # fmt: skip
 
 
 def parse_approach(text: str | None) -> tuple[float, float] | None:
     """``"TAU[,FLOOR]"`` -> (approach_tau_s, approach_floor_m) of the teacher's velocity damper (FLOOR
     default 0.02; None: not given); a clear error otherwise."""
-    from toolaware_core.errors import ToolawareError
-
     if text is None:
         return None
-    try:
-        vals = [float(v) for v in text.split(",")]
-    except ValueError:
-        vals = []
-    if len(vals) == 1:
-        vals.append(0.02)
-    if len(vals) != 2 or not (0.0 < vals[0] < 60.0 and 0.0 <= vals[1] < 1.0):
-        raise ToolawareError(
-            f"--teacher-approach: got {text!r}; allowed: TAU or TAU,FLOOR, a time in (0, 60) [s] and a "
-            "clearance in [0, 1) [m] below the teacher's d0"
-        )
-    return vals[0], vals[1]
+    return _parse_pair(
+        text, 0.02, lambda tau, floor: 0.0 < tau < 60.0 and 0.0 <= floor < 1.0, "--teacher-approach",
+        "TAU or TAU,FLOOR, a time in (0, 60) [s] and a clearance in [0, 1) [m] below the teacher's d0",
+    )  # fmt: skip
 
 
 def parse_policy_inputs(text: str | None) -> tuple[str, ...] | None:
