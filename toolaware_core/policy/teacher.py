@@ -184,7 +184,6 @@ def teacher_costs(
     protective: torch.Tensor,
     cfg: TeacherConfig,
     d0_body: torch.Tensor | None = None,
-    horizons_s: tuple[float, ...] | None = None,
 ) -> torch.Tensor:
     """Cost (N, K) of candidate steps (N, K, nq) (module docstring, step 3).
 
@@ -194,8 +193,6 @@ def teacher_costs(
         body, tool, self_hit: per horizon, (N, K, C), (N, K), (N, K) (:meth:`BatchedWorld.clearances_at`).
         protective: (N,) bool, the tool box counts.
         d0_body: (N,) the body d0 per env [m] (:func:`body_clearance`); None: ``cfg.clearance_m``.
-        horizons_s: the look-ahead time of each entry of ``body`` [s] (``cfg.approach_tau_s`` needs
-            them); None: ``cfg.horizons_s``.
     """
     d0 = (torch.full_like(tool_now, cfg.clearance_m) if d0_body is None else d0_body.to(tool_now.dtype))[
         :, None
@@ -206,19 +203,21 @@ def teacher_costs(
     ref_t = tool_now.clamp(max=d0_t)[:, None]  # (N, 1)
     pen_b = torch.zeros_like(track)
     pen_t = torch.zeros_like(track)
-    hs = cfg.horizons_s if horizons_s is None else tuple(horizons_s)
-    if cfg.approach_tau_s is not None and len(hs) != len(body):
-        raise ToolawareError(
-            f"teacher costs: got {len(body)} horizons' clearances for {len(hs)} horizon times"
-        )
+    slack = None  # with the velocity damper: how far each capsule may still close in (N, 1, C)
+    loosen: list[float] = []  # ... and the share of it allowed at each horizon
+    tau = cfg.approach_tau_s
+    if tau is not None:
+        if len(cfg.horizons_s) != len(body):
+            raise ToolawareError(
+                f"teacher costs: got {len(body)} horizons' clearances for {len(cfg.horizons_s)} horizon times"
+            )
+        slack = (ref_b - cfg.approach_floor_m).clamp(min=0.0)
+        loosen = [1.0 - math.exp(-h / tau) for h in cfg.horizons_s]
     for j, (b, t, s) in enumerate(zip(body, tool, self_hit, strict=True)):
         b = torch.where(s[..., None], -d0[:, :, None].expand_as(b), b)
         ref_h = ref_b
-        if cfg.approach_tau_s is not None:  # the velocity damper: close in toward the floor, ever slower
-            give = (ref_b - cfg.approach_floor_m).clamp(min=0.0) * (
-                1.0 - math.exp(-hs[j] / cfg.approach_tau_s)
-            )
-            ref_h = ref_b - give
+        if slack is not None:  # the velocity damper: close in toward the floor, ever slower
+            ref_h = ref_b - slack * loosen[j]
         pen_b = pen_b + torch.relu(ref_h - b).square().sum(-1)
         pen_t = pen_t + torch.where(protective[:, None], torch.relu(ref_t - t).square(), torch.zeros_like(t))
     return track + cfg.clearance_weight * (pen_b / d0.square() + pen_t / d0_t**2)
