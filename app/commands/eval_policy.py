@@ -53,6 +53,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "default: never closer than now within d0)",
     )
     p.add_argument(
+        "--teacher-detour",
+        action="store_true",
+        help="the teachers go around: where the nominal IK step is penalized they take the safe candidate "
+        "that brings the flange nearest its target (--guarded's check, the nominal step's cost, is the same)",
+    )
+    p.add_argument(
         "--near-points",
         action="store_true",
         help="--perceived-teacher and --guarded also see the measured obstacle returns next to the robot "
@@ -134,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     res = evaluate_bundle(
         wc, bundle, args.episodes, device, controllers=ctrls, max_envs=args.max_envs, switch_threshold=thr,
         teacher_clearance=d0, teacher_near_target=parse_near_target(args.teacher_near_target),
-        teacher_approach=parse_approach(args.teacher_approach),
+        teacher_approach=parse_approach(args.teacher_approach), teacher_detour=args.teacher_detour,
         guard_cost=args.guard_cost,
         guard_hold_s=args.guard_hold, near_points=args.near_points,
     )  # fmt: skip

@@ -129,6 +129,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(FLOOR default 0.02; default: the strict rule)",
     )
     p.add_argument(
+        "--teacher-detour",
+        action="store_true",
+        help="with --imitation teacher: where the nominal IK step is penalized, the teacher takes the safe "
+        "candidate that brings the flange nearest its target (goes around) instead of the one nearest the "
+        "nominal step (most often holding still)",
+    )
+    p.add_argument(
         "--teacher-near-points",
         action="store_true",
         help="with --teacher-scene perceived: the teacher also sees the measured obstacle returns next to the "
@@ -279,6 +286,8 @@ def run(args: argparse.Namespace) -> int:
     approach = parse_approach(args.teacher_approach)
     if approach is not None:
         teacher = dataclasses.replace(teacher, approach_tau_s=approach[0], approach_floor_m=approach[1])
+    if args.teacher_detour:
+        teacher = dataclasses.replace(teacher, detour=True)
     if args.teacher_near_points:
         teacher = dataclasses.replace(teacher, near_points=True)
     if teacher != cfg.teacher:

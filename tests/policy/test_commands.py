@@ -131,3 +131,46 @@ def test_teacher_approach_parsed_and_checked(capsys: pytest.CaptureFixture[str],
     assert "approach_floor_m: got 0.06" in capsys.readouterr().err
     assert main(["eval", "policy", "--teacher-approach", "0.3,2", "--device", "cpu"]) == 2
     assert "--teacher-approach" in capsys.readouterr().err
+
+
+def test_teacher_detour_reaches_the_training_config(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """``train policy --teacher-detour`` sets TeacherConfig.detour of the run (the training phase is
+    replaced by one that records its config and stops)."""
+    import toolaware_core.jobs.train_pipeline as pipeline
+    from toolaware_core.errors import ToolawareError
+
+    seen = []
+
+    def record(wc, bundle, cfg, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+        seen.append(cfg)
+        raise ToolawareError("recorded")
+
+    monkeypatch.setattr(pipeline, "train_policy_phase", record)
+    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
+            "--device", "cpu", "--run-dir", str(tmp_path)]  # fmt: skip
+    assert main([*base, "--teacher-detour"]) == 2 and main(base) == 2
+    assert "recorded" in capsys.readouterr().err
+    assert [c.teacher.detour for c in seen] == [True, False]
+
+
+def test_teacher_detour_reaches_the_evaluation_config(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``evaluate_bundle(teacher_detour=True)`` (``eval policy --teacher-detour``) gives the evaluation's
+    teachers TeacherConfig.detour (the evaluation is replaced by one that records its config)."""
+    import toolaware_core.jobs.train_pipeline as pipeline
+    from toolaware_core.workcell import load_workcell
+
+    seen = []
+
+    def record(make_world, wc, cfg, **k):  # noqa: ANN001, ANN003, ANN202
+        seen.append(cfg)
+        raise RuntimeError("recorded")
+
+    monkeypatch.setattr(pipeline, "evaluate", record)
+    wc = load_workcell(DEFAULT_WORKCELL_PATH)
+    bundle = ModelBundle.load(Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt", wc)
+    for flag in (True, False):
+        with pytest.raises(RuntimeError, match="recorded"):
+            pipeline.evaluate_bundle(wc, bundle, 2, "cpu", teacher_detour=flag)
+    assert [c.teacher.detour for c in seen] == [True, False]

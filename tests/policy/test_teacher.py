@@ -19,6 +19,7 @@ from toolaware_core.policy.teacher import (
     SamplingTeacher,
     TeacherConfig,
     body_clearance,
+    detour_tracking,
     select_step,
     teacher_costs,
 )
@@ -110,6 +111,65 @@ def test_approach_damper_costs_by_hand() -> None:
         teacher_costs(
             step, d_ik, bound, body_now, tool_now, body[:1], tool[:1], hits[:1], torch.tensor([False]), cfg
         )
+
+
+def test_detour_tracking_by_hand() -> None:
+    """bound (1, 2), nominal step (0.5, 1.0): |d_ik / bound|^2 = 0.5. Env 0, progress 4 / 0 / 2 / 6 / -20 mm
+    (nominal, hold, a sideways step, one with more progress than the nominal, one backing off far):
+    0, 0.5 (holding costs what it did), 0.25, 0 and 1.0 (the share of the nominal step's progress is
+    clipped to [-1, 1]). Env 1's nominal step makes no progress: the usual distance to the nominal step."""
+    bound = torch.tensor([1.0, 2.0])
+    d_ik = torch.tensor([[0.5, 1.0], [0.5, 1.0]])
+    step = torch.tensor([[[0.5, 1.0], [0.0, 0.0], [0.2, -1.0], [0.6, 0.8], [-0.5, -1.0]]]).expand(2, 5, 2)
+    progress = torch.tensor([[0.004, 0.0, 0.002, 0.006, -0.02], [0.0, 0.0, 0.001, -0.001, -0.02]])
+    got = detour_tracking(step, d_ik, bound, progress)
+    usual = [0.0, 0.5, (0.3**2) + (2.0 / 2) ** 2, 0.1**2 + (0.2 / 2) ** 2, 1.0**2 + (2.0 / 2) ** 2]
+    torch.testing.assert_close(got, torch.tensor([[0.0, 0.5, 0.25, 0.0, 1.0], usual]))
+
+
+def test_target_error_at_against_the_chain(tiny_workcell: Workcell) -> None:
+    """The flange's distance to the target at candidate configurations, against the chain's own
+    (numpy) forward kinematics."""
+    import numpy as np
+
+    w = _world(tiny_workcell)
+    g = torch.Generator().manual_seed(3)
+    q = w.q[:, None] + 0.3 * torch.randn(3, 2, w.nq, generator=g)
+    got = w.target_error_at(q)
+    for i in range(3):
+        for k in range(2):
+            p = w.chain.link_pose(q[i, k].double().numpy(), w.chain.ee_frame)[:3, 3]
+            want = float(np.linalg.norm(p - w.T_base_target[i, :3, 3].double().numpy()))
+            assert abs(float(got[i, k]) - want) < 1e-5
+
+
+def test_detour_teacher_goes_on_where_the_strict_one_holds(tiny_workcell: Workcell) -> None:
+    """An 8 cm box 8 cm ahead of the flange toward its target (d0 10 cm), one fixed candidate set for
+    both teachers: the nominal step's cost (what the guard reads) is the same with and without detour,
+    and in this scene, in an env where that step is penalized, the teacher without detour backs off or
+    holds while the detour one gets closer to the target by more than 5 mm."""
+    w = _world(tiny_workcell)
+    w.mode = torch.full((3,), float(MODE_ENGAGE))
+    a, b, T_we = w._capsules(w.q)
+    p_ee = T_we[:, :3, 3]
+    to_target = (w.T_world_base[:3, :3] @ w.T_base_target[:, :3, 3:])[..., 0] + w.T_world_base[:3, 3] - p_ee
+    ahead = p_ee[:, :2] + 0.08 * torch.nn.functional.normalize(to_target[:, :2], dim=-1)
+    _box_at(w, ahead)
+    bound = 0.95 * 0.8 * torch.as_tensor(w.chain.dq_max).float() * w.dt
+    base = TeacherConfig(clearance_m=0.1, fixed_candidates=True)
+    strict = SamplingTeacher(w, bound, base)
+    detour = SamplingTeacher(w, bound, dataclasses.replace(base, detour=True))
+    q_s, c_s = strict.act_and_nominal_cost(w.q, w.mode)
+    q_d, c_d = detour.act_and_nominal_cost(w.q, w.mode)
+    torch.testing.assert_close(c_s, c_d)
+    blocked = c_s > 0
+    assert bool(blocked.any())
+    e_now = w.target_error_at(w.q[:, None])[:, 0]
+    e_s = w.target_error_at(q_s[:, None])[:, 0]
+    e_d = w.target_error_at(q_d[:, None])[:, 0]
+    # somewhere the teacher without detour backs off or holds while the detour teacher gets closer
+    assert bool((blocked & (e_s >= e_now - 1e-6) & (e_d < e_now - 0.005)).any()), (e_now, e_s, e_d)
+    assert bool(((q_d - w.q).abs() <= bound + 1e-6).all())
 
 
 def test_body_clearance_near_the_target_by_hand() -> None:

@@ -192,6 +192,7 @@ def evaluate_bundle(
     teacher_clearance: float | None = None,
     teacher_near_target: tuple[float, float] | None = None,
     teacher_approach: tuple[float, float] | None = None,
+    teacher_detour: bool = False,
     guard_cost: float = 0.0,
     guard_hold_s: float = 0.0,
     near_points: bool = False,
@@ -201,7 +202,8 @@ def evaluate_bundle(
     the teachers' body d0 (default :class:`TeacherConfig`'s); ``teacher_near_target``: (near_target_m,
     clearance_near_m) of the teachers (default: one d0 everywhere); ``teacher_approach``:
     (approach_tau_s, approach_floor_m), the teachers' and the guard's velocity damper (default: the
-    strict rule); ``guard_cost``: the ``guarded``
+    strict rule); ``teacher_detour``: the teachers go around (:attr:`TeacherConfig.detour`);
+    ``guard_cost``: the ``guarded``
     switch's cost threshold; ``guard_hold_s``: how long its guard stays on once fired [s];
     ``near_points``: the perceived teacher and the guard also see the measured obstacle points next to
     the robot (:func:`make_world`)."""
@@ -237,6 +239,8 @@ def evaluate_bundle(
                 cfg.teacher, approach_tau_s=teacher_approach[0], approach_floor_m=teacher_approach[1]
             ),
         )
+    if teacher_detour:
+        cfg = dataclasses.replace(cfg, teacher=dataclasses.replace(cfg.teacher, detour=True))
     t0 = time.perf_counter()
     res = evaluate(
         lambda n, seed, mode: make_world(workcell, n, device, seed, mode, near_points=near_points),

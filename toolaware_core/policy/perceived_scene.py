@@ -162,6 +162,11 @@ class PerceivedScene:
         """The world's nominal differential-IK step (q_des (N, nq))."""
         return self.world.nominal_action()  # type: ignore[no-any-return]
 
+    def target_error_at(self, q: torch.Tensor) -> torch.Tensor:
+        """The world's :meth:`~toolaware_core.world.BatchedWorld.target_error_at` (robot and targets are
+        known; nothing perceived)."""
+        return self.world.target_error_at(q)  # type: ignore[no-any-return]
+
     def _cells(
         self, occupancy: torch.Tensor, d_self: torch.Tensor, near_points: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -22,6 +22,8 @@ on any obstacle:
    nothing. With ``approach_tau_s`` the bound loosens with the horizon h instead (a velocity damper):
    min(d0, c_now) falls toward ``approach_floor_m`` as exp(-h / tau), so a capsule may close in ever
    slower and slide along an obstacle.
+   With ``detour``, where the nominal step is penalized the tracking term rewards the flange's progress
+   toward its target instead (:func:`detour_tracking`), so the arm goes around rather than waits.
 4. The cheapest candidate wins; ties (nothing near) pick the nominal IK step exactly. With
    ``softmin_temperature``, where the nominal step is not the cheapest, the step is instead the
    softmin-weighted mean of the candidates (:func:`select_step`).
@@ -118,6 +120,14 @@ class TeacherConfig:
     approach_floor_m: float = 0.02
     """With ``approach_tau_s``: the clearance the damper lets a capsule approach [m], in [0, d0) (a
     candidate below it is penalized as before)."""
+    detour: bool = False
+    """False: the tracking term is the distance to the nominal step (step 3), so where that step is
+    penalized the teacher takes the safe candidate nearest to it, most often holding still in front of
+    the obstacle. True: in those states (the nominal step's clearance penalty > 0) a candidate's tracking
+    term is instead ``(1 - clip(p_k / p_0, -1, 1)) |d_ik / bound|^2`` (:func:`detour_tracking`), p = how much the step
+    brings the flange closer to its target position (p_0: the nominal step's), so the safe candidate
+    that makes the most progress wins and the arm slides around the obstacle; holding still costs what
+    it did, the nominal step 0."""
     near_points: bool = False
     """``scene = "perceived"`` only: the scene also sees the measured obstacle returns next to the robot
     (:mod:`toolaware_core.perception.near_points`), inside the cells' 5.5 cm shell; the training world is
@@ -223,6 +233,23 @@ def teacher_costs(
     return track + cfg.clearance_weight * (pen_b / d0.square() + pen_t / d0_t**2)
 
 
+def detour_tracking(
+    step: torch.Tensor, d_ik: torch.Tensor, bound: torch.Tensor, progress: torch.Tensor
+) -> torch.Tensor:
+    """(N, K) the detour tracking term of candidates (N, K, nq) (:attr:`TeacherConfig.detour`):
+    ``(1 - clip(p_k / p_0, -1, 1)) |d_ik / bound|^2`` with ``progress`` p (N, K) [m] (candidate 0 the
+    nominal step; more progress than it earns nothing more, and backing off costs at most twice what
+    holding does, so near the target, where p_0 is tiny, the arm may still back away from an obstacle);
+    where the nominal step makes no progress (p_0 <= 1e-6 m: nothing to slide toward) the usual
+    ``|(step - d_ik) / bound|^2``."""
+    usual = ((step - d_ik[:, None]) / bound).square().sum(-1)
+    p0 = progress[:, :1]
+    scale = (d_ik / bound).square().sum(-1, keepdim=True)
+    ok = p0 > 1e-6
+    share = (progress / p0.clamp(min=1e-6)).clamp(-1.0, 1.0)
+    return torch.where(ok, (1.0 - share) * scale, usual)
+
+
 def body_clearance(target_error: torch.Tensor, cfg: TeacherConfig) -> torch.Tensor:
     """(N,) the body d0 [m] at a flange position error (N,) [m]: ``clearance_m``, falling linearly to
     ``clearance_near_m`` at the target within ``near_target_m`` of it (``TeacherConfig.near_target_m``)."""
@@ -318,11 +345,19 @@ class SamplingTeacher:
             bodies.append(b)
             tools.append(t)
             hits.append(s)
-        return teacher_costs(
+        cost = teacher_costs(
             step, d_ik, self.bound, body_now[:, 0], tool_now[:, 0], bodies, tools, hits,
             mode == MODE_PROTECTIVE, self.cfg,
             None if target_error is None else body_clearance(target_error.to(q.dtype), self.cfg),
         )  # fmt: skip
+        if not self.cfg.detour:
+            return cost
+        track = ((step - d_ik[:, None]) / self.bound).square().sum(-1)
+        penalty = cost - track  # the clearance terms
+        qn = torch.minimum(torch.maximum(q[:, None] + step, self.q_lower), self.q_upper)
+        progress = w.target_error_at(q[:, None]) - w.target_error_at(qn)  # (N, K) [m]
+        blocked = penalty[:, :1] > 0
+        return torch.where(blocked, penalty + detour_tracking(step, d_ik, self.bound, progress), cost)
 
     @torch.no_grad()
     def act(
@@ -392,6 +427,7 @@ __all__ = [
     "SamplingTeacher",
     "TeacherConfig",
     "body_clearance",
+    "detour_tracking",
     "select_step",
     "teacher_costs",
 ]

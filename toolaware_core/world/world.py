@@ -619,6 +619,15 @@ class BatchedWorld:
         tool = C.scene_sdf(corners, obst_m, on_m, self.fixtures).amin(-1) - self.res / 2
         return body.view(N, M, -1), tool.view(N, M), self_hit.view(N, M)
 
+    def target_error_at(self, q: torch.Tensor) -> torch.Tensor:
+        """(N, M) the flange's distance to each env's target position [m] at candidate configurations
+        q (N, M, nq) [rad] (robot geometry and targets only; the state is left as it is)."""
+        N, M, nq = q.shape
+        if N != self.num_envs or nq != self.nq:
+            raise ToolawareError(f"q: got shape {tuple(q.shape)}; allowed: ({self.num_envs}, M, {self.nq})")
+        p = self.kin.frame_transforms(q.reshape(N * M, nq))[:, 0, :3, 3].view(N, M, 3)
+        return (p - self.T_base_target[:, None, :3, 3]).norm(dim=-1)
+
     @property
     def labels(self) -> WorldLabels:
         """Labels of the latest observation."""
