@@ -123,11 +123,14 @@ class TeacherConfig:
     detour: bool = False
     """False: the tracking term is the distance to the nominal step (step 3), so where that step is
     penalized the teacher takes the safe candidate nearest to it, most often holding still in front of
-    the obstacle. True: in those states (the nominal step's clearance penalty > 0) a candidate's tracking
-    term is instead ``(1 - clip(p_k / p_0, -1, 1)) |d_ik / bound|^2`` (:func:`detour_tracking`), p = how much the step
-    brings the flange closer to its target position (p_0: the nominal step's), so the safe candidate
-    that makes the most progress wins and the arm slides around the obstacle; holding still costs what
-    it did, the nominal step 0."""
+    the obstacle. True: in those states (the nominal step's clearance penalty > 0) a candidate's
+    tracking term is ``(1 - clip(p_k / p_0, -1, 1)) |d_ik / bound|^2`` instead (:func:`detour_tracking`),
+    p = how much the step brings the flange closer to its target position (p_0: the nominal step's), so
+    the safe candidate that makes the most progress wins and the arm slides around the obstacle; holding
+    still costs what it did, the nominal step 0. On the 100 diagnostic episodes (damper 0.3 s, d0 10 cm
+    falling to 3 cm) the privileged teacher's successes went from 78 to 81, its collisions from 2 to 4
+    and its Protective tool violations from 2 to 5; the perceived teacher's (strict rule) successes from
+    63 to 61 and collisions from 2 to 6 (docs/policy.md, session 15)."""
     near_points: bool = False
     """``scene = "perceived"`` only: the scene also sees the measured obstacle returns next to the robot
     (:mod:`toolaware_core.perception.near_points`), inside the cells' 5.5 cm shell; the training world is
