@@ -129,8 +129,9 @@ class TeacherConfig:
     the safe candidate that makes the most progress wins and the arm slides around the obstacle; holding
     still costs what it did, the nominal step 0. On the 100 diagnostic episodes (damper 0.3 s, d0 10 cm
     falling to 3 cm) the privileged teacher's successes went from 78 to 81, its collisions from 2 to 4
-    and its Protective tool violations from 2 to 5; the perceived teacher's (strict rule) successes from
-    63 to 61 and collisions from 2 to 6 (docs/policy.md, session 15)."""
+    and its Protective tool violations from 2 to 5 (on 200 per mode: 1.44 -> 12.56 % tool violations);
+    the perceived teacher's (strict rule) successes from 63 to 61 and collisions from 2 to 6
+    (docs/policy.md, session 15)."""
     near_points: bool = False
     """``scene = "perceived"`` only: the scene also sees the measured obstacle returns next to the robot
     (:mod:`toolaware_core.perception.near_points`), inside the cells' 5.5 cm shell; the training world is
