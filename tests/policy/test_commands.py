@@ -12,6 +12,12 @@ from toolaware_core.workcell import Workcell
 from toolaware_core.workcell.summary import DEFAULT_WORKCELL_PATH
 
 
+def _train_teacher(run_dir: Path, *extra: str) -> list[str]:
+    """argv of ``train policy`` with the teacher's imitation on the default cell, CPU, into ``run_dir``."""
+    return ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher", *extra,
+            "--device", "cpu", "--run-dir", str(run_dir)]  # fmt: skip
+
+
 def test_commands_are_registered() -> None:
     p = build_parser()
     for words in (
@@ -85,8 +91,7 @@ def test_teacher_softmin_is_checked(capsys: pytest.CaptureFixture[str], tmp_path
 
 
 def test_perceived_teacher_options_are_checked(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
-            "--teacher-scene", "perceived", "--device", "cpu", "--run-dir", str(tmp_path)]  # fmt: skip
+    base = _train_teacher(tmp_path, "--teacher-scene", "perceived")
     for bad, msg in (("soon", "--teacher-closing-tau: got 'soon'"), ("-1", "closing_tau_s: got -1.0")):
         assert main([*base, "--teacher-closing-tau", bad]) == 2
         assert msg in capsys.readouterr().err
@@ -106,8 +111,7 @@ def test_teacher_near_target_parsed_and_checked(capsys: pytest.CaptureFixture[st
         with pytest.raises(ToolawareError, match="--teacher-near-target"):
             parse_near_target(bad)
     # D above the body d0 is refused by the teacher's own check
-    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
-            "--teacher-clearance", "0.05", "--device", "cpu", "--run-dir", str(tmp_path)]  # fmt: skip
+    base = _train_teacher(tmp_path, "--teacher-clearance", "0.05")
     assert main([*base, "--teacher-near-target", "0.15,0.08"]) == 2
     assert "clearance_near_m: got 0.08" in capsys.readouterr().err
     assert main(["eval", "policy", "--teacher-near-target", "2", "--device", "cpu"]) == 2
@@ -125,8 +129,7 @@ def test_teacher_approach_parsed_and_checked(capsys: pytest.CaptureFixture[str],
         with pytest.raises(ToolawareError, match="--teacher-approach"):
             parse_approach(bad)
     # a floor at or above the body d0 is refused by the teacher's own check
-    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
-            "--teacher-clearance", "0.05", "--device", "cpu", "--run-dir", str(tmp_path)]  # fmt: skip
+    base = _train_teacher(tmp_path, "--teacher-clearance", "0.05")
     assert main([*base, "--teacher-approach", "0.3,0.06"]) == 2
     assert "approach_floor_m: got 0.06" in capsys.readouterr().err
     assert main(["eval", "policy", "--teacher-approach", "0.3,2", "--device", "cpu"]) == 2
@@ -148,8 +151,7 @@ def test_teacher_detour_reaches_the_training_config(
         raise ToolawareError("recorded")
 
     monkeypatch.setattr(pipeline, "train_policy_phase", record)
-    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--imitation", "teacher",
-            "--device", "cpu", "--run-dir", str(tmp_path)]  # fmt: skip
+    base = _train_teacher(tmp_path)
     assert main([*base, "--teacher-detour"]) == 2 and main(base) == 2
     assert "recorded" in capsys.readouterr().err
     assert [c.teacher.detour for c in seen] == [True, False]

@@ -221,26 +221,17 @@ def evaluate_bundle(
         guard_cost=guard_cost,
         guard_hold_s=guard_hold_s,
     )
+    teacher: dict[str, Any] = {}
     if teacher_clearance is not None:
-        cfg = dataclasses.replace(
-            cfg, teacher=dataclasses.replace(cfg.teacher, clearance_m=teacher_clearance)
-        )
+        teacher["clearance_m"] = teacher_clearance
     if teacher_near_target is not None:
-        cfg = dataclasses.replace(
-            cfg,
-            teacher=dataclasses.replace(
-                cfg.teacher, near_target_m=teacher_near_target[0], clearance_near_m=teacher_near_target[1]
-            ),
-        )
+        teacher.update(near_target_m=teacher_near_target[0], clearance_near_m=teacher_near_target[1])
     if teacher_approach is not None:
-        cfg = dataclasses.replace(
-            cfg,
-            teacher=dataclasses.replace(
-                cfg.teacher, approach_tau_s=teacher_approach[0], approach_floor_m=teacher_approach[1]
-            ),
-        )
+        teacher.update(approach_tau_s=teacher_approach[0], approach_floor_m=teacher_approach[1])
     if teacher_detour:
-        cfg = dataclasses.replace(cfg, teacher=dataclasses.replace(cfg.teacher, detour=True))
+        teacher["detour"] = True
+    if teacher:
+        cfg = dataclasses.replace(cfg, teacher=dataclasses.replace(cfg.teacher, **teacher))
     t0 = time.perf_counter()
     res = evaluate(
         lambda n, seed, mode: make_world(workcell, n, device, seed, mode, near_points=near_points),
