@@ -41,6 +41,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="train the occupancy decoder and the critic head, encoder frozen (the latent stays; with "
         "--init-from, that bundle's policy is kept)",
     )
+    p.add_argument(
+        "--critic-motion",
+        action="store_true",
+        help="give the critic the obstacle-motion features (docs/perception.md, session 16; new inputs start "
+        "at zero with --init-from)",
+    )
     p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")
     p.add_argument("--minibatch", type=int, default=None, help="samples per gradient step (default 2048)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-3)")
@@ -83,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from toolaware_core.jobs.progress import JOB_DIR_ENV
-    from toolaware_core.perception.config import PerceptionTrainConfig
+    from toolaware_core.perception.config import PerceptionConfig, PerceptionTrainConfig
     from toolaware_core.perception.train import train_perception
     from toolaware_core.workcell import load_workcell
 
@@ -125,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
         command=command,
         evaluate_at_end=not args.no_eval,
         init_from=args.init_from,
+        model_config=PerceptionConfig(critic_motion=True) if args.critic_motion else None,
         progress=sys.stderr.isatty() or True,
     )
     if args.bundle_out:

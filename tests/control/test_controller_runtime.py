@@ -234,3 +234,33 @@ def test_switch_guard_near_points_take_the_cloud_at_its_capture_joints(workcell:
     answers.append(cells_only.step(cloud, q, np.zeros(6), T, stamp=0.0, now=0.0).diag.guard)
     # a lone return is speckle; a patch fires the guard; the cells alone do not see it (inside the shell)
     assert answers == [False, False, True, False]
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_critic_motion_features_run_frozen_and_eager_alike(workcell: Workcell) -> None:
+    """A perception model with the critic's motion features: the controller keeps its cell history (no
+    fused graph), frozen and eager paths give the same critics past the lag, and reset clears it."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.perception.config import PerceptionConfig
+    from toolaware_core.perception.model import PerceptionModel
+    from toolaware_core.perception.motion import MOTION_FEATURES
+    from toolaware_core.perception.train import warm_start
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    m = PerceptionModel.from_workcell(workcell, PerceptionConfig(critic_motion=True, motion_lag_ticks=3))
+    warm_start(m, b.perception)
+    with torch.no_grad():
+        m.critic[0].weight[:, -MOTION_FEATURES:].normal_(0, 1.0)  # the motion inputs count
+    b2 = dataclasses.replace(b, perception=m.eval())
+    depth = bench_frames(workcell, 1)[0][0]
+    runs = []
+    for freeze in (False, True):
+        c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=freeze, critic_threshold=0.0))
+        assert c._fused is None and c._history is not None
+        cmds, _, _ = _drive(c, depth, 6)
+        assert int(c._history.age[0]) == 6
+        runs.append([(k.diag.v_body, k.diag.v_tool) for k in cmds])
+        c.reset()
+        assert int(c._history.age[0]) == 0
+    np.testing.assert_allclose(np.array(runs[1]), np.array(runs[0]), atol=1e-5)

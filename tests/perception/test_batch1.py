@@ -12,6 +12,7 @@ from toolaware_core.perception.batch1 import Batch1Graph, supports
 from toolaware_core.perception.config import PerceptionConfig
 from toolaware_core.perception.features import JOINT_HISTORY, build_proprio
 from toolaware_core.perception.model import FrozenPerception, PerceptionModel
+from toolaware_core.perception.motion import NO_FRAME
 from toolaware_core.robot import load_chain
 
 SHIPPED = Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt"
@@ -47,14 +48,17 @@ def _check(m: PerceptionModel, seed: int, atol: float = 1e-5) -> None:
     b1 = Batch1Graph(m).eval()
     frozen = FrozenPerception(m)
     assert frozen.graph == "batch1"
-    for _ in range(6):
+    for i in range(6):
         vox = torch.as_tensor(rng.random((1, *m.grid_shape)) < 0.15, dtype=torch.float32)
         prev = torch.as_tensor(rng.random((1, *m.grid_shape)), dtype=torch.float32)
         pr = _proprio(chain, rng)
+        lag = torch.as_tensor(rng.random((1, vox.numel())) < 0.2, dtype=torch.float32)
+        if i % 3 == 2:  # no frame that old: the lagged features copy the current ones
+            lag.fill_(NO_FRAME)
         with torch.no_grad():
-            ref = m(vox, prev, pr)
-            z, occ, vb, vt = b1(vox, prev, pr)
-            fo = frozen(vox, prev, pr)
+            ref = m(vox, prev, pr, lag)
+            z, occ, vb, vt = b1(vox, prev, pr, lag)
+            fo = frozen(vox, prev, pr, lag)
         for got in ((z, occ, vb, vt), (fo.latent, fo.occ_logits, fo.v_body_logit, fo.v_tool_logit)):
             torch.testing.assert_close(got[0], ref.latent, atol=atol, rtol=1e-5)
             torch.testing.assert_close(got[1], ref.occ_logits, atol=atol, rtol=1e-5)
@@ -90,8 +94,9 @@ def load_chain_cached(m: PerceptionModel):  # noqa: ANN201
         PerceptionConfig(critic_proximity=False),
         PerceptionConfig(self_distance=False, critic_proximity=False),
         PerceptionConfig(enc_channels=(4, 8, 8), dec_channels=4, proximity_radii_m=(0.1,)),
+        PerceptionConfig(critic_motion=True),
     ],
-    ids=["default", "no_proximity", "no_self_distance", "narrow"],
+    ids=["default", "no_proximity", "no_self_distance", "narrow", "motion"],
 )
 @pytest.mark.parametrize("cell", ["tiny_workcell", "workcell"])
 def test_batch1_graph_equals_eager_model(config: PerceptionConfig, cell: str, request) -> None:  # noqa: ANN001

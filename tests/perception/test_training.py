@@ -284,3 +284,34 @@ def test_last_seen_reference_iou_matches_a_brute_force_replay(tiny_workcell):
                 seen = {}
     assert union > 0
     assert got.metrics["iou_occluded_seen_last_seen"] == pytest.approx(inter / union)
+
+
+def test_critic_only_losses_from_stored_critic_inputs_equal_the_full_forward(tiny_workcell, tiny_world):
+    """Critic-only training reads the critic-head inputs the rollout kept instead of running the frozen
+    encoder again: the same losses (a model with motion features, a target critic apart from it)."""
+    import copy
+
+    from toolaware_core.perception.config import PerceptionConfig
+
+    torch.manual_seed(3)
+    model = PerceptionModel.from_workcell(
+        tiny_workcell, PerceptionConfig(critic_motion=True, motion_lag_ticks=2)
+    )
+    with torch.no_grad():
+        for p in model.critic.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+    target = copy.deepcopy(model)
+    with torch.no_grad():
+        for p in target.critic.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+    batch = NominalRollouts(tiny_world).collect(model, 4, critic_inputs=True)
+    assert batch.critic_input is not None and batch.critic_input.shape[:2] == (5, 4)
+    cfg = PerceptionTrainConfig.smoke(critic_only=True)
+    idx = torch.arange(4 * 4)
+    fast = losses(model, target, batch, idx, cfg, 1.0)
+    slow = losses(model, target, dataclasses.replace(batch, critic_input=None), idx, cfg, 1.0)
+    for key in ("loss_body", "loss_tool", "v_body_mean", "v_tool_mean"):
+        # the full forward reads the memory as stored (float16); the rollout had it in float32
+        torch.testing.assert_close(fast[key], slow[key], atol=2e-3, rtol=0)
+    torch.testing.assert_close(fast["loss"], cfg.critic_weight * (fast["loss_body"] + fast["loss_tool"]))
+    assert "loss_occ" not in fast and "iou_visible_batch" not in fast  # nothing trains the decoder

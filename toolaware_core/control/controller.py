@@ -44,6 +44,7 @@ from toolaware_core.perception.clearance import (
     shelled_clearances,
 )
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
+from toolaware_core.perception.motion import CellHistory, perceive
 from toolaware_core.perception.voxelizer import (
     Backend,
     DepthVoxelizer,
@@ -197,7 +198,7 @@ def _fused_step(perception: Any, policy: Any) -> Any:
         return None
     if not (isinstance(perception, PerceptionModel) and supports(perception) and isinstance(policy, Policy)):
         return None
-    if policy.inputs:
+    if policy.inputs or perception.motion:  # inputs / the motion features' history come between calls
         return None
     import copy
     import warnings
@@ -291,6 +292,7 @@ class ToolAwareController:
                 device=self.device, hold_s=self.cfg.switch_guard_hold_s,
                 near_points=NearPointsConfig() if self.cfg.switch_guard_near_points else None,
             )  # fmt: skip
+        self._history = CellHistory.for_model(self.perception, 1, self.device)  # the critic's motion features
         self._fused: Any = None  # perception + policy in one frozen graph (CPU), else separate calls
         if self.cfg.freeze and self.device.type == "cpu":
             self._fused = _fused_step(self.perception, self.policy)
@@ -349,6 +351,8 @@ class ToolAwareController:
         self._prev_occ = torch.zeros((1, *self.grid_shape), device=self.device)
         self._occ_np = np.zeros(self.grid_shape, np.float32)
         self._last_cmd = q0.copy() if np.all(np.isfinite(q0)) else None
+        if self._history is not None:
+            self._history.reset()
         if self._closing is not None:
             self._closing.reset()
         if self._guard is not None:
@@ -511,7 +515,7 @@ class ToolAwareController:
         self, vox: torch.Tensor, proprio: torch.Tensor, q: np.ndarray, T_base_target: np.ndarray
     ) -> tuple[torch.Tensor, float, float, np.ndarray]:
         """Perception and policy as separate calls: occupancy (1, nx, ny, nz), V_body, V_tool, a (nq,)."""
-        out = self.perception(vox, self._prev_occ, proprio)
+        out = perceive(self.perception, self._history, vox, self._prev_occ, proprio)
         occ = torch.sigmoid(out.occ_logits)
         extra = self._policy_extra(vox, occ, proprio, q, T_base_target)
         if self._policy_fn is not None:

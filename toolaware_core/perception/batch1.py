@@ -199,6 +199,10 @@ class Batch1Graph(nn.Module):
             reg("m_radii", m.measured_radii.detach().reshape(-1, 1).clone())  # (R', 1) [m]
             reg("m_inner", torch.tensor(float(m.config.measured_inner_m)))
             reg("m_mask", m.measured_mask.detach().reshape(1, 1, -1).clone())
+        self.motion = bool(getattr(m, "motion", False))
+        if self.motion:
+            c = m.config
+            self.motion_clip, self.motion_lag = float(c.motion_clip_m), int(c.motion_lag_ticks)
         sd = m.self_distance
         self.has_self = sd is not None
         self.nq = int(sd.nq) if sd is not None else 0
@@ -250,9 +254,14 @@ class Batch1Graph(nn.Module):
         return d_body, d_tool
 
     def forward(
-        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        lagged_cells: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits."""
+        """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits;
+        ``lagged_cells`` (1, M) as ``PerceptionModel.forward``."""
         pr = proprio.reshape(-1)
         chans = [voxels.reshape(-1), prev_occ.reshape(-1)]
         d_body, d_tool = self.zero1, self.zero1
@@ -287,8 +296,24 @@ class Batch1Graph(nn.Module):
             c_in = torch.cat([z, f])
             if self.measured:  # per radius: any input voxel (off fixtures) beyond inner and within r
                 d2 = torch.stack([d_body, d_tool])[:, None, :]  # (2, 1, M)
-                shell = (d_min > self.m_inner) & (d2 < self.m_radii)  # (2, R', M)
+                beyond = d_min > self.m_inner
+                shell = beyond & (d2 < self.m_radii)  # (2, R', M)
                 fm = (voxels.reshape(1, 1, -1) * self.m_mask * shell).amax(-1).reshape(-1)
                 c_in = torch.cat([c_in, fm])
+                if self.motion:  # motion.motion_features in fewer ops: both cell sets in one where
+                    now = (occ > 0) & (self.m_mask[0] > 0)  # (1, M)
+                    lag = now
+                    if lagged_cells is not None:  # (trace time: FrozenPerception always passes one)
+                        lag = torch.where(lagged_cells[:, :1] < 0, now, lagged_cells > 0.5)
+                    cells = torch.cat([now, lag]) & beyond  # (2, M)
+                    near = torch.where(cells[None], d2, self.motion_clip).amin(-1)  # (2 parts, 2 sets)
+                    speed = (pr[: self.nq] - pr[self.nq : 2 * self.nq]).norm(dim=0, keepdim=True)
+                    c_in = torch.cat(
+                        [
+                            c_in,
+                            near.reshape(-1).clamp_max(self.motion_clip) / self.motion_clip,
+                            speed * self.motion_lag,
+                        ]
+                    )
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
         return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]

@@ -77,6 +77,17 @@ class PerceptionConfig:
     sensor noise; a cell whose centre is farther from the body holds none of the body's points."""
     measured_radii_m: tuple[float, ...] = (0.1, 0.2)
     """Outer radii of the measured-proximity features [m] (increasing, above ``measured_inner_m``)."""
+    critic_motion: bool = False
+    """Also give the critic *motion* features (:mod:`~toolaware_core.perception.motion`): the distance
+    from the current body and tool box to the nearest predicted-occupied cell beyond the measured shell
+    now and to the same cells of ``motion_lag_ticks`` ago (so obstacle motion shows as a change), and
+    the arm's joint displacement over that lag. The caller keeps the older cells
+    (:class:`~toolaware_core.perception.motion.CellHistory`). Needs ``critic_measured``. Bundles written
+    before this field existed load with it off."""
+    motion_lag_ticks: int = 10
+    """Age of the older cells of the motion features [control ticks] (10 = 0.2 s at 50 Hz)."""
+    motion_clip_m: float = 0.5
+    """Motion-feature distances are clipped at this and divided by it [m]."""
 
     def __post_init__(self) -> None:
         for name in ("latent_dim", "mlp_hidden", "dec_channels", "cell_hidden", "critic_hidden"):
@@ -103,6 +114,17 @@ class PerceptionConfig:
             raise PerceptionConfigError(
                 "measured_radii_m", m, f"increasing radii > measured_inner_m ({self.measured_inner_m} m)"
             )
+
+        if int(self.motion_lag_ticks) != self.motion_lag_ticks or self.motion_lag_ticks < 1:
+            raise PerceptionConfigError("motion_lag_ticks", self.motion_lag_ticks, "a positive integer")
+        if not (math.isfinite(self.motion_clip_m) and self.motion_clip_m > self.measured_inner_m):
+            raise PerceptionConfigError(
+                "motion_clip_m",
+                self.motion_clip_m,
+                f"a distance > measured_inner_m ({self.measured_inner_m} m)",
+            )
+        if self.critic_motion and not (self.critic_measured and self.critic_proximity):
+            raise PerceptionConfigError("critic_motion", True, "with critic_measured and critic_proximity on")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (stored in bundles)."""

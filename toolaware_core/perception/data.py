@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from toolaware_core.perception.motion import CellHistory, perceive
+
 if TYPE_CHECKING:
     from toolaware_core.perception.model import PerceptionModel
 
@@ -51,6 +53,16 @@ class RolloutBatch:
     occluded_seen: torch.Tensor
     """(T, N, nx, ny, nz) bool cells seen earlier in the episode but not in the current frame (what
     only the memory can know; ``iou_occluded_seen`` is measured on them)."""
+    critic_input: torch.Tensor | None = None
+    """(T + 1, N, F) float32 critic-head inputs of the model that collected (``PerceptionOutput.
+    critic_input``) when asked for: enough for critic-only training, whose encoder does not change."""
+    lagged: torch.Tensor | None = None
+    """(T + 1, N, M) int8 lagged cells fed to the model (:meth:`~toolaware_core.perception.motion.
+    CellHistory.lagged`: 1 / 0, -1 = no frame that old) when it has motion features, else None."""
+
+    def lagged_at(self, t: torch.Tensor, n: torch.Tensor) -> torch.Tensor | None:
+        """(B, M) float lagged cells of samples (t, n), or None."""
+        return None if self.lagged is None else self.lagged[t, n].float()
 
     @property
     def num_ticks(self) -> int:
@@ -84,6 +96,7 @@ class NominalRollouts:
         self.seen = torch.zeros_like(self.obs.voxels, dtype=torch.bool)  # seen in this episode so far
         self.episodes_started = n
         self.device = self.obs.voxels.device
+        self.history: CellHistory | None = None  # made on the first collect, for a model with motion
 
     def _drop(self, mem: torch.Tensor) -> torch.Tensor:
         if self.memory_dropout <= 0:
@@ -93,8 +106,10 @@ class NominalRollouts:
         return mem * keep.to(mem.device, mem.dtype).view(n, *([1] * (mem.dim() - 1)))
 
     @torch.no_grad()
-    def collect(self, model: PerceptionModel, ticks: int) -> RolloutBatch:
-        """Run ``ticks`` control ticks; the model (in eval mode for the rollout) provides the memory."""
+    def collect(self, model: PerceptionModel, ticks: int, critic_inputs: bool = False) -> RolloutBatch:
+        """Run ``ticks`` control ticks; the model (in eval mode for the rollout) provides the memory.
+        ``critic_inputs``: also keep the critic head's inputs of every tick (one more forward, for the
+        bootstrap tick T)."""
         was_training = model.training
         model.eval()
         T = int(ticks)
@@ -112,6 +127,15 @@ class NominalRollouts:
         dn = torch.empty((T, n), dtype=torch.bool, device=dev)
         md = torch.empty((T, n), dtype=torch.float32, device=dev)
         osn = torch.empty((T, n, *g), dtype=torch.bool, device=dev)
+        if self.history is None:
+            self.history = CellHistory.for_model(model, n, dev)
+        hist = self.history
+        lag = (
+            None
+            if hist is None
+            else torch.empty((T + 1, n, hist.ring.shape[-1]), dtype=torch.int8, device=dev)
+        )
+        c_in: list[torch.Tensor] = []
         for t in range(T):
             o = self.obs
             m_in = self._drop(self.memory)
@@ -121,7 +145,14 @@ class NominalRollouts:
             osn[t] = self.seen & ~vis_t
             self.seen |= vis_t
             k[t], md[t] = self.state_cost, o.mode.float()
-            pred = model(o.voxels, m_in, o.proprio).occupancy()
+            lag_t = None
+            if hist is not None and lag is not None:
+                lag_t = hist.lagged()
+                lag[t] = lag_t.to(torch.int8)
+            res = perceive(model, hist, o.voxels, m_in, o.proprio, lag_t)
+            pred = res.occupancy()
+            if critic_inputs:
+                c_in.append(res.critic_input)
             out = self.world.step(self.world.nominal_action())
             cost = out.costs[:, :2].float()
             c[t], dn[t] = cost, out.dones
@@ -129,8 +160,18 @@ class NominalRollouts:
             self.state_cost = torch.where(d, 0.0, cost)
             self.memory = torch.where(d.view(n, 1, 1, 1), 0.0, pred)
             self.seen &= ~d.view(n, 1, 1, 1)
+            if hist is not None:
+                hist.reset(out.dones)
             self.obs, self.labels = out.obs, out.labels
             self.episodes_started += int(out.dones.sum())
         vox[T], mem[T], pro[T] = self.obs.voxels > 0.5, self.memory, self.obs.proprio
+        if hist is not None and lag is not None:
+            lag[T] = hist.lagged().to(torch.int8)
+        crit = None
+        if critic_inputs:
+            o = self.obs  # the bootstrap tick; its cells are not pushed (the next collect runs it again)
+            lag_T = None if lag is None else lag[T].float()
+            c_in.append(model(o.voxels, self.memory, o.proprio, lag_T).critic_input)
+            crit = torch.stack(c_in)
         model.train(was_training)
-        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md, osn)
+        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md, osn, crit, lag)

@@ -36,6 +36,7 @@ import torch
 from toolaware_core.perception.features import MODE_PROTECTIVE
 from toolaware_core.perception.metrics import auroc, calibration_bins, violation_within
 from toolaware_core.perception.model import PerceptionModel
+from toolaware_core.perception.motion import CellHistory, perceive
 from toolaware_core.perception.self_geometry import SelfDistance
 from toolaware_core.workcell import Workcell
 from toolaware_core.world.world import occupancy_radius
@@ -83,16 +84,17 @@ def inference_ms_cpu_batch1(
     vox = (torch.rand(1, *g) < 0.1).float()
     mem = torch.rand(1, *g)
     pro = torch.zeros(1, model.proprio_dim)
+    lag = (torch.rand(1, vox.numel()) < 0.1).float()  # read only by a model with motion features
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         with torch.inference_mode():
             for _ in range(warmup):
-                m(vox, mem, pro)
+                m(vox, mem, pro, lag)
             ts = []
             for _ in range(repeats):
                 t = time.perf_counter()
-                m(vox, mem, pro)
+                m(vox, mem, pro, lag)
                 ts.append(time.perf_counter() - t)
     finally:
         torch.set_num_threads(threads)
@@ -132,6 +134,7 @@ def evaluate_model(
     lab = world.labels
     n = obs.q.shape[0]
     mem = torch.zeros_like(obs.voxels)
+    hist = CellHistory.for_model(model, n, obs.voxels.device)
     seen = torch.zeros_like(obs.voxels, dtype=torch.bool)
     last_seen = torch.zeros_like(seen)  # each cell's label from the last frame that saw it
     k = torch.zeros(n, 2, device=obs.voxels.device)
@@ -151,7 +154,7 @@ def evaluate_model(
     md = np.zeros((T, n))
     episodes = n
     for t in range(T):
-        res = model(obs.voxels, mem, obs.proprio)
+        res = perceive(model, hist, obs.voxels, mem, obs.proprio)
         prob = res.occupancy()
         pred = prob > 0.5
         y = lab.occupancy.bool()
@@ -182,6 +185,8 @@ def evaluate_model(
         mem = torch.where(d.view(n, 1, 1, 1), 0.0, prob)
         seen = seen & ~d.view(n, 1, 1, 1)
         last_seen = last_seen & ~d.view(n, 1, 1, 1)
+        if hist is not None:
+            hist.reset(d)
         obs, lab = step.obs, step.labels
         episodes += int(d.sum())
     lb, valid_b = violation_within(kc[..., 0], sc[..., 0], dn, HORIZON_TICKS)

@@ -35,6 +35,7 @@ from torch import nn
 
 from toolaware_core.perception.config import PerceptionConfig
 from toolaware_core.perception.features import proprio_dim
+from toolaware_core.perception.motion import MOTION_FEATURES, NO_FRAME, motion_cells, motion_features
 from toolaware_core.perception.self_geometry import SelfDistance
 
 if TYPE_CHECKING:
@@ -57,6 +58,9 @@ class PerceptionOutput:
     """(N,) logit of v_body (for the BCE loss)."""
     v_tool_logit: torch.Tensor
     """(N,) logit of v_tool."""
+    critic_input: torch.Tensor | None = None
+    """(N, F) what the critic head read (latent and features; ``PerceptionModel.critic`` maps it to the
+    two logits); None from a frozen copy. Critic-only training keeps it instead of the whole input."""
 
     def occupancy(self) -> torch.Tensor:
         """(N, nx, ny, nz) occupancy probabilities (feed back as ``prev_occ``)."""
@@ -143,8 +147,10 @@ class PerceptionModel(nn.Module):
         if self.measured:  # 1 = the cell counts for the measured features (0: next to a fixture)
             m = torch.ones(math.prod(self.grid_shape)) if measured_mask is None else measured_mask.reshape(-1)
             self.register_buffer("measured_mask", m.float().clone())
+        self.motion = self.measured and cfg.critic_motion
         n_prox = 2 * len(cfg.proximity_radii_m) if self.proximity else 0
         n_prox += 2 * len(cfg.measured_radii_m) if self.measured else 0
+        n_prox += MOTION_FEATURES if self.motion else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
         self.critic = nn.Sequential(
             nn.Linear(cfg.latent_dim + n_prox, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 2)
@@ -186,9 +192,17 @@ class PerceptionModel(nn.Module):
         return d_self.clamp(0.0, clip) / clip
 
     def forward(
-        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        lagged_cells: torch.Tensor | None = None,
     ) -> PerceptionOutput:
-        """One tick: voxels, prev_occ (N, nx, ny, nz), proprio (N, P) -> :class:`PerceptionOutput`."""
+        """One tick: voxels, prev_occ (N, nx, ny, nz), proprio (N, P) -> :class:`PerceptionOutput`.
+
+        ``lagged_cells`` (N, M): the :meth:`motion_cells` of ``config.motion_lag_ticks`` ago
+        (:class:`~toolaware_core.perception.motion.CellHistory`), read only by the motion features
+        (``config.critic_motion``); None: no older frame (the lagged features copy the current ones)."""
         n = voxels.shape[0]
         chans = [voxels, prev_occ]
         parts: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -220,11 +234,14 @@ class PerceptionModel(nn.Module):
             feats = [z, self.proximity_features(occ, parts[0], parts[1])]
             if self.measured:
                 feats.append(self.measured_features(voxels, parts[0], parts[1]))
-            v = self.critic(torch.cat(feats, dim=-1))
+            if self.motion:
+                feats.append(self.motion_features(occ, lagged_cells, proprio, parts[0], parts[1]))
+            c_in = torch.cat(feats, dim=-1)
         else:
-            v = self.critic(z)
+            c_in = z
+        v = self.critic(c_in)
         vb, vt = v[:, 0], v[:, 1]
-        return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt)
+        return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt, c_in)
 
     def proximity_features(
         self, occ_logits: torch.Tensor, d_body: torch.Tensor, d_tool: torch.Tensor
@@ -261,6 +278,36 @@ class PerceptionModel(nn.Module):
         fb = (x * (out & (d_body[:, None] < self.measured_radii))).amax(-1)
         ft = (x * (out & (d_tool[:, None] < self.measured_radii))).amax(-1)
         return torch.cat([fb, ft], dim=-1)
+
+    def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:
+        """(N, M) bool: this tick's cells for :class:`~toolaware_core.perception.motion.CellHistory`
+        (predicted occupied, off the fixtures)."""
+        return motion_cells(occ_logits, self.measured_mask)
+
+    def motion_features(
+        self,
+        occ_logits: torch.Tensor,
+        lagged_cells: torch.Tensor | None,
+        proprio: torch.Tensor,
+        d_body: torch.Tensor,
+        d_tool: torch.Tensor,
+    ) -> torch.Tensor:
+        """(N, 5) critic features of obstacle and arm motion (:func:`~toolaware_core.perception.motion.
+        motion_features`)."""
+        sd = self.self_distance
+        assert sd is not None
+        c = self.config
+        return motion_features(
+            self.motion_cells(occ_logits),
+            lagged_cells,
+            proprio.detach(),
+            d_body.detach(),
+            d_tool.detach(),
+            nq=sd.nq,
+            inner_m=c.measured_inner_m,
+            clip_m=c.motion_clip_m,
+            lag_ticks=c.motion_lag_ticks,
+        )
 
 
 def fixture_free_cells(wc: Workcell) -> torch.Tensor:
@@ -306,9 +353,13 @@ class _TupleForward(nn.Module):
         self.model = model
 
     def forward(
-        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        lagged_cells: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        o = self.model(voxels, prev_occ, proprio)
+        o = self.model(voxels, prev_occ, proprio, lagged_cells)
         return o.latent, o.occ_logits, o.v_body_logit, o.v_tool_logit
 
 
@@ -330,7 +381,15 @@ class FrozenPerception:
 
         m = copy.deepcopy(model).cpu().eval()
         g = m.grid_shape
-        ex = (torch.zeros(batch, *g), torch.zeros(batch, *g), torch.zeros(batch, m.proprio_dim))
+        self.motion = bool(getattr(m, "motion", False))
+        """Whether the model has motion features (then calls take ``lagged_cells``)."""
+        ex: tuple[torch.Tensor, ...] = (
+            torch.zeros(batch, *g),
+            torch.zeros(batch, *g),
+            torch.zeros(batch, m.proprio_dim),
+        )
+        if self.motion:
+            ex = (*ex, torch.full((batch, math.prod(g)), NO_FRAME))
         use_b1 = fast and batch == 1 and supports(m)
         module: nn.Module = Batch1Graph(m) if use_b1 else _TupleForward(m)
         self.graph = "batch1" if use_b1 else "traced_forward"
@@ -341,11 +400,28 @@ class FrozenPerception:
         self.grid_shape = m.grid_shape
         self.proprio_dim = m.proprio_dim
         self.latent_dim = m.latent_dim
+        self.config = m.config
+        self.measured_mask = m.measured_mask.clone() if m.measured else None
+
+    def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:
+        """As :meth:`PerceptionModel.motion_cells`."""
+        assert self.measured_mask is not None
+        return motion_cells(occ_logits, self.measured_mask)
 
     def __call__(
-        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        lagged_cells: torch.Tensor | None = None,
     ) -> PerceptionOutput:
-        """voxels, prev_occ (N, nx, ny, nz), proprio (N, P) on the CPU -> :class:`PerceptionOutput`."""
+        """voxels, prev_occ (N, nx, ny, nz), proprio (N, P) on the CPU -> :class:`PerceptionOutput`;
+        ``lagged_cells`` as :meth:`PerceptionModel.forward` (read only with motion features)."""
         with torch.no_grad():
-            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio)
+            if self.motion:
+                if lagged_cells is None:
+                    lagged_cells = torch.full((voxels.shape[0], math.prod(self.grid_shape)), NO_FRAME)
+                z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lagged_cells)
+            else:
+                z, occ, vb, vt = self._fn(voxels, prev_occ, proprio)
         return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt)

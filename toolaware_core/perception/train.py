@@ -114,10 +114,12 @@ def losses(
     their occupied ones the class weight ``cfg.occ_occluded_pos_weight`` instead of ``pos_weight``."""
     N = batch.num_envs
     t, n = idx // N, idx % N
+    if cfg.critic_only and batch.critic_input is not None:
+        return _critic_losses(model, target, batch, t, n, cfg)
     vox = batch.voxels[t, n].float()
     mem = batch.memory[t, n].float()
     pro = batch.proprio[t, n]
-    out = model(vox, mem, pro)
+    out = model(vox, mem, pro, batch.lagged_at(t, n))
     lab_occ = batch.occupancy[t, n]
     cell_weight = None
     if cfg.occ_self_weight != 1.0 and self_near_m > 0 and model.self_distance is not None:
@@ -134,7 +136,12 @@ def losses(
         pw = torch.where(batch.occluded_seen[t, n], cfg.occ_occluded_pos_weight, pos_weight)
     l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pw, cell_weight=cell_weight)
     with torch.no_grad():
-        nxt = target(batch.voxels[t + 1, n].float(), batch.memory[t + 1, n].float(), batch.proprio[t + 1, n])
+        nxt = target(
+            batch.voxels[t + 1, n].float(),
+            batch.memory[t + 1, n].float(),
+            batch.proprio[t + 1, n],
+            batch.lagged_at(t + 1, n),
+        )
         k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]
         y_body = fvi_targets(k[:, BODY], c[:, BODY], d, nxt.v_body, cfg.gamma)
         y_tool = fvi_targets(k[:, TOOL], c[:, TOOL], d, nxt.v_tool, cfg.gamma)
@@ -154,6 +161,35 @@ def losses(
         "iou_visible_batch": inter / union,
         "v_body_mean": out.v_body.mean(),
         "v_tool_mean": out.v_tool.mean(),
+    }
+
+
+def _critic_losses(
+    model: PerceptionModel,
+    target: PerceptionModel,
+    batch: RolloutBatch,
+    t: torch.Tensor,
+    n: torch.Tensor,
+    cfg: PerceptionTrainConfig,
+) -> dict[str, torch.Tensor]:
+    """:func:`losses` of critic-only training from the stored critic-head inputs: the encoder, decoder
+    and features do not change, so the critic and its target read what the rollout computed (the same
+    terms as the full forward, without it). The occupancy terms are left out (nothing trains them)."""
+    assert batch.critic_input is not None
+    v = model.critic(batch.critic_input[t, n])
+    with torch.no_grad():
+        nv = torch.sigmoid(target.critic(batch.critic_input[t + 1, n]))
+        k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]
+        y_body = fvi_targets(k[:, BODY], c[:, BODY], d, nv[:, 0], cfg.gamma)
+        y_tool = fvi_targets(k[:, TOOL], c[:, TOOL], d, nv[:, 1], cfg.gamma)
+    l_body = F.binary_cross_entropy_with_logits(v[:, 0], y_body)
+    l_tool = F.binary_cross_entropy_with_logits(v[:, 1], y_tool)
+    return {
+        "loss": cfg.critic_weight * (l_body + l_tool),
+        "loss_body": l_body,
+        "loss_tool": l_tool,
+        "v_body_mean": torch.sigmoid(v[:, 0]).mean(),
+        "v_tool_mean": torch.sigmoid(v[:, 1]).mean(),
     }
 
 
@@ -314,7 +350,7 @@ def train_perception(
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed + 31 * state.runs)
     while it_run < cfg.max_iters and time.monotonic() - t0 < budget_s:
         tc = time.monotonic()
-        batch = rollouts.collect(model, cfg.rollout_steps)
+        batch = rollouts.collect(model, cfg.rollout_steps, critic_inputs=cfg.critic_only)
         t_collect = time.monotonic() - tc
         pw = occupancy_pos_weight(batch.occupancy, cfg.occ_pos_weight_max)
         total = batch.num_ticks * batch.num_envs
@@ -344,7 +380,9 @@ def train_perception(
         state.samples += n_up * mb
         now = time.monotonic()
         bar.n = min(int(now - t0), int(budget_s))
-        bar.set_postfix(it=state.iteration, loss=f"{acc['loss']:.3f}", iou=f"{acc['iou_visible_batch']:.2f}")
+        bar.set_postfix(
+            it=state.iteration, loss=f"{acc['loss']:.3f}", iou=f"{acc.get('iou_visible_batch', 0):.2f}"
+        )
         acc["pos_weight"] = pw
         acc["cost_rate_body"] = float(batch.step_cost[..., BODY].mean())
         acc["cost_rate_tool"] = float(batch.step_cost[..., TOOL].mean())
@@ -359,7 +397,9 @@ def train_perception(
                 frac,
                 eta_s=max(0.0, budget_s - (now - t0)),
                 metrics={
-                    k: acc[k] for k in ("loss", "loss_occ", "loss_body", "loss_tool", "iou_visible_batch")
+                    k: acc[k]
+                    for k in ("loss", "loss_occ", "loss_body", "loss_tool", "iou_visible_batch")
+                    if k in acc
                 },
                 message="perception",
             )

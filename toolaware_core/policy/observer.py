@@ -19,6 +19,7 @@ from toolaware_core.perception.clearance import (
     perceived_clearances,
     shelled_clearances,
 )
+from toolaware_core.perception.motion import CellHistory, perceive
 
 
 class PerceptionLike(Protocol):
@@ -26,7 +27,13 @@ class PerceptionLike(Protocol):
 
     latent_dim: int
 
-    def __call__(self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor) -> Any:
+    def __call__(
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        lagged_cells: torch.Tensor | None = None,
+    ) -> Any:
         """Returns an object with ``latent (N, L)``, ``occ_logits (N, nx, ny, nz)``, ``v_body``, ``v_tool`` (N,)."""
         ...
 
@@ -77,6 +84,8 @@ class PerceptionMemory:
                 p.requires_grad_(False)
         self.initial_occupancy = float(initial_occupancy)
         self.memory = torch.full((num_envs, *grid_shape), self.initial_occupancy, device=device)
+        self.history = CellHistory.for_model(model, num_envs, device)
+        """The older cells of the critic's motion features (None for a model without them)."""
         self._closing_args: tuple[float, float, float] | None = None
         self.closing: ClosingSpeed | None = None
         """The closing-speed estimate (allocated on the first :meth:`observe` after :meth:`track_closing`)."""
@@ -102,13 +111,15 @@ class PerceptionMemory:
             self.memory = torch.where(keep, self.memory, torch.full_like(self.memory, self.initial_occupancy))
         if self.closing is not None:
             self.closing.reset(mask)
+        if self.history is not None:
+            self.history.reset(mask)
 
     @torch.no_grad()
     def observe(self, voxels: torch.Tensor, proprio: torch.Tensor, clearance: bool = False) -> Perceived:
         """One tick: run the model on (voxels (N, nx, ny, nz), memory, proprio (N, P)) and update the memory;
         ``clearance``: also the perceived clearances (the model needs its ``self_distance``)."""
         prev = self.memory
-        out = self.model(voxels, prev, proprio)
+        out = perceive(self.model, self.history, voxels, prev, proprio)
         occ = torch.sigmoid(out.occ_logits)
         self.memory = occ
         clr = closing = None
