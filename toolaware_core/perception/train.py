@@ -380,9 +380,10 @@ def train_perception(
         state.samples += n_up * mb
         now = time.monotonic()
         bar.n = min(int(now - t0), int(budget_s))
-        bar.set_postfix(
-            it=state.iteration, loss=f"{acc['loss']:.3f}", iou=f"{acc.get('iou_visible_batch', 0):.2f}"
-        )
+        post = {"it": state.iteration, "loss": f"{acc['loss']:.3f}"}
+        if "iou_visible_batch" in acc:  # not in critic-only training
+            post["iou"] = f"{acc['iou_visible_batch']:.2f}"
+        bar.set_postfix(post)
         acc["pos_weight"] = pw
         acc["cost_rate_body"] = float(batch.step_cost[..., BODY].mean())
         acc["cost_rate_tool"] = float(batch.step_cost[..., TOOL].mean())
