@@ -15,7 +15,7 @@ body and tool box (the self distance the model computes anyway):
 each clipped at ``motion_clip_m`` and divided by it, body and tool box, and the arm's joint displacement
 over the lag at its last step's rate [rad] (the proprio's joint history). Nothing here is learned; the
 critic's MLP learns what to make of them. The arm extrapolated along its joint step (a second forward
-kinematics at batch 1) was tried and left out: it cost about 0.2 ms more per tick (session 16).
+kinematics at batch 1) was tried and left out: it cost 0.38 ms more per tick (docs/perception.md, session 16).
 """
 
 from __future__ import annotations

@@ -142,11 +142,7 @@ def losses(
             batch.proprio[t + 1, n],
             batch.lagged_at(t + 1, n),
         )
-        k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]
-        y_body = fvi_targets(k[:, BODY], c[:, BODY], d, nxt.v_body, cfg.gamma)
-        y_tool = fvi_targets(k[:, TOOL], c[:, TOOL], d, nxt.v_tool, cfg.gamma)
-    l_body = F.binary_cross_entropy_with_logits(out.v_body_logit, y_body)
-    l_tool = F.binary_cross_entropy_with_logits(out.v_tool_logit, y_tool)
+    l_body, l_tool = _critic_bce(out.v_body_logit, out.v_tool_logit, nxt.v_body, nxt.v_tool, batch, t, n, cfg)
     with torch.no_grad():
         pred = out.occ_logits > 0
         lab = batch.occupancy[t, n]
@@ -179,11 +175,7 @@ def _critic_losses(
     v = model.critic(batch.critic_input[t, n])
     with torch.no_grad():
         nv = torch.sigmoid(target.critic(batch.critic_input[t + 1, n]))
-        k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]
-        y_body = fvi_targets(k[:, BODY], c[:, BODY], d, nv[:, 0], cfg.gamma)
-        y_tool = fvi_targets(k[:, TOOL], c[:, TOOL], d, nv[:, 1], cfg.gamma)
-    l_body = F.binary_cross_entropy_with_logits(v[:, 0], y_body)
-    l_tool = F.binary_cross_entropy_with_logits(v[:, 1], y_tool)
+    l_body, l_tool = _critic_bce(v[:, 0], v[:, 1], nv[:, 0], nv[:, 1], batch, t, n, cfg)
     return {
         "loss": cfg.critic_weight * (l_body + l_tool),
         "loss_body": l_body,
@@ -191,6 +183,27 @@ def _critic_losses(
         "v_body_mean": torch.sigmoid(v[:, 0]).mean(),
         "v_tool_mean": torch.sigmoid(v[:, 1]).mean(),
     }
+
+
+def _critic_bce(
+    vb_logit: torch.Tensor,
+    vt_logit: torch.Tensor,
+    next_vb: torch.Tensor,
+    next_vt: torch.Tensor,
+    batch: RolloutBatch,
+    t: torch.Tensor,
+    n: torch.Tensor,
+    cfg: PerceptionTrainConfig,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Body and tool BCE of the critic logits against the fitted-value-iteration targets built from the
+    target network's next values (no gradient through them)."""
+    k, c, d = batch.state_cost[t, n], batch.step_cost[t, n], batch.done[t, n]
+    y_body = fvi_targets(k[:, BODY], c[:, BODY], d, next_vb.detach(), cfg.gamma)
+    y_tool = fvi_targets(k[:, TOOL], c[:, TOOL], d, next_vt.detach(), cfg.gamma)
+    return (
+        F.binary_cross_entropy_with_logits(vb_logit, y_body),
+        F.binary_cross_entropy_with_logits(vt_logit, y_tool),
+    )
 
 
 @torch.no_grad()
