@@ -20,6 +20,7 @@ kinematics at batch 1) was tried and left out: it cost 0.38 ms more per tick (do
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -101,7 +102,7 @@ class CellHistory:
         if not getattr(model, "motion", False):
             return None
         cfg = model.config  # type: ignore[attr-defined]
-        n_cells = int(torch.tensor(model.grid_shape).prod())  # type: ignore[attr-defined]
+        n_cells = math.prod(model.grid_shape)  # type: ignore[attr-defined]
         return cls(num_envs, n_cells, cfg.motion_lag_ticks, device)
 
     def lagged(self) -> torch.Tensor:
