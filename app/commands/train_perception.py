@@ -47,6 +47,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="give the critic the obstacle-motion features (docs/perception.md, session 16; new inputs start "
         "at zero with --init-from)",
     )
+    p.add_argument(
+        "--visibility-input",
+        action="store_true",
+        help="let the occupancy head read which cells the cameras saw this frame (docs/perception.md, "
+        "session 17; its new input starts at zero with --init-from)",
+    )
     p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")
     p.add_argument("--minibatch", type=int, default=None, help="samples per gradient step (default 2048)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-3)")
@@ -131,7 +137,11 @@ def run(args: argparse.Namespace) -> int:
         command=command,
         evaluate_at_end=not args.no_eval,
         init_from=args.init_from,
-        model_config=PerceptionConfig(critic_motion=True) if args.critic_motion else None,
+        model_config=(
+            PerceptionConfig(critic_motion=args.critic_motion, visibility_input=args.visibility_input)
+            if args.critic_motion or args.visibility_input
+            else None
+        ),
         progress=sys.stderr.isatty() or True,
     )
     if args.bundle_out:

@@ -264,3 +264,49 @@ def test_critic_motion_features_run_frozen_and_eager_alike(workcell: Workcell) -
         c.reset()
         assert int(c._history.age[0]) == 0
     np.testing.assert_allclose(np.array(runs[1]), np.array(runs[0]), atol=1e-5)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_visibility_model_reads_the_observation_grid(workcell: Workcell) -> None:
+    """A model with ``visibility_input``: the controller hands it the observation grid (the depth
+    image's cells, UNSEEN where the camera saw no centre), from a depth image and from its cloud alike,
+    and the frozen graph gives the eager model's occupancy."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.perception.config import PerceptionConfig
+    from toolaware_core.perception.model import PerceptionModel
+    from toolaware_core.perception.train import warm_start
+    from toolaware_core.perception.visibility import DepthVisibility, observation_grid
+    from toolaware_core.perception.voxelizer import UNSEEN, DepthVoxelizer, VoxelGridSpec, auto_pixel_stride
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    m = PerceptionModel.from_workcell(workcell, PerceptionConfig(visibility_input=True))
+    warm_start(m, b.perception)
+    with torch.no_grad():
+        m.cell1.weight[:, -1].normal_(0, 1.0)  # the "seen" input counts
+    b2 = dataclasses.replace(b, perception=m.eval())
+    depth, points = bench_frames(workcell, 1)[0]
+    spec = VoxelGridSpec.from_workcell(workcell)
+    cam = workcell.cameras[0]
+    occ = DepthVoxelizer(spec, cam, "torch", pixel_stride=auto_pixel_stride(spec, cam))(depth).numpy()
+    want = observation_grid(occ, DepthVisibility(spec, cam)(depth))
+    assert (want == UNSEEN).sum() > 100
+    seen_inputs: list[torch.Tensor] = []
+    hook = m.register_forward_pre_hook(lambda _mod, args: seen_inputs.append(args[0].clone()))
+    c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=False, critic_threshold=0.0))
+    assert c._visibility
+    _drive(c, depth, 1)
+    eager = c._occ_np.copy()
+    q = c.kin.chain.q_home.copy()
+    c.reset(q)
+    c.step(points, q, np.zeros(6), c.kin.fk(q), stamp=0.0, now=0.0)
+    hook.remove()
+    np.testing.assert_array_equal(seen_inputs[0][0].numpy(), want)
+    from_points = seen_inputs[1][0].numpy()
+    assert (from_points == UNSEEN).sum() > 100
+    # the cloud's z-buffer and the depth image agree on most cells (they differ at surface edges)
+    assert np.mean((from_points == UNSEEN) == (want == UNSEEN)) > 0.93
+    frozen = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=True, critic_threshold=0.0))
+    assert frozen._fused is not None
+    _drive(frozen, depth, 1)
+    np.testing.assert_allclose(frozen._occ_np, eager, atol=1e-5)

@@ -13,6 +13,7 @@ from toolaware_core.perception.config import PerceptionConfig
 from toolaware_core.perception.features import JOINT_HISTORY, build_proprio
 from toolaware_core.perception.model import FrozenPerception, PerceptionModel
 from toolaware_core.perception.motion import NO_FRAME
+from toolaware_core.perception.voxelizer import UNSEEN
 from toolaware_core.robot import load_chain
 
 SHIPPED = Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt"
@@ -44,12 +45,15 @@ def _randomize(m: PerceptionModel, seed: int) -> PerceptionModel:
 
 def _check(m: PerceptionModel, seed: int, atol: float = 1e-5) -> None:
     rng = np.random.default_rng(seed)
+    mask_rng = np.random.default_rng(seed + 1)  # its own stream: the other inputs stay those of seed
     chain = load_chain_cached(m)
     b1 = Batch1Graph(m).eval()
     frozen = FrozenPerception(m)
     assert frozen.graph == "batch1"
     for i in range(6):
         vox = torch.as_tensor(rng.random((1, *m.grid_shape)) < 0.15, dtype=torch.float32)
+        unseen = torch.as_tensor(mask_rng.random((1, *m.grid_shape)) < 0.25) & (vox == 0)
+        vox[unseen] = UNSEEN  # the observation grid: every model reads occupancy, some "seen" too
         prev = torch.as_tensor(rng.random((1, *m.grid_shape)), dtype=torch.float32)
         pr = _proprio(chain, rng)
         lag = torch.as_tensor(rng.random((1, vox.numel())) < 0.2, dtype=torch.float32)
@@ -95,8 +99,9 @@ def load_chain_cached(m: PerceptionModel):  # noqa: ANN201
         PerceptionConfig(self_distance=False, critic_proximity=False),
         PerceptionConfig(enc_channels=(4, 8, 8), dec_channels=4, proximity_radii_m=(0.1,)),
         PerceptionConfig(critic_motion=True),
+        PerceptionConfig(visibility_input=True),
     ],
-    ids=["default", "no_proximity", "no_self_distance", "narrow", "motion"],
+    ids=["default", "no_proximity", "no_self_distance", "narrow", "motion", "visibility"],
 )
 @pytest.mark.parametrize("cell", ["tiny_workcell", "workcell"])
 def test_batch1_graph_equals_eager_model(config: PerceptionConfig, cell: str, request) -> None:  # noqa: ANN001

@@ -45,9 +45,11 @@ from toolaware_core.perception.clearance import (
 )
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
 from toolaware_core.perception.motion import CellHistory, perceive
+from toolaware_core.perception.visibility import DepthVisibility, PointsVisibility, observation_grid
 from toolaware_core.perception.voxelizer import (
     Backend,
     DepthVoxelizer,
+    VoxelGridSpec,
     Voxelizer,
     auto_pixel_stride,
     voxelize_torch,
@@ -293,6 +295,14 @@ class ToolAwareController:
                 near_points=NearPointsConfig() if self.cfg.switch_guard_near_points else None,
             )  # fmt: skip
         self._history = CellHistory.for_model(self.perception, 1, self.device)  # the critic's motion features
+        # a model that reads "seen this frame" gets the observation grid (perception/visibility.py)
+        self._visibility = bool(getattr(self.perception, "visibility", False))
+        self._depth_seen: dict[str, DepthVisibility] = {}
+        self._points_seen = (
+            PointsVisibility(VoxelGridSpec.from_workcell(workcell), list(workcell.cameras))
+            if self._visibility
+            else None
+        )
         self._fused: Any = None  # perception + policy in one frozen graph (CPU), else separate calls
         if self.cfg.freeze and self.device.type == "cpu":
             self._fused = _fused_step(self.perception, self.policy)
@@ -423,16 +433,23 @@ class ToolAwareController:
         if inp.depth is not None:
             dv = self._depth_voxelizer(inp.camera)
             g = dv(inp.depth)
+            if self._visibility:
+                g = observation_grid(g, self._depth_visibility(inp.camera, inp.depth)(inp.depth))
             vox = (g if isinstance(g, torch.Tensor) else torch.from_numpy(g))[None]
             bad = 0 if self.cfg.drop_nonfinite_points else dv.last_nonfinite
         elif self._cuda:
             points = np.asarray(inp.points, np.float32).reshape(-1, 3)
             pt = torch.as_tensor(points, device=self.device)
             vox = voxelize_torch(pt, self.voxelizer.spec)[None]
+            if self._points_seen is not None:
+                vox = observation_grid(vox, torch.from_numpy(self._points_seen(points))[None])
             bad = 0 if self.cfg.drop_nonfinite_points else int((~torch.isfinite(pt).all(dim=1)).sum())
         else:
             points = np.asarray(inp.points, np.float32).reshape(-1, 3)
-            vox = torch.from_numpy(self.voxelizer(points))[None]
+            g = self.voxelizer(points)
+            if self._points_seen is not None:
+                g = observation_grid(g, self._points_seen(points))
+            vox = torch.from_numpy(g)[None]
             bad = self.voxelizer.last_nonfinite
         if self._cuda:
             torch.cuda.synchronize()  # honest stage timings
@@ -604,6 +621,15 @@ class ToolAwareController:
             except ImportError:  # no warp-lang
                 self._depth_vox[name] = DepthVoxelizer(spec, cams[name], "torch", str(self.device), k)
         return self._depth_vox[name]
+
+    def _depth_visibility(self, camera: str | None, depth: Any) -> DepthVisibility:
+        """The (cached) seen-cell test of a workcell camera's depth images (on the depth's device)."""
+        name = camera or self.workcell.cameras[0].name
+        if name not in self._depth_seen:
+            cam = next(c for c in self.workcell.cameras if c.name == name)  # _depth_voxelizer checked it
+            dev = str(depth.device) if isinstance(depth, torch.Tensor) else "cpu"
+            self._depth_seen[name] = DepthVisibility(self.voxelizer.spec, cam, dev)
+        return self._depth_seen[name]
 
     def _q_at(self, stamp: float | None, now: float | None) -> np.ndarray:
         """The joints of the history tick nearest to the capture time ``stamp`` (the history is one entry

@@ -146,6 +146,7 @@ class Batch1Graph(nn.Module):
         self.quarter_shape = tuple(int(g) for g in m.quarter_shape)
         self.n_cells = int(math.prod(self.grid_shape))
         self.in_channels = int(m.in_channels)
+        self.visibility = bool(getattr(m, "visibility", False))
         self.dec_channels = int(m.config.dec_channels)
         self.clip = float(m.config.self_distance_clip_m)
         c1, c2, _ = m.config.enc_channels
@@ -263,7 +264,9 @@ class Batch1Graph(nn.Module):
         """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits;
         ``lagged_cells`` (1, M) as ``PerceptionModel.forward``."""
         pr = proprio.reshape(-1)
-        chans = [voxels.reshape(-1), prev_occ.reshape(-1)]
+        vf = voxels.reshape(-1)
+        occ_in = vf.clamp_min(0.0)  # the observation grid's occupancy (UNSEEN -> 0)
+        chans = [occ_in, prev_occ.reshape(-1)]
         d_body, d_tool = self.zero1, self.zero1
         d_min = self.zero1
         if self.has_self:
@@ -285,6 +288,8 @@ class Batch1Graph(nn.Module):
         coarse = torch.cat([d.index_select(1, self.up_half), h1], dim=0)  # (Cd + C1, M / 8)
         hc = (self.w_cell_coarse @ coarse).index_select(1, self.up_full)  # (H, M)
         x = xf[: self.in_channels * self.n_cells].reshape(self.in_channels, -1)
+        if self.visibility:  # the head's "seen this frame" row
+            x = torch.cat([x, (vf >= 0).to(x.dtype)[None]])
         g = F.relu(hc + torch.addmm(self.b_cell1, self.w_cell_x, x))
         occ = torch.addmm(self.b_cell2, self.w_cell2, g)  # (1, M)
         c_in = z
@@ -298,7 +303,7 @@ class Batch1Graph(nn.Module):
                 d2 = torch.stack([d_body, d_tool])[:, None, :]  # (2, 1, M)
                 beyond = d_min > self.m_inner
                 shell = beyond & (d2 < self.m_radii)  # (2, R', M)
-                fm = (voxels.reshape(1, 1, -1) * self.m_mask * shell).amax(-1).reshape(-1)
+                fm = (occ_in.reshape(1, 1, -1) * self.m_mask * shell).amax(-1).reshape(-1)
                 c_in = torch.cat([c_in, fm])
                 if self.motion:  # motion.motion_features in fewer ops: both cell sets in one where
                     now = (occ > 0) & (self.m_mask[0] > 0)  # (1, M)

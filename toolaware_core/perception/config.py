@@ -84,6 +84,13 @@ class PerceptionConfig:
     the arm's joint displacement over that lag. The caller keeps the older cells
     (:class:`~toolaware_core.perception.motion.CellHistory`). Needs ``critic_measured``. Bundles written
     before this field existed load with it off."""
+    visibility_input: bool = False
+    """Let the decoder's per-cell head read which cells the cameras saw this frame: the input grid is
+    then an observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen; the batched
+    world and the runtime's depth voxelizer give it), so the head can clear a remembered cell that is
+    seen free and keep one that is hidden. The encoder still reads the occupancy (the grid clamped at
+    0), so the latent of a warm-started model is unchanged. Bundles written before this field existed
+    load with it off."""
     motion_lag_ticks: int = 10
     """Age of the older cells of the motion features [control ticks] (10 = 0.2 s at 50 Hz)."""
     motion_clip_m: float = 0.5

@@ -33,7 +33,8 @@ class RolloutBatch:
     """
 
     voxels: torch.Tensor
-    """(T + 1, N, nx, ny, nz) uint8 camera occupancy (robot and tool included)."""
+    """(T + 1, N, nx, ny, nz) int8 observation grid (robot and tool included): 1 = a return, 0 = seen
+    free, -1 = not seen this frame (``WorldObs.voxels``)."""
     memory: torch.Tensor
     """(T + 1, N, nx, ny, nz) float16 previous occupancy prediction fed to the model."""
     proprio: torch.Tensor
@@ -117,7 +118,7 @@ class NominalRollouts:
         n = obs0.q.shape[0]
         g = tuple(obs0.voxels.shape[1:])
         dev = self.device
-        vox = torch.empty((T + 1, n, *g), dtype=torch.uint8, device=dev)
+        vox = torch.empty((T + 1, n, *g), dtype=torch.int8, device=dev)
         mem = torch.empty((T + 1, n, *g), dtype=torch.float16, device=dev)
         pro = torch.empty((T + 1, n, obs0.proprio.shape[1]), dtype=torch.float32, device=dev)
         occ = torch.empty((T, n, *g), dtype=torch.bool, device=dev)
@@ -139,7 +140,7 @@ class NominalRollouts:
         for t in range(T):
             o = self.obs
             m_in = self._drop(self.memory)
-            vox[t], mem[t], pro[t] = o.voxels > 0.5, m_in, o.proprio
+            vox[t], mem[t], pro[t] = o.voxels, m_in, o.proprio
             occ[t], vis[t] = self.labels.occupancy, self.labels.visible
             vis_t = self.labels.visible.bool()
             osn[t] = self.seen & ~vis_t
@@ -164,7 +165,7 @@ class NominalRollouts:
                 hist.reset(out.dones)
             self.obs, self.labels = out.obs, out.labels
             self.episodes_started += int(out.dones.sum())
-        vox[T], mem[T], pro[T] = self.obs.voxels > 0.5, self.memory, self.obs.proprio
+        vox[T], mem[T], pro[T] = self.obs.voxels, self.memory, self.obs.proprio
         if hist is not None and lag is not None:
             lag[T] = hist.lagged().to(torch.int8)
         crit = None

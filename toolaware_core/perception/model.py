@@ -127,7 +127,9 @@ class PerceptionModel(nn.Module):
             nn.Linear(cfg.mlp_hidden, cfg.latent_dim),
         )
         self.dec = nn.Linear(cfg.latent_dim, cfg.dec_channels * math.prod(self.quarter_shape))
-        cell_in = cfg.dec_channels + c1 + self.in_channels
+        self.visibility = cfg.visibility_input
+        self.cell_channels = self.in_channels + (1 if self.visibility else 0)  # the cell's own inputs
+        cell_in = cfg.dec_channels + c1 + self.cell_channels
         self.cell1 = nn.Conv3d(cell_in, cfg.cell_hidden, 1)
         self.cell2 = nn.Conv3d(cfg.cell_hidden, 1, 1)
         # Proximity features of the critic (config.critic_proximity): per radius, the largest predicted
@@ -200,11 +202,17 @@ class PerceptionModel(nn.Module):
     ) -> PerceptionOutput:
         """One tick: voxels, prev_occ (N, nx, ny, nz), proprio (N, P) -> :class:`PerceptionOutput`.
 
+        ``voxels`` is the observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen this
+        frame; a plain 0 / 1 occupancy grid reads as "all seen"). The encoder and the measured features
+        read its occupancy (clamped at 0); the per-cell head also reads "seen" when
+        ``config.visibility_input`` is on.
+
         ``lagged_cells`` (N, M): the :meth:`motion_cells` of ``config.motion_lag_ticks`` ago
         (:class:`~toolaware_core.perception.motion.CellHistory`), read only by the motion features
         (``config.critic_motion``); None: no older frame (the lagged features copy the current ones)."""
         n = voxels.shape[0]
-        chans = [voxels, prev_occ]
+        occ_in = voxels.clamp_min(0.0)
+        chans = [occ_in, prev_occ]
         parts: tuple[torch.Tensor, torch.Tensor] | None = None
         if self.self_distance is not None:
             parts = self.self_distance.parts(proprio)
@@ -225,7 +233,8 @@ class PerceptionModel(nn.Module):
         w = self.cell1.weight.reshape(self.cell1.out_channels, -1)
         hc = torch.matmul(w[:, :nd], coarse).reshape(n, -1, *self.half_shape)
         hf = _upsample2(hc, self.grid_shape)  # (N, H, nx, ny, nz)
-        hx = torch.matmul(w[:, nd:], x.reshape(n, self.in_channels, -1)).reshape_as(hf)
+        cell_x = x if not self.visibility else torch.cat([x, (voxels >= 0).to(x.dtype)[:, None]], dim=1)
+        hx = torch.matmul(w[:, nd:], cell_x.reshape(n, self.cell_channels, -1)).reshape_as(hf)
         g = F.relu(hf + hx + _bias(self.cell1)[:, None, None, None])
         w2 = self.cell2.weight.reshape(1, -1)
         occ = torch.matmul(w2, g.reshape(n, g.shape[1], -1)).reshape(n, *self.grid_shape) + _bias(self.cell2)
@@ -233,7 +242,7 @@ class PerceptionModel(nn.Module):
             assert parts is not None
             feats = [z, self.proximity_features(occ, parts[0], parts[1])]
             if self.measured:
-                feats.append(self.measured_features(voxels, parts[0], parts[1]))
+                feats.append(self.measured_features(occ_in, parts[0], parts[1]))
             if self.motion:
                 feats.append(self.motion_features(occ, lagged_cells, proprio, parts[0], parts[1]))
             c_in = torch.cat(feats, dim=-1)

@@ -210,9 +210,10 @@ def _critic_bce(
 def warm_start(model: PerceptionModel, source: PerceptionModel) -> int:
     """Copy ``source``'s weights into ``model`` where they fit; returns how many tensors were copied.
 
-    Tensors of the same name and shape are copied (normalizers included). A 2-D weight that grew
-    along its input dimension (the critic's first layer when ``critic_proximity`` adds inputs after
-    the latent) gets the source's columns first and zeros for the new inputs, so the warm-started model
+    Tensors of the same name and shape are copied (normalizers included). A weight that grew along its
+    input dimension (dim 1: the critic's first layer when ``critic_proximity`` or ``critic_motion`` add
+    inputs after the latent, the per-cell head's first layer when ``visibility_input`` adds its "seen"
+    channel) gets the source's columns first and zeros for the new inputs, so the warm-started model
     computes what the source did until training uses the new inputs.
     """
     dst = model.state_dict()
@@ -224,7 +225,13 @@ def warm_start(model: PerceptionModel, source: PerceptionModel) -> int:
         if d.shape == v.shape:
             d.copy_(v)
             n += 1
-        elif d.dim() == 2 and v.dim() == 2 and d.shape[0] == v.shape[0] and d.shape[1] > v.shape[1]:
+        elif (
+            d.dim() >= 2
+            and d.dim() == v.dim()
+            and d.shape[0] == v.shape[0]
+            and d.shape[2:] == v.shape[2:]
+            and d.shape[1] > v.shape[1]
+        ):
             d.zero_()
             d[:, : v.shape[1]].copy_(v)
             n += 1

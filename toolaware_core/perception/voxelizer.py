@@ -23,6 +23,9 @@ if TYPE_CHECKING:
 
     from toolaware_core.workcell.schema import CameraConfig, Workcell
 
+UNSEEN = -1.0
+"""Observation-grid value of a cell no camera saw this frame (1 = a return in it, 0 = seen free)."""
+
 Backend = Literal["numpy", "torch", "warp"]
 BACKENDS: tuple[Backend, ...] = ("numpy", "torch", "warp")
 

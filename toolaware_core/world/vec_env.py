@@ -2,7 +2,8 @@
 
 ``reset(seed=None, options=None) -> (obs, infos)`` and ``step(actions) -> (obs, rewards, terminations,
 truncations, infos)`` as in ``gymnasium.vector.VectorEnv`` (autoreset in the same step, like the
-world). Observations are a dict of tensors: ``voxels`` (N, nx, ny, nz), ``proprio`` (N, P).
+world). Observations are a dict of tensors: ``voxels`` (N, nx, ny, nz), the observation grid (1 = a
+return, 0 = seen free, -1 = not seen this frame; ``WorldObs.voxels``), ``proprio`` (N, P).
 Actions are joint-position residuals (N, nq) [rad]: ``q_des = q + a`` (the paper's action space).
 ``infos`` holds the four costs (``cost_<name>``), the reward terms (``reward_<name>``) and the labels.
 When gymnasium is installed, ``single_observation_space`` / ``single_action_space`` are Box spaces.
@@ -40,7 +41,7 @@ class BatchedWorldVecEnv:
         P = proprio_dim(world.nq)
         self.single_observation_space = spaces.Dict(
             {
-                "voxels": spaces.Box(0.0, 1.0, (nx, ny, nz), np.float32),
+                "voxels": spaces.Box(-1.0, 1.0, (nx, ny, nz), np.float32),
                 "proprio": spaces.Box(-np.inf, np.inf, (P,), np.float32),
             }
         )

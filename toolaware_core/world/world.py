@@ -23,6 +23,7 @@ from toolaware_core.errors import ToolawareError
 from toolaware_core.geometry.sdf_torch import prism_sdf, segment_prism_distance
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, build_proprio
 from toolaware_core.perception.near_points import near_obstacle_points
+from toolaware_core.perception.voxelizer import UNSEEN
 from toolaware_core.robot.chain import KinematicChain, load_chain
 from toolaware_core.robot.fk_torch import BatchedKinematics
 from toolaware_core.workcell.schema import Workcell
@@ -48,7 +49,10 @@ class WorldObs:
     """Observation of N envs (base frame for poses; see docs/interfaces.md).
 
     Attributes:
-        voxels: (N, nx, ny, nz) float32 occupancy of the latest camera cloud (robot and tool included).
+        voxels: (N, nx, ny, nz) float32 observation grid of the latest camera frame (robot and tool
+            included): 1 = a return falls in the cell, 0 = the cameras saw the cell's centre and no return
+            falls in it, ``UNSEEN`` (-1) = no camera saw it (behind a surface or out of view). Occupancy
+            consumers read ``voxels > 0.5``; a perception model clamps at 0 unless it reads visibility.
         new_frame: (N,) bool, True where a camera frame arrived this tick.
         q, dq: (N, nq) joint positions [rad] and velocities [rad/s].
         q_hist: (N, H, nq) joint positions, newest first (H = JOINT_HISTORY).
@@ -544,8 +548,9 @@ class BatchedWorld:
             T_base_ee = self.kin.frame_transforms(self.q)[:, 0]
         ts = self.tool
         proprio = build_proprio(self.q_hist, T_base_ee, self.T_base_target, ts.size, ts.offset, self.mode)
+        seen = self.visible | (self.voxels > 0.5)
         return WorldObs(
-            voxels=self.voxels.reshape(self.num_envs, *self.grid_shape),
+            voxels=torch.where(seen, self.voxels, UNSEEN).reshape(self.num_envs, *self.grid_shape),
             new_frame=self.new_frame,
             q=self.q,
             dq=self.dq,
