@@ -1,11 +1,15 @@
 #!/usr/bin/env bash
-# One chunk of critic-only training with the obstacle-motion features on the GPU, then the held-out
-# evaluation (docs/perception.md, session 16); run on the device machine from a copy of the working tree.
+# One chunk of perception training warm-started from the shipped bundle on the GPU (by default critic-only
+# with the obstacle-motion features, docs/perception.md, session 16; FLAGS picks another run), then the
+# held-out evaluation; run on the device machine from a copy of the working tree.
 # Everything lands in $OUT/pm: checkpoint.pt (copy it to runs_in/pm/ to resume in the next call),
 # bundle.pt (the shipped policy carried over), eval.json, logs.
 #   BUDGET  training minutes of this call (default 6)
 #   ENVS    parallel environments (default 4096)
 #   MB      samples per gradient step (default 8192)
+#   FLAGS   the run's training flags (default "--critic-only --critic-motion"; session 17's decoder with
+#           the visibility input: "--heads-only --visibility-input --occ-self-weight 2.5 --lr 5e-4
+#           --gamma 0.98 --occ-pos-weight-max 0.7 --occ-occluded-pos-weight 4")
 set -uo pipefail
 W=workcells/indy7_paper.yaml
 OUT=${OUT:?set OUT}
@@ -13,7 +17,8 @@ mkdir -p "$OUT/pm"
 RESUME=()
 if [ -f runs_in/pm/checkpoint.pt ]; then cp runs_in/pm/checkpoint.pt "$OUT/pm/"; RESUME=(--resume); fi
 t0=$(date +%s)
-python -m app train perception --workcell $W --init-from models/indy7_paper.pt --critic-only --critic-motion \
+# shellcheck disable=SC2086
+python -m app train perception --workcell $W --init-from models/indy7_paper.pt ${FLAGS:---critic-only --critic-motion} \
   --num-envs "${ENVS:-4096}" --minibatch "${MB:-8192}" --device cuda --budget-minutes "${BUDGET:-6}" \
   --out "$OUT/pm" --no-eval "${RESUME[@]}" 2>"$OUT/pm/train.err" | grep -v PROGRESS | grep -v ARTIFACT > "$OUT/pm/train.json"
 echo "train rc $? wall $(( $(date +%s) - t0 )) s"
