@@ -7,6 +7,7 @@
 #   BUDGET  training minutes of this call (default 6)
 #   ENVS    parallel environments (default 4096)
 #   MB      samples per gradient step (default 8192)
+#   INIT    the bundle that starts the run (default models/indy7_paper.pt)
 #   FLAGS   the run's training flags (default "--critic-only --critic-motion"; session 17's decoder with
 #           the visibility input: "--heads-only --visibility-input --occ-self-weight 2.5 --lr 5e-4
 #           --gamma 0.98 --occ-pos-weight-max 0.7 --occ-occluded-pos-weight 4")
@@ -18,7 +19,7 @@ RESUME=()
 if [ -f runs_in/pm/checkpoint.pt ]; then cp runs_in/pm/checkpoint.pt "$OUT/pm/"; RESUME=(--resume); fi
 t0=$(date +%s)
 # shellcheck disable=SC2086
-python -m app train perception --workcell $W --init-from models/indy7_paper.pt ${FLAGS:---critic-only --critic-motion} \
+python -m app train perception --workcell $W --init-from "${INIT:-models/indy7_paper.pt}" ${FLAGS:---critic-only --critic-motion} \
   --num-envs "${ENVS:-4096}" --minibatch "${MB:-8192}" --device cuda --budget-minutes "${BUDGET:-6}" \
   --out "$OUT/pm" --no-eval "${RESUME[@]}" 2>"$OUT/pm/train.err" | grep -v PROGRESS | grep -v ARTIFACT > "$OUT/pm/train.json"
 echo "train rc $? wall $(( $(date +%s) - t0 )) s"

@@ -53,6 +53,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="let the occupancy head read which cells the cameras saw this frame (docs/perception.md, "
         "session 17; its new input starts at zero with --init-from)",
     )
+    p.add_argument(
+        "--memory-hold",
+        action="store_true",
+        help="the memory input keeps each cell's prediction from the last frame that saw it (docs/perception.md, "
+        "session 17)",
+    )
     p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")
     p.add_argument("--minibatch", type=int, default=None, help="samples per gradient step (default 2048)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 1e-3)")
@@ -138,8 +144,12 @@ def run(args: argparse.Namespace) -> int:
         evaluate_at_end=not args.no_eval,
         init_from=args.init_from,
         model_config=(
-            PerceptionConfig(critic_motion=args.critic_motion, visibility_input=args.visibility_input)
-            if args.critic_motion or args.visibility_input
+            PerceptionConfig(
+                critic_motion=args.critic_motion,
+                visibility_input=args.visibility_input,
+                memory_hold=args.memory_hold,
+            )
+            if args.critic_motion or args.visibility_input or args.memory_hold
             else None
         ),
         progress=sys.stderr.isatty() or True,

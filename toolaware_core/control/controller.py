@@ -44,6 +44,7 @@ from toolaware_core.perception.clearance import (
     shelled_clearances,
 )
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
+from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
 from toolaware_core.perception.visibility import DepthVisibility, PointsVisibility, observation_grid
 from toolaware_core.perception.voxelizer import (
@@ -297,6 +298,7 @@ class ToolAwareController:
         self._history = CellHistory.for_model(self.perception, 1, self.device)  # the critic's motion features
         # a model that reads "seen this frame" gets the observation grid (perception/visibility.py)
         self._visibility = bool(getattr(self.perception, "visibility", False))
+        self._memory_hold = memory_holds(self.perception)
         self._depth_seen: dict[str, DepthVisibility] = {}
         self._points_seen = (
             PointsVisibility(VoxelGridSpec.from_workcell(workcell), list(workcell.cameras))
@@ -470,7 +472,7 @@ class ToolAwareController:
                 a = a_t.reshape(-1).numpy().astype(np.float64)
             else:
                 occ, v_body, v_tool, a = self._infer(vox, proprio, q, inp.T_base_target)
-            self._prev_occ = occ
+            self._prev_occ = next_memory(self._memory_hold, occ, vox, self._prev_occ)
             self._occ_np = occ[0].float().cpu().numpy()
         timings["inference_ms"] = (time.perf_counter() - t) * 1e3
         # --- the switch

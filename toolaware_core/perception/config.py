@@ -91,6 +91,11 @@ class PerceptionConfig:
     seen free and keep one that is hidden. The encoder still reads the occupancy (the grid clamped at
     0), so the latent of a warm-started model is unchanged. Bundles written before this field existed
     load with it off."""
+    memory_hold: bool = False
+    """Keep in the memory input each cell's prediction from the last frame that saw it, instead of the
+    whole previous prediction (:mod:`~toolaware_core.perception.memory`): hidden cells stop feeding the
+    model's own guesses back. Every caller updates the memory with ``memory.next_memory``. Bundles
+    written before this field existed load with it off."""
     motion_lag_ticks: int = 10
     """Age of the older cells of the motion features [control ticks] (10 = 0.2 s at 50 Hz)."""
     motion_clip_m: float = 0.5

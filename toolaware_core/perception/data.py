@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
 
 if TYPE_CHECKING:
@@ -137,6 +138,7 @@ class NominalRollouts:
             else torch.empty((T + 1, n, hist.ring.shape[-1]), dtype=torch.int8, device=dev)
         )
         c_in: list[torch.Tensor] = []
+        hold = memory_holds(model)
         for t in range(T):
             o = self.obs
             m_in = self._drop(self.memory)
@@ -159,7 +161,7 @@ class NominalRollouts:
             c[t], dn[t] = cost, out.dones
             d = out.dones[:, None]
             self.state_cost = torch.where(d, 0.0, cost)
-            self.memory = torch.where(d.view(n, 1, 1, 1), 0.0, pred)
+            self.memory = torch.where(d.view(n, 1, 1, 1), 0.0, next_memory(hold, pred, o.voxels, self.memory))
             self.seen &= ~d.view(n, 1, 1, 1)
             if hist is not None:
                 hist.reset(out.dones)

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from toolaware_core.perception.features import MODE_PROTECTIVE
+from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.metrics import auroc, calibration_bins, violation_within
 from toolaware_core.perception.model import PerceptionModel
 from toolaware_core.perception.motion import CellHistory, perceive
@@ -153,6 +154,7 @@ def evaluate_model(
     dn = np.zeros((T, n), bool)
     md = np.zeros((T, n))
     episodes = n
+    hold = memory_holds(model)
     for t in range(T):
         res = perceive(model, hist, obs.voxels, mem, obs.proprio)
         prob = res.occupancy()
@@ -182,7 +184,7 @@ def evaluate_model(
         sc[t], dn[t] = cost.cpu().numpy(), step.dones.cpu().numpy()
         d = step.dones
         k = torch.where(d[:, None], 0.0, cost)
-        mem = torch.where(d.view(n, 1, 1, 1), 0.0, prob)
+        mem = torch.where(d.view(n, 1, 1, 1), 0.0, next_memory(hold, prob, obs.voxels, mem))
         seen = seen & ~d.view(n, 1, 1, 1)
         last_seen = last_seen & ~d.view(n, 1, 1, 1)
         if hist is not None:

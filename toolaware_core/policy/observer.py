@@ -19,6 +19,7 @@ from toolaware_core.perception.clearance import (
     perceived_clearances,
     shelled_clearances,
 )
+from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
 
 
@@ -85,6 +86,7 @@ class PerceptionMemory:
         self.initial_occupancy = float(initial_occupancy)
         self.memory = torch.full((num_envs, *grid_shape), self.initial_occupancy, device=device)
         self.history = CellHistory.for_model(model, num_envs, device)
+        self._hold = memory_holds(model)  # the memory keeps hidden cells' last seen prediction
         """The older cells of the critic's motion features (None for a model without them)."""
         self._closing_args: tuple[float, float, float] | None = None
         self.closing: ClosingSpeed | None = None
@@ -121,7 +123,7 @@ class PerceptionMemory:
         prev = self.memory
         out = perceive(self.model, self.history, voxels, prev, proprio)
         occ = torch.sigmoid(out.occ_logits)
-        self.memory = occ
+        self.memory = next_memory(self._hold, occ, voxels, prev)
         clr = closing = None
         if clearance or self._closing_args is not None:
             sd = getattr(self.model, "self_distance", None)
