@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from toolaware_core.perception.config import PerceptionConfig
 
 COMMAND = ("train", "perception")
 HELP = "train the perception model and body/tool safety critics for a workcell (writes a model bundle)"
@@ -49,15 +53,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--visibility-input",
-        action="store_true",
-        help="let the occupancy head read which cells the cameras saw this frame (docs/perception.md, "
-        "session 17; its new input starts at zero with --init-from)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the occupancy head reads which cells the cameras saw this frame (default on; docs/perception.md, "
+        "session 17; its new input starts at zero with --init-from a bundle without it)",
     )
     p.add_argument(
         "--memory-hold",
-        action="store_true",
-        help="the memory input keeps each cell's prediction from the last frame that saw it (docs/perception.md, "
-        "session 17)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the memory input keeps each cell's prediction from the last frame that saw it (default on; "
+        "docs/perception.md, session 17)",
     )
     p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")
     p.add_argument("--minibatch", type=int, default=None, help="samples per gradient step (default 2048)")
@@ -101,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from toolaware_core.jobs.progress import JOB_DIR_ENV
-    from toolaware_core.perception.config import PerceptionConfig, PerceptionTrainConfig
+    from toolaware_core.perception.config import PerceptionTrainConfig
     from toolaware_core.perception.train import train_perception
     from toolaware_core.workcell import load_workcell
 
@@ -143,15 +149,7 @@ def run(args: argparse.Namespace) -> int:
         command=command,
         evaluate_at_end=not args.no_eval,
         init_from=args.init_from,
-        model_config=(
-            PerceptionConfig(
-                critic_motion=args.critic_motion,
-                visibility_input=args.visibility_input,
-                memory_hold=args.memory_hold,
-            )
-            if args.critic_motion or args.visibility_input or args.memory_hold
-            else None
-        ),
+        model_config=_model_config(args),
         progress=sys.stderr.isatty() or True,
     )
     if args.bundle_out:
@@ -161,3 +159,16 @@ def run(args: argparse.Namespace) -> int:
         summary["bundle_copy"] = str(dst)
     print(json.dumps(summary, indent=2, default=str).replace("NaN", "null"))
     return 0
+
+
+def _model_config(args: argparse.Namespace) -> PerceptionConfig | None:
+    """The architecture the flags ask for (None: the defaults; a --resume keeps the checkpoint's)."""
+    import dataclasses
+
+    from toolaware_core.perception.config import PerceptionConfig
+
+    over: dict[str, Any] = {"critic_motion": True} if args.critic_motion else {}
+    for name in ("visibility_input", "memory_hold"):
+        if getattr(args, name) is not None:
+            over[name] = bool(getattr(args, name))
+    return dataclasses.replace(PerceptionConfig(), **over) if over else None

@@ -8,6 +8,7 @@ from toolaware_core.perception.bundle import ModelBundle
 from toolaware_core.perception.config import PerceptionConfig
 from toolaware_core.perception.features import proprio_dim
 from toolaware_core.perception.model import PerceptionModel
+from toolaware_core.perception.voxelizer import UNSEEN
 
 
 def _inputs(model: PerceptionModel, n: int = 2):
@@ -15,6 +16,7 @@ def _inputs(model: PerceptionModel, n: int = 2):
     vox = (torch.rand(n, *model.grid_shape, generator=g) < 0.1).float()
     prev = torch.rand(n, *model.grid_shape, generator=g)
     pr = torch.randn(n, model.proprio_dim, generator=g) * 0.1
+    vox[(torch.rand(n, *model.grid_shape, generator=g) < 0.2) & (vox == 0)] = UNSEEN  # the observation grid
     return vox, prev, pr
 
 
@@ -43,7 +45,7 @@ def test_decoder_equals_explicit_upsample_then_conv(tiny_workcell):
     vox, prev, pr = _inputs(m)
     with torch.no_grad():
         out = m(vox, prev, pr)
-        x = torch.stack([vox, prev, m.self_channel(pr)], dim=1)
+        x = torch.stack([vox.clamp_min(0), prev, m.self_channel(pr)], dim=1)
         h1 = F.relu(m.conv1(x))
         d = F.elu(m.dec(out.latent)).reshape(2, m.config.dec_channels, *m.quarter_shape)
         d = F.interpolate(d, scale_factor=2, mode="nearest")[
@@ -51,7 +53,8 @@ def test_decoder_equals_explicit_upsample_then_conv(tiny_workcell):
         ]
         f = F.interpolate(torch.cat([d, h1], 1), scale_factor=2, mode="nearest")
         f = f[:, :, : m.grid_shape[0], : m.grid_shape[1], : m.grid_shape[2]]
-        ref = m.cell2(F.relu(m.cell1(torch.cat([f, x], 1)))).squeeze(1)
+        seen = (vox >= 0).float()[:, None]  # the head's visibility input (default on)
+        ref = m.cell2(F.relu(m.cell1(torch.cat([f, x, seen], 1)))).squeeze(1)
     torch.testing.assert_close(out.occ_logits, ref, atol=1e-5, rtol=1e-5)
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from toolaware_core.perception.bundle import ModelBundle
-from toolaware_core.perception.config import PerceptionConfigError, PerceptionTrainConfig
+from toolaware_core.perception.config import PerceptionConfig, PerceptionConfigError, PerceptionTrainConfig
 from toolaware_core.perception.critic import occupancy_pos_weight
 from toolaware_core.perception.data import NominalRollouts
 from toolaware_core.perception.model import PerceptionModel
@@ -22,9 +22,9 @@ def tiny_world(tiny_workcell):
 
 @pytest.fixture(scope="module")
 def tiny_rollout(tiny_workcell, tiny_world):
-    """An untrained model and 5 ticks it collected (its predictions are the memory)."""
+    """An untrained model and 5 ticks it collected (its predictions are the memory: the closed loop)."""
     torch.manual_seed(0)
-    model = PerceptionModel.from_workcell(tiny_workcell)
+    model = PerceptionModel.from_workcell(tiny_workcell, PerceptionConfig(memory_hold=False))
     return model, NominalRollouts(tiny_world).collect(model, 5)
 
 

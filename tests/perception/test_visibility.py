@@ -123,7 +123,7 @@ def test_visibility_model_warm_start_keeps_the_source(tiny_workcell: Workcell) -
     from toolaware_core.world import BatchedWorld
 
     torch.manual_seed(0)
-    src = PerceptionModel.from_workcell(tiny_workcell).eval()
+    src = PerceptionModel.from_workcell(tiny_workcell, PerceptionConfig(visibility_input=False)).eval()
     m = PerceptionModel.from_workcell(tiny_workcell, PerceptionConfig(visibility_input=True)).eval()
     assert m.cell1.weight.shape[1] == src.cell1.weight.shape[1] + 1
     warm_start(m, src)

@@ -84,14 +84,14 @@ class PerceptionConfig:
     the arm's joint displacement over that lag. The caller keeps the older cells
     (:class:`~toolaware_core.perception.motion.CellHistory`). Needs ``critic_measured``. Bundles written
     before this field existed load with it off."""
-    visibility_input: bool = False
+    visibility_input: bool = True
     """Let the decoder's per-cell head read which cells the cameras saw this frame: the input grid is
     then an observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen; the batched
     world and the runtime's depth voxelizer give it), so the head can clear a remembered cell that is
     seen free and keep one that is hidden. The encoder still reads the occupancy (the grid clamped at
     0), so the latent of a warm-started model is unchanged. Bundles written before this field existed
     load with it off."""
-    memory_hold: bool = False
+    memory_hold: bool = True
     """Keep in the memory input each cell's prediction from the last frame that saw it, instead of the
     whole previous prediction (:mod:`~toolaware_core.perception.memory`): hidden cells stop feeding the
     model's own guesses back. Every caller updates the memory with ``memory.next_memory``. Bundles
@@ -146,12 +146,12 @@ class PerceptionConfig:
     def from_dict(cls, d: dict[str, Any]) -> PerceptionConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error that names them.
 
-        A dict without ``critic_proximity`` or ``critic_measured`` (a bundle from before the field)
-        gets it off, so its weights fit the model that is built."""
-        if "critic_proximity" not in d:
-            d = {**d, "critic_proximity": False}
-        if "critic_measured" not in d:
-            d = {**d, "critic_measured": False}
+        A dict without ``critic_proximity``, ``critic_measured``, ``visibility_input`` or ``memory_hold``
+        (a bundle from before the field) gets it off, so its weights fit the model that is built and it
+        runs as it was measured."""
+        for name in ("critic_proximity", "critic_measured", "visibility_input", "memory_hold"):
+            if name not in d:
+                d = {**d, name: False}
         return _from_dict(cls, d)  # type: ignore[no-any-return]
 
 
