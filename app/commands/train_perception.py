@@ -55,14 +55,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--visibility-input",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="the occupancy head reads which cells the cameras saw this frame (default on; docs/perception.md, "
+        help="the occupancy head reads which cells the cameras saw this frame (default off; docs/perception.md, "
         "session 17; its new input starts at zero with --init-from a bundle without it)",
     )
     p.add_argument(
         "--memory-hold",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="the memory input keeps each cell's prediction from the last frame that saw it (default on; "
+        help="the memory input keeps each cell's prediction from the last frame that saw it (default off; "
         "docs/perception.md, session 17)",
     )
     p.add_argument("--gamma", type=float, default=None, help="critic discount per 50 Hz tick (default 0.96)")

@@ -41,7 +41,7 @@ def test_decoder_equals_explicit_upsample_then_conv(tiny_workcell):
     """The cheap decoder (first cell layer on the coarse grid) equals the textbook order."""
     import torch.nn.functional as F
 
-    m = PerceptionModel.from_workcell(tiny_workcell).eval()
+    m = PerceptionModel.from_workcell(tiny_workcell, PerceptionConfig(visibility_input=True)).eval()
     vox, prev, pr = _inputs(m)
     with torch.no_grad():
         out = m(vox, prev, pr)
@@ -53,7 +53,7 @@ def test_decoder_equals_explicit_upsample_then_conv(tiny_workcell):
         ]
         f = F.interpolate(torch.cat([d, h1], 1), scale_factor=2, mode="nearest")
         f = f[:, :, : m.grid_shape[0], : m.grid_shape[1], : m.grid_shape[2]]
-        seen = (vox >= 0).float()[:, None]  # the head's visibility input (default on)
+        seen = (vox >= 0).float()[:, None]  # the head's visibility input
         ref = m.cell2(F.relu(m.cell1(torch.cat([f, x, seen], 1)))).squeeze(1)
     torch.testing.assert_close(out.occ_logits, ref, atol=1e-5, rtol=1e-5)
 

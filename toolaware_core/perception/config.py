@@ -84,14 +84,14 @@ class PerceptionConfig:
     the arm's joint displacement over that lag. The caller keeps the older cells
     (:class:`~toolaware_core.perception.motion.CellHistory`). Needs ``critic_measured``. Bundles written
     before this field existed load with it off."""
-    visibility_input: bool = True
+    visibility_input: bool = False
     """Let the decoder's per-cell head read which cells the cameras saw this frame: the input grid is
     then an observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen; the batched
     world and the runtime's depth voxelizer give it), so the head can clear a remembered cell that is
     seen free and keep one that is hidden. The encoder still reads the occupancy (the grid clamped at
     0), so the latent of a warm-started model is unchanged. Bundles written before this field existed
     load with it off."""
-    memory_hold: bool = True
+    memory_hold: bool = False
     """Keep in the memory input each cell's prediction from the last frame that saw it, instead of the
     whole previous prediction (:mod:`~toolaware_core.perception.memory`): hidden cells stop feeding the
     model's own guesses back. Every caller updates the memory with ``memory.next_memory``. Bundles
