@@ -87,7 +87,8 @@ class PerceptionConfig:
     visibility_input: bool = False
     """Let the decoder's per-cell head read which cells the cameras saw this frame: the input grid is
     then an observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen; the batched
-    world and the runtime's depth voxelizer give it), so the head can clear a remembered cell that is
+    world gives it, the runtime controller builds it with :mod:`~toolaware_core.perception.visibility`),
+    so the head can clear a remembered cell that is
     seen free and keep one that is hidden. The encoder still reads the occupancy (the grid clamped at
     0), so the latent of a warm-started model is unchanged. Bundles written before this field existed
     load with it off."""

@@ -3,8 +3,9 @@
 The nominal controller (the world's batched differential IK toward random targets, both modes, random
 tools, static and moving obstacles) drives every environment. At every tick the perception model runs
 on the current observation with its own previous prediction as memory, exactly as at run time, so the
-memory inputs of the training data are the model's own (closed-loop) predictions; the memory is reset
-to zeros when an episode starts. A rollout of T ticks is kept on the world's device as a
+memory inputs of the training data are the model's own (closed-loop) predictions (with
+``memory_hold``: each cell's prediction from the last frame that saw it, ``memory.next_memory``); the
+memory is reset to zeros when an episode starts. A rollout of T ticks is kept on the world's device as a
 :class:`RolloutBatch` and used for a few gradient steps before the next one is collected.
 """
 

@@ -1,6 +1,7 @@
 """Held-out evaluation of a perception model: occupancy IoU, robot/tool false positives, critic AUROC.
 
-The model runs closed loop (its own prediction is the next tick's memory) on episodes of the batched
+The model runs closed loop (its own prediction is the next tick's memory; with ``memory_hold`` only
+where the cameras see, ``memory.next_memory``) on episodes of the batched
 world driven by the nominal controller, with seeds that training never uses. Metrics (pooled over all
 ticks and environments):
 

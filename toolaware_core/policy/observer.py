@@ -1,7 +1,7 @@
 """The frozen perception model with its occupancy memory, as the policy sees it in a batched world.
 
 Each control tick the model gets the current voxels, its own previous occupancy prediction (the memory
-that keeps occluded space) and the proprio vector; the memory of an env is cleared when its episode
+that keeps occluded space; ``memory.next_memory`` updates it) and the proprio vector; the memory of an env is cleared when its episode
 ends. The model is frozen (eval mode, no gradients) during policy training, as in the paper.
 """
 
