@@ -272,7 +272,7 @@ class BatchedWorld:
         self.obst_on = torch.zeros(n, self.K, dtype=torch.bool, device=dev)
         self.obst_vel = z(n, self.K, 2)
         self.tool: ToolSample = sample_tools(self.workcell, n, self.gen, dev)
-        self.voxels = z(n, self.n_voxels)
+        self.voxels = torch.full((n, self.n_voxels), UNSEEN, device=dev)  # the observation grid (WorldObs)
         self.visible = torch.zeros(n, self.n_voxels, dtype=torch.bool, device=dev)
         self.new_frame = torch.zeros(n, dtype=torch.bool, device=dev)
         k = self.cfg.near_points.count if self.cfg.near_points is not None else 0
@@ -498,6 +498,7 @@ class BatchedWorld:
             if pts:
                 nears.append(self._near_points(sub, torch.cat(pts, 1)))
         occ, vis = (occs[0], viss[0]) if len(occs) == 1 else (torch.cat(occs), torch.cat(viss))
+        occ = torch.where(vis | (occ > 0.5), occ, UNSEEN)  # the observation grid, once per frame
         if idx.numel() == self.num_envs:
             self.voxels, self.visible = occ, vis
         else:
@@ -548,9 +549,8 @@ class BatchedWorld:
             T_base_ee = self.kin.frame_transforms(self.q)[:, 0]
         ts = self.tool
         proprio = build_proprio(self.q_hist, T_base_ee, self.T_base_target, ts.size, ts.offset, self.mode)
-        seen = self.visible | (self.voxels > 0.5)
         return WorldObs(
-            voxels=torch.where(seen, self.voxels, UNSEEN).reshape(self.num_envs, *self.grid_shape),
+            voxels=self.voxels.reshape(self.num_envs, *self.grid_shape),
             new_frame=self.new_frame,
             q=self.q,
             dq=self.dq,
@@ -718,7 +718,7 @@ class BatchedWorld:
             self.new_frame = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         else:  # envs reset between frames see no cloud until the next camera tick (as a real camera)
             if done_idx.numel():
-                self.voxels = self.voxels.index_fill(0, done_idx, 0.0)
+                self.voxels = self.voxels.index_fill(0, done_idx, UNSEEN)
                 self.visible = self.visible.index_fill(0, done_idx, False)
                 self.near_points = self.near_points.index_fill(0, done_idx, float("inf"))
             self.new_frame = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
