@@ -93,6 +93,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="class weight of the occupied cells seen earlier in the episode but not now (default: the "
         "batch's weight)",
     )
+    p.add_argument(
+        "--occ-near-pos-weight",
+        type=float,
+        default=None,
+        help="class weight (at least) of the occupied cells within --occ-near-m of the robot or tool box "
+        "(default: the batch's weight)",
+    )
+    p.add_argument(
+        "--occ-near-m",
+        type=float,
+        default=None,
+        help="the band of --occ-near-pos-weight, from the robot's capsules and the tool box [m] (default 0.2)",
+    )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
@@ -130,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
             ("occ_occluded_weight", args.occ_occluded_weight),
             ("occ_pos_weight_max", args.occ_pos_weight_max),
             ("occ_occluded_pos_weight", args.occ_occluded_pos_weight),
+            ("occ_near_pos_weight", args.occ_near_pos_weight),
+            ("occ_near_m", args.occ_near_m),
             ("critic_only", True if args.critic_only else None),
             ("heads_only", True if args.heads_only else None),
         )

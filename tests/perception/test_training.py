@@ -149,6 +149,30 @@ def test_occluded_pos_weight_replaces_the_class_weight_on_remembered_occupied_ce
         PerceptionTrainConfig(occ_occluded_pos_weight=float("nan"))
 
 
+def test_near_pos_weight_raises_the_class_weight_of_occupied_cells_next_to_the_arm(
+    tiny_workcell, tiny_rollout
+):
+    _, batch = tiny_rollout
+    band = 0.3  # the tiny rollout has remembered occupied cells both inside and outside it
+    model, idx, _, got = _weighted_loss(
+        tiny_workcell, batch, 6, occ_near_pos_weight=5.0, occ_near_m=band, occ_occluded_pos_weight=7.0
+    )
+    _, x, y, d, (t, n) = _hand_bce_terms(model, batch, idx)
+    close, occl = d < band, batch.occluded_seen[t, n]
+    occ = y > 0.5
+    assert (close & occ).any() and (~close & occ).any()
+    assert (close & occl & occ).any() and (~close & occl & occ).any()
+    # the batch's weight is 2; remembered cells 7; within the band at least 5 (so max(7, 5) = 7 there)
+    w = torch.where(occl, 7.0, 2.0)
+    w = torch.where(close, torch.clamp(w, min=5.0), w)
+    sp = torch.nn.functional.softplus
+    torch.testing.assert_close(got, (w * y * sp(-x) + (1 - y) * sp(x)).mean())
+    with pytest.raises(PerceptionConfigError, match="occ_near_pos_weight"):
+        PerceptionTrainConfig(occ_near_pos_weight=0.0)
+    with pytest.raises(PerceptionConfigError, match="occ_near_m"):
+        PerceptionTrainConfig(occ_near_m=-0.1)
+
+
 def test_smoke_training_writes_bundle_and_resumes(tiny_workcell, tiny_world, tmp_path):
     cfg = PerceptionTrainConfig.smoke(
         num_envs=4,

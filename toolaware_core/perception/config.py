@@ -195,6 +195,14 @@ class PerceptionTrainConfig:
     it is on the cells only the memory knows, so they may take a larger weight than the visible ones
     (measured in session 9, docs/perception.md: 4, with ``occ_pos_weight_max`` 0.7, still lowered the
     occluded IoU, by 0.015999, while the visible IoU rose by 0.014294; 8, with 1.0, lowered both)."""
+    occ_near_pos_weight: float | None = None
+    """The class weight of the occupied cells within ``occ_near_m`` of the robot body or the tool box (None:
+    the batch's weight; where a cell is also remembered, the larger of this and
+    ``occ_occluded_pos_weight``). A recall term where it matters: the obstacle cells next to the arm are
+    what the guard and the critic act on, and a decoder that learns to clear the robot's own cells
+    (``occ_self_weight``) also clears obstacle cells there (session 17, docs/perception.md)."""
+    occ_near_m: float = 0.2
+    """The band of ``occ_near_pos_weight`` [m], measured from the robot's capsules and the tool box."""
     occ_self_weight: float = 1.0
     """Weight of the occupancy BCE on the cells within half a cell diagonal of the robot body or the
     tool box, where their own points fall: there robot and obstacle points mix, and the decoder must
@@ -249,15 +257,16 @@ class PerceptionTrainConfig:
             raise PerceptionConfigError("target_tau", self.target_tau, "a rate in (0, 1]")
         positive = (
             "lr", "budget_minutes", "checkpoint_every_s", "occ_pos_weight_max", "occ_self_weight",
-            "occ_occluded_weight",
+            "occ_occluded_weight", "occ_near_m",
         )  # fmt: skip
         for name in positive:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise PerceptionConfigError(name, v, "a finite number > 0")
-        w = self.occ_occluded_pos_weight
-        if w is not None and not (math.isfinite(w) and w > 0):
-            raise PerceptionConfigError("occ_occluded_pos_weight", w, "a finite number > 0, or none")
+        for name in ("occ_occluded_pos_weight", "occ_near_pos_weight"):
+            w = getattr(self, name)
+            if w is not None and not (math.isfinite(w) and w > 0):
+                raise PerceptionConfigError(name, w, "a finite number > 0, or none")
         if self.critic_only and self.heads_only:
             raise PerceptionConfigError("critic_only", True, "critic_only or heads_only, not both")
         if self.max_updates_per_iter < self.updates_per_iter:

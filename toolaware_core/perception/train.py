@@ -111,7 +111,9 @@ def losses(
     ``self_near_m``: cells closer than this to the body or tool box get ``cfg.occ_self_weight``
     (half the cell diagonal, :func:`~toolaware_core.world.world.occupancy_radius`; 0 = none); cells
     seen earlier in the episode but not now get ``cfg.occ_occluded_weight`` (the weights multiply), and
-    their occupied ones the class weight ``cfg.occ_occluded_pos_weight`` instead of ``pos_weight``."""
+    their occupied ones the class weight ``cfg.occ_occluded_pos_weight`` instead of ``pos_weight``; the
+    occupied cells within ``cfg.occ_near_m`` of the body or tool box take at least
+    ``cfg.occ_near_pos_weight``."""
     N = batch.num_envs
     t, n = idx // N, idx % N
     if cfg.critic_only and batch.critic_input is not None:
@@ -134,6 +136,11 @@ def losses(
     pw: float | torch.Tensor = pos_weight
     if cfg.occ_occluded_pos_weight is not None:
         pw = torch.where(batch.occluded_seen[t, n], cfg.occ_occluded_pos_weight, pos_weight)
+    if cfg.occ_near_pos_weight is not None and model.self_distance is not None:
+        with torch.no_grad():
+            near = (model.self_distance(pro) < cfg.occ_near_m).reshape(lab_occ.shape)
+        floor = torch.as_tensor(pw, device=lab_occ.device).clamp_min(cfg.occ_near_pos_weight)
+        pw = torch.where(near, floor, pw)
     l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pw, cell_weight=cell_weight)
     with torch.no_grad():
         nxt = target(
