@@ -270,6 +270,22 @@ def test_frozen_latent_without_a_trained_start_is_refused(tiny_workcell, tiny_wo
         train_perception(tiny_workcell, tmp_path, cfg, device="cpu", world_factory=_factory(tiny_world))
 
 
+def test_near_pos_weight_without_self_distances_is_refused(tiny_workcell, tiny_world, tmp_path):
+    from toolaware_core.perception.config import PerceptionConfig, PerceptionConfigError
+
+    cfg = PerceptionTrainConfig.smoke(num_envs=4, max_iters=1, occ_near_pos_weight=2.0)
+    with pytest.raises(PerceptionConfigError, match="occ_near_pos_weight.*self_distance"):
+        train_perception(
+            tiny_workcell,
+            tmp_path,
+            cfg,
+            PerceptionConfig(self_distance=False),
+            device="cpu",
+            world_factory=_factory(tiny_world),
+        )
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
 def test_last_seen_reference_iou_matches_a_brute_force_replay(tiny_workcell):
     """iou_occluded_seen_last_seen: replay the same world (same seed, same nominal controller) and keep,
     per env and cell, the label of the last frame that saw it; IoU with the current label over the

@@ -200,7 +200,8 @@ class PerceptionTrainConfig:
     the batch's weight; where a cell is also remembered, the larger of this and
     ``occ_occluded_pos_weight``). A recall term where it matters: the obstacle cells next to the arm are
     what the guard and the critic act on, and a decoder that learns to clear the robot's own cells
-    (``occ_self_weight``) also clears obstacle cells there (session 17, docs/perception.md)."""
+    (``occ_self_weight``) also clears obstacle cells there (sessions 17 and 18, docs/perception.md). Needs
+    a model with ``PerceptionConfig.self_distance``."""
     occ_near_m: float = 0.2
     """The band of ``occ_near_pos_weight`` [m], measured from the robot's capsules and the tool box."""
     occ_self_weight: float = 1.0

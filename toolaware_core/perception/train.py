@@ -136,7 +136,7 @@ def losses(
     pw: float | torch.Tensor = pos_weight
     if cfg.occ_occluded_pos_weight is not None:
         pw = torch.where(batch.occluded_seen[t, n], cfg.occ_occluded_pos_weight, pos_weight)
-    if cfg.occ_near_pos_weight is not None and model.self_distance is not None:
+    if cfg.occ_near_pos_weight is not None and model.self_distance is not None:  # else refused at the start
         with torch.no_grad():
             near = (model.self_distance(pro) < cfg.occ_near_m).reshape(lab_occ.shape)
         floor = torch.as_tensor(pw, device=lab_occ.device).clamp_min(cfg.occ_near_pos_weight)
@@ -316,6 +316,12 @@ def train_perception(
         state = TrainState(**ck["state"])
     torch.manual_seed(cfg.seed + 7919 * state.runs)
     model = PerceptionModel.from_workcell(workcell, model_config).to(dev)
+    if cfg.occ_near_pos_weight is not None and model.self_distance is None:
+        raise PerceptionConfigError(
+            "occ_near_pos_weight",
+            cfg.occ_near_pos_weight,
+            "none for a model without the distances to its own body (PerceptionConfig.self_distance)",
+        )
     world = make_world(workcell, cfg.num_envs, dev, cfg.seed + 1009 * state.runs)
     rollouts = NominalRollouts(world, cfg.memory_dropout, seed=cfg.seed + state.runs)
     target = copy.deepcopy(model)
