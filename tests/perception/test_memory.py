@@ -29,9 +29,8 @@ def test_next_memory_by_hand() -> None:
 def test_memory_holds_reads_the_config(tiny_workcell: Workcell) -> None:
     m = PerceptionModel.from_workcell(tiny_workcell, HOLD).eval()
     assert memory_holds(m) and memory_holds(FrozenPerception(m))
-    assert not memory_holds(
-        PerceptionModel.from_workcell(tiny_workcell)
-    )  # opt-in (docs/perception.md, session 17)
+    # opt-in (docs/perception.md, session 17)
+    assert not memory_holds(PerceptionModel.from_workcell(tiny_workcell))
     # a bundle's config from before the field: off, as it was measured
     legacy = {
         k: v for k, v in PerceptionConfig().to_dict().items() if k not in ("memory_hold", "visibility_input")

@@ -124,23 +124,24 @@ def losses(
     out = model(vox, mem, pro, batch.lagged_at(t, n))
     lab_occ = batch.occupancy[t, n]
     cell_weight = None
-    if cfg.occ_self_weight != 1.0 and self_near_m > 0 and model.self_distance is not None:
+    self_near = cfg.occ_self_weight != 1.0 and self_near_m > 0
+    d_self = None  # each cell's distance to the body or tool box, once for both weights below
+    if model.self_distance is not None and (self_near or cfg.occ_near_pos_weight is not None):
+        with torch.no_grad():
+            d_self = model.self_distance(pro).reshape(lab_occ.shape)
+    if self_near and d_self is not None:
         # cells the robot's / tool's own points can fall into (within half a cell diagonal of them):
         # there robot and obstacle points mix, and the decoder must keep the one and clear the other
-        with torch.no_grad():
-            close = (model.self_distance(pro) < self_near_m).reshape(lab_occ.shape)
-        cell_weight = 1.0 + (cfg.occ_self_weight - 1.0) * close.float()
+        cell_weight = 1.0 + (cfg.occ_self_weight - 1.0) * (d_self < self_near_m).float()
     if cfg.occ_occluded_weight != 1.0:
         occl = 1.0 + (cfg.occ_occluded_weight - 1.0) * batch.occluded_seen[t, n].float()
         cell_weight = occl if cell_weight is None else cell_weight * occl
     pw: float | torch.Tensor = pos_weight
     if cfg.occ_occluded_pos_weight is not None:
         pw = torch.where(batch.occluded_seen[t, n], cfg.occ_occluded_pos_weight, pos_weight)
-    if cfg.occ_near_pos_weight is not None and model.self_distance is not None:  # else refused at the start
-        with torch.no_grad():
-            near = (model.self_distance(pro) < cfg.occ_near_m).reshape(lab_occ.shape)
+    if cfg.occ_near_pos_weight is not None and d_self is not None:  # no self distances: refused at the start
         floor = torch.as_tensor(pw, device=lab_occ.device).clamp_min(cfg.occ_near_pos_weight)
-        pw = torch.where(near, floor, pw)
+        pw = torch.where(d_self < cfg.occ_near_m, floor, pw)
     l_occ = weighted_bce_with_logits(out.occ_logits, lab_occ, pw, cell_weight=cell_weight)
     with torch.no_grad():
         nxt = target(

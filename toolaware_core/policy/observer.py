@@ -1,8 +1,9 @@
 """The frozen perception model with its occupancy memory, as the policy sees it in a batched world.
 
 Each control tick the model gets the current voxels, its own previous occupancy prediction (the memory
-that keeps occluded space; ``memory.next_memory`` updates it) and the proprio vector; the memory of an env is cleared when its episode
-ends. The model is frozen (eval mode, no gradients) during policy training, as in the paper.
+that keeps occluded space; ``memory.next_memory`` updates it) and the proprio vector; the memory of an
+env is cleared when its episode ends. The model is frozen (eval mode, no gradients) during policy
+training, as in the paper.
 """
 
 from __future__ import annotations
