@@ -114,27 +114,27 @@ class Batch1Graph(nn.Module):
     b_dec: torch.Tensor
     up_half: torch.Tensor
     up_full: torch.Tensor
-    w_cell_coarse: torch.Tensor
-    w_cell_x: torch.Tensor
+    w_cell_coarse_t: torch.Tensor
+    w_cell_x_t: torch.Tensor
     b_cell1: torch.Tensor
-    w_cell2: torch.Tensor
+    w_cell2_t: torch.Tensor
     b_cell2: torch.Tensor
     w_crit0: torch.Tensor
     b_crit0: torch.Tensor
     w_crit1: torch.Tensor
     b_crit1: torch.Tensor
     radii: torch.Tensor
-    T_parent_joint: torch.Tensor
-    K: torch.Tensor
-    K2: torch.Tensor
+    fk_basis: torch.Tensor
+    ones_q: torch.Tensor
     eye4: torch.Tensor
     cap_frames: torch.Tensor
     cap_pts: torch.Tensor
     cap_len: torch.Tensor
     cap_r: torch.Tensor
+    col_one: torch.Tensor
+    col_zero: torch.Tensor
     T_joint_flange: torch.Tensor
-    cells_t: torch.Tensor
-    cells_sq: torch.Tensor
+    cells_h: torch.Tensor
 
     def __init__(self, model: PerceptionModel) -> None:
         super().__init__()
@@ -180,10 +180,11 @@ class Batch1Graph(nn.Module):
         reg("up_full", _upsample_index(h, g))
         wc1 = m.cell1.weight.detach().reshape(m.cell1.out_channels, -1)
         nd = self.dec_channels + c1
-        reg("w_cell_coarse", wc1[:, :nd].clone())
-        reg("w_cell_x", wc1[:, nd:].clone())
-        reg("b_cell1", m.cell1.bias.detach().reshape(-1, 1).clone())  # type: ignore[union-attr]
-        reg("w_cell2", m.cell2.weight.detach().reshape(1, -1).clone())
+        # the per-cell head in the (cells, hidden) layout: its upsampling gathers whole rows
+        reg("w_cell_coarse_t", wc1[:, :nd].t().contiguous())
+        reg("w_cell_x_t", wc1[:, nd:].t().contiguous())
+        reg("b_cell1", m.cell1.bias.detach().reshape(1, -1).clone())  # type: ignore[union-attr]
+        reg("w_cell2_t", m.cell2.weight.detach().reshape(-1, 1).clone())
         reg("b_cell2", m.cell2.bias.detach().reshape(1, 1).clone())  # type: ignore[union-attr]
         w, b = _linear(m.critic[0])
         reg("w_crit0", w)
@@ -208,48 +209,63 @@ class Batch1Graph(nn.Module):
         self.has_self = sd is not None
         self.nq = int(sd.nq) if sd is not None else 0
         if sd is not None:
-            reg("T_parent_joint", sd.T_parent_joint.clone())
-            reg("K", sd.K.clone())
-            reg("K2", sd.K2.clone())
+            # Rodrigues as one product: A_j = T_parent_j (I + sin q_j K_j + (1 - cos q_j) K_j^2)
+            # = [1, sin q_j, 1 - cos q_j] @ [T_parent_j, T_parent_j K_j, T_parent_j K_j^2]
+            tp = sd.T_parent_joint
+            basis = torch.stack([tp, tp @ sd.K, tp @ sd.K2], dim=1)  # (nq, 3, 4, 4)
+            reg("fk_basis", basis.reshape(sd.nq, 3, 16).contiguous())
+            reg("ones_q", torch.ones(sd.nq))
             reg("eye4", sd.eye4.clone())
             reg("cap_frames", sd.cap_idx.clone())  # index into [base, joint 0, ..., joint nq-1]
             reg("cap_pts", sd.cap_pts.clone())
             reg("cap_len", sd.cap_len.reshape(-1, 1).clone())
             reg("cap_r", sd.cap_r.reshape(-1, 1).clone())
             reg("T_joint_flange", sd.T_joint_flange.clone())
-            reg("cells_t", sd.cells.t().contiguous())  # (3, M)
-            reg("cells_sq", sd.cells_sq.reshape(1, -1).clone())
+            n_caps = int(sd.cap_len.shape[0])
+            reg("col_one", torch.ones(n_caps, 1))
+            reg("col_zero", torch.zeros(n_caps, 1))
+            # homogeneous cell centres [x; y; z; 1; |p|^2] (5, M): |p - a|^2 and (p - a).w of every
+            # capsule, and the cells in the tool box's frame, are each one product with them
+            c = sd.cells.t()
+            reg("cells_h", torch.cat([c, torch.ones(1, c.shape[1]), sd.cells_sq.reshape(1, -1)]).contiguous())
             self.flange_frame = int(sd.flange_joint) + 1
             self.size_start = int(sd.size_slice.start)
             self.offset_start = int(sd.offset_slice.start)
-            self.n_caps = int(sd.cap_len.shape[0])
+            self.n_caps = n_caps
 
     def self_distance(self, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(M,), (M,) signed distances [m] of the voxel centres to the capsules and to the tool box;
-        proprio (P,). Same arithmetic as ``SelfDistance.parts`` (serial chain), on (C, M) tensors."""
-        q = proprio[: self.nq]
-        s, c = torch.sin(q)[:, None, None], torch.cos(q)[:, None, None]
-        A = self.T_parent_joint @ (self.eye4 + s * self.K + (1 - c) * self.K2)  # (nq, 4, 4)
+        proprio (P,). The formulas of ``SelfDistance.parts`` (serial chain), on (C, M) tensors: with
+        a = segment start, w = unit axis, |p - a|^2 = |p|^2 - 2 p.a + |a|^2 and s = (p - a).w both
+        come from one product with the homogeneous cells, t = clip(s, 0, L) and
+        d^2 = |p - a|^2 - t (2 s - t)."""
+        nq = self.nq
+        q = proprio[:nq]
+        coef = torch.stack([self.ones_q, torch.sin(q), 1 - torch.cos(q)], dim=1)  # (nq, 3)
+        A = torch.bmm(coef[:, None, :], self.fk_basis).view(nq, 4, 4)
         Ts = [self.eye4]
-        for j in range(self.nq):
+        for j in range(nq):
             Ts.append(Ts[j] @ A[j])
         T_all = torch.stack(Ts)  # (nq + 1, 4, 4)
         aw = T_all.index_select(0, self.cap_frames) @ self.cap_pts  # (C, 4, 2)
         a, w = aw[:, :3, 0], aw[:, :3, 1]  # (C, 3)
-        pa_pw = torch.cat([a, w], dim=0) @ self.cells_t  # (2C, M)
+        a2 = (a * a).sum(-1, keepdim=True)
+        aw_dot = (a * w).sum(-1, keepdim=True)
+        rows = torch.cat(
+            [torch.cat([-2 * a, a2, self.col_one], 1), torch.cat([w, -aw_dot, self.col_zero], 1)]
+        )
+        ap2_sp = rows @ self.cells_h  # (2C, M): |p - a|^2, then s
         nc = self.n_caps
-        pa, pw = pa_pw[:nc], pa_pw[nc:]
-        ap2 = self.cells_sq - 2 * pa + (a * a).sum(-1)[:, None]
-        sp = pw - (a * w).sum(-1)[:, None]
+        ap2, sp = ap2_sp[:nc], ap2_sp[nc:]
         t = torch.minimum(sp.clamp_min(0.0), self.cap_len)
-        d_caps = (ap2 - t * (2 * sp - t)).clamp_min(0.0).sqrt() - self.cap_r
-        d_body = d_caps.amin(dim=0)  # (M,)
+        d2 = torch.addcmul(ap2, t, torch.sub(t, sp, alpha=2))  # |p - a|^2 + t (t - 2 s)
+        d_body = (d2.clamp_min(0.0).sqrt() - self.cap_r).amin(dim=0)  # (M,)
         Tf = T_all[self.flange_frame] @ self.T_joint_flange
         Rt = Tf[:3, :3].t()
         off = proprio[self.offset_start : self.offset_start + 3]
         half = proprio[self.size_start : self.size_start + 3] / 2
-        local = Rt @ self.cells_t - (Rt @ Tf[:3, 3] + off)[:, None]  # (3, M)
-        qd = local.abs() - half[:, None]
+        to_tool = torch.cat([Rt, -(Rt @ Tf[:3, 3] + off)[:, None]], dim=1)  # (3, 4): R^T (p - t) - offset
+        qd = (to_tool @ self.cells_h[:4]).abs() - half[:, None]  # (3, M)
         out = qd.clamp_min(0)
         d_tool = (out * out).sum(0).sqrt() + qd.amax(dim=0).clamp_max(0)
         return d_body, d_tool
@@ -286,12 +302,15 @@ class Batch1Graph(nn.Module):
         z = torch.addmv(self.b_mlp1, self.w_mlp1, z1)
         d = F.elu(torch.addmv(self.b_dec, self.w_dec, z)).reshape(self.dec_channels, -1)
         coarse = torch.cat([d.index_select(1, self.up_half), h1], dim=0)  # (Cd + C1, M / 8)
-        hc = (self.w_cell_coarse @ coarse).index_select(1, self.up_full)  # (H, M)
+        # the head's first layer on the coarse cells (bias included), then row-gathered to the full grid
+        hc = torch.addmm(self.b_cell1, coarse.t(), self.w_cell_coarse_t).index_select(
+            0, self.up_full
+        )  # (M, H)
         x = xf[: self.in_channels * self.n_cells].reshape(self.in_channels, -1)
         if self.visibility:  # the head's "seen this frame" row
             x = torch.cat([x, (vf >= 0).to(x.dtype)[None]])
-        g = F.relu(hc + torch.addmm(self.b_cell1, self.w_cell_x, x))
-        occ = torch.addmm(self.b_cell2, self.w_cell2, g)  # (1, M)
+        g = torch.addmm(hc, x.t(), self.w_cell_x_t).relu_()  # (M, H)
+        occ = torch.addmm(self.b_cell2, g, self.w_cell2_t).reshape(1, -1)  # (1, M)
         c_in = z
         if self.proximity:  # per radius: the largest occupancy probability near the body, the tool
             # sigmoid is monotonic: the max of the masked logits, then 2R sigmoids (not M); an empty
