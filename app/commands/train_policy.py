@@ -70,6 +70,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--guarded does (default: the student acts on every tick)",
     )
     p.add_argument(
+        "--no-stagger",
+        action="store_true",
+        help="start every env's first episode together with the full time limit (default: the first "
+        "episodes are cut to random lengths, so the envs' resets spread over the episode)",
+    )
+    p.add_argument(
         "--policy-inputs",
         default=None,
         metavar="NAMES",
@@ -294,6 +300,8 @@ def run(args: argparse.Namespace) -> int:
         changes["teacher"] = teacher
     if args.rollout_guard is not None:
         changes["rollout_guard_cost"] = float(args.rollout_guard)
+    if args.no_stagger:
+        changes["stagger_episodes"] = False
     cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]
     res = train_policy_phase(
         wc, bundle, cfg, run_dir, device, resume=not args.no_resume, max_iterations=args.max_iterations,

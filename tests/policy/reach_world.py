@@ -46,6 +46,7 @@ class ReachWorld:
         self.T_target[idx] = self.kin.frame_transforms(q_t)[:, 0]
         self.q_hist[idx] = self.q[idx, None, :].expand(n, JOINT_HISTORY, self.nq)
         self.t[idx] = 0
+        self.time_limit[idx] = self.episode_steps
         self.mode[idx] = (
             self.forced_mode.expand(n).clone()
             if self.forced_mode is not None
@@ -61,6 +62,7 @@ class ReachWorld:
         self.q_hist = torch.zeros(N, JOINT_HISTORY, self.nq)
         self.T_target = torch.eye(4).repeat(N, 1, 1)
         self.t = torch.zeros(N, dtype=torch.long)
+        self.time_limit = torch.full((N,), self.episode_steps, dtype=torch.long)
         self.mode = torch.zeros(N)
         self._sample(torch.arange(N))
         return self._obs()
@@ -108,6 +110,10 @@ class ReachWorld:
         s = (dq.abs() / (0.8 * self.dq_max)).amax(-1, keepdim=True).clamp_min(1.0)
         return self.q + dq / s * self.dt
 
+    def stagger_time_limits(self, generator: torch.Generator | None = None) -> None:
+        g = generator if generator is not None else self.gen
+        self.time_limit = torch.randint(1, self.episode_steps + 1, (self.num_envs,), generator=g)
+
     def step(self, q_des: torch.Tensor) -> SimpleNamespace:
         step = (q_des - self.q).clamp(-self.dq_max * self.dt, self.dq_max * self.dt)
         q_new = self.q + step
@@ -129,7 +135,7 @@ class ReachWorld:
         )
         self.q_hist = torch.cat([self.q[:, None], self.q_hist[:, :-1]], 1)
         self.t += 1
-        timeouts = self.t >= self.episode_steps
+        timeouts = self.t >= self.time_limit
         dones = timeouts.clone()
         if bool(dones.any()):
             self._sample(dones.nonzero().squeeze(-1))

@@ -133,3 +133,26 @@ def test_fine_tuning_starts_from_a_policy_section(tiny_workcell: Workcell, tmp_p
     with pytest.raises(ToolawareError, match="subset"):
         train_policy(world6, perc6, tiny_workcell, _cfg(), tmp_path / "f", max_iterations=3,
                      show_progress=False, init_section=wide_sec)  # fmt: skip
+
+
+@pytest.mark.parametrize("stagger", [True, False])
+def test_training_staggers_the_first_episodes(tiny_workcell: Workcell, tmp_path: Path, stagger: bool) -> None:
+    """P3OConfig.stagger_episodes: the first episodes end at random ticks instead of all at once."""
+    world, perc = _setup(tiny_workcell)
+    ends: list[int] = []
+    step = world.step
+
+    def counting_step(q_des: torch.Tensor):  # noqa: ANN202
+        out = step(q_des)
+        ends.append(int(out.dones.sum()))
+        return out
+
+    world.step = counting_step  # type: ignore[method-assign]
+    train_policy(world, perc, tiny_workcell, _cfg(stagger_episodes=stagger), tmp_path, max_iterations=2,
+                 show_progress=False)  # fmt: skip
+    # 16 envs, 40-tick episodes, 32 ticks: without the stagger no episode has ended yet
+    first = sum(ends[:32])
+    if stagger:
+        assert 0 < first <= 16 and max(ends[:32]) < 16
+    else:
+        assert first == 0

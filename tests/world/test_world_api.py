@@ -67,6 +67,26 @@ def test_timeout_auto_resets(tiny_world: BatchedWorld) -> None:
     torch.testing.assert_close(out.obs.q_hist[:, 0], out.obs.q_hist[:, -1])
 
 
+def test_staggered_time_limits_cut_only_the_current_episodes(tiny_world: BatchedWorld) -> None:
+    w = tiny_world
+    assert bool((w.time_limit == w.episode_steps).all())
+    w.stagger_time_limits(torch.Generator().manual_seed(3))
+    lim = w.time_limit.clone()
+    assert int(lim.min()) >= 1 and int(lim.max()) <= w.episode_steps and lim.unique().numel() > 1
+    # envs 0, 1 reach their cut limit on this tick, envs 2, 3 one tick later
+    w.time_limit = torch.tensor([5, 9, 12, 30])
+    w.steps = torch.tensor([4, 8, 10, 28])
+    hold = w.q.clone()
+    out = w.step(hold)
+    assert out.timeouts.tolist() == [True, True, False, False]
+    # the new episodes get the full limit; the others keep theirs until they end
+    assert w.time_limit.tolist() == [w.episode_steps, w.episode_steps, 12, 30]
+    assert w.steps.tolist()[:2] == [0, 0]
+    out = w.step(w.q.clone())
+    assert out.timeouts.tolist() == [False, False, True, True]
+    assert bool((w.time_limit == w.episode_steps).all())
+
+
 def test_fixed_mode(tiny_workcell: Workcell) -> None:
     w = BatchedWorld(tiny_workcell, 4, seed=0, mode=1.0, config=SMALL)
     assert bool((w.reset().mode == 1.0).all())

@@ -92,6 +92,11 @@ class P3OConfig:
     (:func:`~toolaware_core.policy.switch.switch_command`) wherever the teacher's cost of the nominal step
     is at most this, the student's action elsewhere; the labels stay the teacher's everywhere. The student
     then learns in the states the guarded switch visits. None: the student's action on every tick."""
+    stagger_episodes: bool = True
+    """Start training (and every resume) with the world's first episodes cut to random lengths
+    (:meth:`~toolaware_core.world.BatchedWorld.stagger_time_limits`), so the envs' resets spread over
+    the 10 s episode instead of arriving together every 500 ticks. False: every episode runs the full
+    limit from a common start (the schedule of sessions 1-18)."""
 
     # --- optimisation --------------------------------------------------------------------------
     learning_rate: float = 3e-4

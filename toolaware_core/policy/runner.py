@@ -64,6 +64,10 @@ class WorldLike(Protocol):
         """q_des (N, nq) of the nominal differential IK."""
         ...
 
+    def stagger_time_limits(self, generator: torch.Generator | None = None) -> None:
+        """Cut the current episodes to random lengths (``P3OConfig.stagger_episodes``)."""
+        ...
+
 
 def action_scale_for(workcell: Workcell, dq_max: torch.Tensor, cfg: P3OConfig) -> torch.Tensor:
     """Residual bound per joint (nq,) [rad per tick] = action_scale * joint_speed_fraction * dq_max * dt."""
@@ -158,6 +162,8 @@ def train_policy(
     torch.manual_seed(cfg.seed)
 
     obs = world.reset(seed=cfg.seed)
+    if cfg.stagger_episodes:
+        world.stagger_time_limits()
     N, nq = obs.q.shape
     if N != cfg.num_envs:
         raise ToolawareError(f"world has {N} envs but the config says num_envs={cfg.num_envs}")

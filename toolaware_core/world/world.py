@@ -265,6 +265,7 @@ class BatchedWorld:
         self.T_base_target = torch.eye(4, device=dev).repeat(n, 1, 1)
         self.mode = z(n)
         self.steps = torch.zeros(n, dtype=torch.long, device=dev)
+        self.time_limit = torch.full((n,), self.episode_steps, dtype=torch.long, device=dev)
         self.sweep_p0, self.sweep_p1, self.sweep_v = z(n, 3), z(n, 3), z(n)
         self.p_ee_prev = z(n, 3)
         self.obst = z(n, self.K, 9)
@@ -291,6 +292,21 @@ class BatchedWorld:
         self.new_frame = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         self._labels = self._compute_labels()
         return self._obs()
+
+    def stagger_time_limits(self, generator: torch.Generator | None = None) -> None:
+        """Cut each env's current episode to a random length, uniform in 1 .. ``episode_steps`` ticks.
+
+        After a full :meth:`reset` every env starts together, and where most episodes run to the time
+        limit they keep ending together: a training batch then holds a whole batch of episode starts
+        every 10 s of simulated time (policy training's KL spikes, docs/policy.md, session 18). Staggered
+        first episodes spread the resets (rsl_rl's ``init_at_random_ep_len``). Only the current episodes
+        are cut, as time-outs (their values are bootstrapped); every later episode gets the full limit.
+        ``generator``: where the lengths come from (default: the world's own generator, on its device).
+        """
+        g = generator if generator is not None else self.gen
+        dev = g.device if generator is not None else self.device
+        lim = torch.randint(1, self.episode_steps + 1, (self.num_envs,), generator=g, device=dev)
+        self.time_limit = lim.to(self.device)
 
     def _reset_envs(self, idx: torch.Tensor) -> None:
         """Start a new episode in envs ``idx`` (tool, mode, start, target, obstacles).
@@ -324,6 +340,7 @@ class BatchedWorld:
         for name in ("sweep_p0", "sweep_p1", "sweep_v"):
             setattr(self, name, getattr(self, name).index_put((idx,), ep[name]))
         self.steps = self.steps.index_put((idx,), torch.zeros(n, dtype=torch.long, device=self.device))
+        self.time_limit = self.time_limit.index_fill(0, idx, self.episode_steps)
         self._reset_T_be = ep["T_be"]
         self.p_ee_prev = self.p_ee_prev.index_put((idx,), ep["p_ee"])
         if self.K:
@@ -699,7 +716,7 @@ class BatchedWorld:
         self.steps = self.steps + 1
         if self.cfg.sweep_fraction > 0:
             self._advance_sweeps()
-        timeouts = self.steps >= self.episode_steps
+        timeouts = self.steps >= self.time_limit
         dones = timeouts | (collision if self.cfg.terminate_on_collision else torch.zeros_like(collision))
         info = {
             "min_clearance": clear.amin(-1),
