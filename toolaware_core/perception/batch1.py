@@ -226,8 +226,11 @@ class Batch1Graph(nn.Module):
             reg("col_zero", torch.zeros(n_caps, 1))
             # homogeneous cell centres [x; y; z; 1; |p|^2] (5, M): |p - a|^2 and (p - a).w of every
             # capsule, and the cells in the tool box's frame, are each one product with them
-            c = sd.cells.t()
-            reg("cells_h", torch.cat([c, torch.ones(1, c.shape[1]), sd.cells_sq.reshape(1, -1)]).contiguous())
+            ct = sd.cells.t()
+            reg(
+                "cells_h",
+                torch.cat([ct, torch.ones(1, ct.shape[1]), sd.cells_sq.reshape(1, -1)]).contiguous(),
+            )
             self.flange_frame = int(sd.flange_joint) + 1
             self.size_start = int(sd.size_slice.start)
             self.offset_start = int(sd.offset_slice.start)
