@@ -93,6 +93,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="--guarded: once fired, the guard stays on this long [s] (default 0)",
     )
     p.add_argument(
+        "--only",
+        default=None,
+        metavar="NAMES",
+        help="evaluate only these controllers, comma-separated, the first at the top level of the JSON "
+        "(ours, rl_only, ik_only, gt_switch, guarded, teacher, perceived_teacher, random; default: ours, "
+        "rl_only, ik_only and the ones the flags above add)",
+    )
+    p.add_argument(
         "--switch-threshold",
         type=float,
         default=None,
@@ -108,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     from toolaware_core.errors import ToolawareError
     from toolaware_core.jobs.train_pipeline import evaluate_bundle, plain_json, resolve_device
     from toolaware_core.perception.bundle import ModelBundle
-    from toolaware_core.policy.evaluate import CONTROLLERS
+    from toolaware_core.policy.evaluate import CONTROLLERS, DIAGNOSTIC_CONTROLLERS
     from toolaware_core.workcell import load_workcell
 
     thr = args.switch_threshold
@@ -116,6 +124,15 @@ def run(args: argparse.Namespace) -> int:
         raise ToolawareError(f"--switch-threshold: got {thr}; allowed: a value in (0, 1]")
     if args.episodes < 1:
         raise ToolawareError(f"--episodes: got {args.episodes}; allowed: an integer >= 1")
+    only: tuple[str, ...] | None = None
+    if args.only is not None:
+        only = tuple(c.strip() for c in args.only.split(",") if c.strip())
+        allowed = CONTROLLERS + DIAGNOSTIC_CONTROLLERS
+        bad = [c for c in only if c not in allowed]
+        if not only or bad or len(set(only)) != len(only):
+            raise ToolawareError(
+                f"--only: got {args.only!r}; allowed: distinct names, comma-separated, from {', '.join(allowed)}"
+            )
     wc_path = Path(args.workcell)
     wc = load_workcell(wc_path)
     device = resolve_device(args.device)
@@ -130,6 +147,8 @@ def run(args: argparse.Namespace) -> int:
         + (("perceived_teacher",) if args.perceived_teacher else ())
         + (("random",) if args.random else ())
     )
+    if only is not None:
+        ctrls = only
     if not args.guard_cost >= 0.0:
         raise ToolawareError(f"--guard-cost: got {args.guard_cost}; allowed: a cost >= 0")
     if not args.guard_hold >= 0.0:

@@ -176,3 +176,29 @@ def test_teacher_detour_reaches_the_evaluation_config(monkeypatch: pytest.Monkey
         with pytest.raises(RuntimeError, match="recorded"):
             pipeline.evaluate_bundle(wc, bundle, 2, "cpu", teacher_detour=flag)
     assert [c.teacher.detour for c in seen] == [True, False]
+
+
+def test_eval_policy_only_picks_the_controllers(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``eval policy --only a,b`` evaluates exactly those controllers in that order; unknown, repeated
+    or empty names are refused before anything is loaded (the evaluation is replaced by a recorder)."""
+    import toolaware_core.jobs.train_pipeline as pipeline
+
+    seen = []
+
+    def record(wc, bundle, episodes, device, *, controllers, **k):  # noqa: ANN001, ANN003, ANN202
+        seen.append(controllers)
+        return {"episodes": 2 * episodes}
+
+    monkeypatch.setattr(pipeline, "evaluate_bundle", record)
+    base = ["eval", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--episodes", "1", "--device", "cpu"]
+    assert main([*base, "--only", "guarded,ours"]) == 0
+    assert main([*base, "--guarded"]) == 0
+    assert seen == [("guarded", "ours"), ("ours", "rl_only", "ik_only", "guarded")]
+    capsys.readouterr()
+    for bad in ("guarded,nope", "ours,ours", ","):
+        assert main([*base, "--only", bad]) == 2
+        err = capsys.readouterr().err
+        assert "--only" in err and "perceived_teacher" in err
+    assert len(seen) == 2
