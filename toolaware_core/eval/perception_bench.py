@@ -1,0 +1,47 @@
+"""``toolaware bench perception``: the perception model's batch-1 CPU latency, bundles interleaved.
+
+The latency is :func:`~toolaware_core.perception.evaluate.inference_ms_cpu_batch1` (one thread, the
+frozen graph the controller runs), the number ``eval perception`` stores as ``inference_ms_cpu_batch1``,
+without the rest of the evaluation. Several bundles are timed in turns, round after round, so that on a
+shared machine a slow minute costs each of them alike; the load average before and after says how
+quiet the machine was.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from toolaware_core.workcell import Workcell
+
+
+def bench_perception(
+    workcell: Workcell, bundles: list[Path], repeats: int = 1000, rounds: int = 3, warmup: int = 50
+) -> dict[str, Any]:
+    """Median and p90 [ms] per round of each bundle's frozen batch-1 perception, timed in turns.
+
+    Returns ``{"bundles": {path: {"graph", "median_ms": [...], "p90_ms": [...], "best_median_ms"}},
+    "repeats", "rounds", "loadavg_1min": [before, after]}``.
+    """
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.perception.evaluate import inference_ms_cpu_batch1
+    from toolaware_core.perception.model import FrozenPerception
+
+    if repeats < 1 or rounds < 1 or warmup < 0:
+        raise ValueError(
+            f"repeats, rounds, warmup: got {repeats}, {rounds}, {warmup}; allowed: >= 1, >= 1, >= 0"
+        )
+    models = {str(p): ModelBundle.load(p, workcell).perception for p in bundles}
+    out: dict[str, Any] = {
+        str(p): {"graph": FrozenPerception(m).graph, "median_ms": [], "p90_ms": []} for p, m in models.items()
+    }
+    load0 = os.getloadavg()[0]
+    for _ in range(rounds):
+        for p, m in models.items():
+            r = inference_ms_cpu_batch1(m, repeats=repeats, warmup=warmup, frozen=True)
+            out[p]["median_ms"].append(r["median"])
+            out[p]["p90_ms"].append(r["p90"])
+    for v in out.values():
+        v["best_median_ms"] = min(v["median_ms"])
+    return {"bundles": out, "repeats": repeats, "rounds": rounds, "loadavg_1min": [load0, os.getloadavg()[0]]}
