@@ -304,8 +304,7 @@ class BatchedWorld:
         ``generator``: where the lengths come from (default: the world's own generator, on its device).
         """
         g = generator if generator is not None else self.gen
-        dev = g.device if generator is not None else self.device
-        lim = torch.randint(1, self.episode_steps + 1, (self.num_envs,), generator=g, device=dev)
+        lim = torch.randint(1, self.episode_steps + 1, (self.num_envs,), generator=g, device=g.device)
         self.time_limit = lim.to(self.device)
 
     def _reset_envs(self, idx: torch.Tensor) -> None:
