@@ -106,6 +106,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the band of --occ-near-pos-weight, from the robot's capsules and the tool box [m] (default 0.2)",
     )
+    p.add_argument(
+        "--no-stagger",
+        action="store_true",
+        help="every env's first episode runs the full 10 s from a common start (by default they are cut to "
+        "random lengths, docs/perception.md, session 20)",
+    )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (the default output)")
 
@@ -147,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
             ("occ_near_m", args.occ_near_m),
             ("critic_only", True if args.critic_only else None),
             ("heads_only", True if args.heads_only else None),
+            ("stagger_episodes", False if args.no_stagger else None),
         )
         if v is not None
     }

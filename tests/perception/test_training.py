@@ -355,3 +355,24 @@ def test_critic_only_losses_from_stored_critic_inputs_equal_the_full_forward(tin
         torch.testing.assert_close(fast[key], slow[key], atol=2e-3, rtol=0)
     torch.testing.assert_close(fast["loss"], cfg.critic_weight * (fast["loss_body"] + fast["loss_tool"]))
     assert "loss_occ" not in fast and "iou_visible_batch" not in fast  # nothing trains the decoder
+
+
+def test_rollouts_stagger_the_first_episodes(tiny_workcell):
+    """PerceptionTrainConfig.stagger_episodes: the first episodes get random lengths from the rollouts'
+    generator and end there as time-outs; without it every env keeps the full limit."""
+    torch.manual_seed(0)
+    model = PerceptionModel.from_workcell(tiny_workcell, PerceptionConfig(memory_hold=False))
+    world = BatchedWorld(tiny_workcell, 16, "cpu", seed=5, config=WorldConfig(target_pool=16))
+    rollouts = NominalRollouts(world, seed=3, stagger=True)
+    lim = world.time_limit.clone()
+    want = torch.randint(1, world.episode_steps + 1, (16,), generator=torch.Generator().manual_seed(3))
+    assert torch.equal(lim, want) and lim.unique().numel() > 1
+    k = int(lim.min())
+    batch = rollouts.collect(model, k)
+    assert bool(batch.done[:, lim == k].any(0).all())  # ended by tick k (a collision may come first)
+    # a cut episode is a time-out and the next one runs the full limit
+    assert int(world.time_limit[lim == k][0]) == world.episode_steps
+    plain = BatchedWorld(tiny_workcell, 4, "cpu", seed=5, config=WorldConfig(target_pool=16))
+    NominalRollouts(plain, seed=3)
+    assert bool((plain.time_limit == plain.episode_steps).all())
+    assert PerceptionTrainConfig().stagger_episodes

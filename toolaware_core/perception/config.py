@@ -223,6 +223,12 @@ class PerceptionTrainConfig:
     policy). For a new occupancy label or decoder objective without retraining the policy."""
     memory_dropout: float = 0.05
     """Probability per episode tick that the memory input is replaced by zeros (robustness to resets)."""
+    stagger_episodes: bool = True
+    """Cut every env's first episode to a random length (uniform 1 .. 500 ticks,
+    ``BatchedWorld.stagger_time_limits``), so the envs of the rollouts do not all start, and keep
+    restarting, their episodes together: else every iteration's samples come from the same 16-tick window
+    of episode time, a batch of empty memories every 10 s (session 20). A cut episode ends as a time-out;
+    the fitted-value targets treat every time-out as the end of the episode, as the held-out label does."""
     budget_minutes: float = 4.0
     """Wall-clock budget of the whole run [min] (training stops, evaluates and saves when it is spent)."""
     max_iters: int = 100_000

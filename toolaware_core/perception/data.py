@@ -84,14 +84,18 @@ class NominalRollouts:
     Args:
         world: a ``BatchedWorld`` (docs/interfaces.md, "Batched world").
         memory_dropout: probability per env and tick that the memory fed to the model is zeros.
-        seed: seed of the memory-dropout draws.
+        seed: seed of the memory-dropout draws and of the staggered episode lengths.
+        stagger: cut every env's first episode to a random length after the reset
+            (``PerceptionTrainConfig.stagger_episodes``), drawn from this object's generator.
     """
 
-    def __init__(self, world: Any, memory_dropout: float = 0.0, seed: int = 0) -> None:
+    def __init__(self, world: Any, memory_dropout: float = 0.0, seed: int = 0, stagger: bool = False) -> None:
         self.world = world
         self.memory_dropout = float(memory_dropout)
         self.gen = torch.Generator(device="cpu").manual_seed(int(seed))
         self.obs = world.reset()
+        if stagger:
+            world.stagger_time_limits(self.gen)
         self.labels = world.labels  # ground truth of the reset observation
         n = self.obs.q.shape[0]
         self.memory = torch.zeros_like(self.obs.voxels)

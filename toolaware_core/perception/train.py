@@ -324,7 +324,9 @@ def train_perception(
             "none for a model without the distances to its own body (PerceptionConfig.self_distance)",
         )
     world = make_world(workcell, cfg.num_envs, dev, cfg.seed + 1009 * state.runs)
-    rollouts = NominalRollouts(world, cfg.memory_dropout, seed=cfg.seed + state.runs)
+    rollouts = NominalRollouts(
+        world, cfg.memory_dropout, seed=cfg.seed + state.runs, stagger=cfg.stagger_episodes
+    )
     target = copy.deepcopy(model)
     if frozen_latent:
         heads = ("critic.",) if cfg.critic_only else HEAD_PREFIXES
