@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from toolaware_core.perception.config import PerceptionConfig
+    from toolaware_core.workcell import Workcell
 
 COMMAND = ("train", "perception")
 HELP = "train the perception model and body/tool safety critics for a workcell (writes a model bundle)"
@@ -171,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
         command=command,
         evaluate_at_end=not args.no_eval,
         init_from=args.init_from,
-        model_config=_model_config(args),
+        model_config=_model_config(args, wc),
         progress=sys.stderr.isatty() or True,
     )
     if args.bundle_out:
@@ -183,14 +184,21 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _model_config(args: argparse.Namespace) -> PerceptionConfig | None:
-    """The architecture the flags ask for (None: the defaults; a --resume keeps the checkpoint's)."""
+def _model_config(args: argparse.Namespace, wc: Workcell) -> PerceptionConfig | None:
+    """The architecture the flags ask for, on top of ``--init-from``'s (else the defaults); None when no
+    flag changes it (the source's, or the defaults; a --resume keeps the checkpoint's)."""
     import dataclasses
 
+    from toolaware_core.perception.bundle import ModelBundle
     from toolaware_core.perception.config import PerceptionConfig
 
     over: dict[str, Any] = {"critic_motion": True} if args.critic_motion else {}
     for name in ("visibility_input", "memory_hold"):
         if getattr(args, name) is not None:
             over[name] = bool(getattr(args, name))
-    return dataclasses.replace(PerceptionConfig(), **over) if over else None
+    if not over:
+        return None
+    base = PerceptionConfig()
+    if args.init_from:
+        base = ModelBundle.load(args.init_from, wc).perception.config
+    return dataclasses.replace(base, **over)

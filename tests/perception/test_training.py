@@ -376,3 +376,60 @@ def test_rollouts_stagger_the_first_episodes(tiny_workcell):
     NominalRollouts(plain, seed=3)
     assert bool((plain.time_limit == plain.episode_steps).all())
     assert PerceptionTrainConfig().stagger_episodes
+
+
+def _visibility_bundle(tiny_workcell, tmp_path):
+    torch.manual_seed(4)
+    src = ModelBundle(
+        workcell_hash=ModelBundle.untrained(tiny_workcell).workcell_hash,
+        perception=PerceptionModel.from_workcell(tiny_workcell, PerceptionConfig(visibility_input=True)),
+        workcell_name=tiny_workcell.name,
+    )
+    return src, src.save(tmp_path / "src_vis.pt")
+
+
+def test_init_from_keeps_the_sources_architecture(tiny_workcell, tiny_world, tmp_path):
+    """Without a model config, a run started from a bundle builds the bundle's architecture (here its
+    "seen" input), so a critic-only run trains on the source's own occupancy head, not a random one."""
+    src, path = _visibility_bundle(tiny_workcell, tmp_path)
+    cfg = PerceptionTrainConfig.smoke(
+        num_envs=4, rollout_steps=3, updates_per_iter=2, max_updates_per_iter=2, minibatch=8, max_iters=1,
+        critic_only=True,
+    )  # fmt: skip
+    train_perception(tiny_workcell, tmp_path / "run", cfg, device="cpu", world_factory=_factory(tiny_world),
+                     progress=False, evaluate_at_end=False, init_from=path)  # fmt: skip
+    b = ModelBundle.load(tmp_path / "run" / "bundle.pt", tiny_workcell)
+    assert b.perception.config.visibility_input
+    torch.testing.assert_close(b.perception.cell1.weight, src.perception.cell1.weight, rtol=0, atol=0)
+
+
+def test_frozen_weights_that_do_not_fit_are_refused(tiny_workcell, tiny_world, tmp_path):
+    """A critic-only run whose model lacks the source's "seen" input cannot copy the frozen occupancy
+    head: an error names it, before any training."""
+    from toolaware_core.perception.train import unfilled_weights
+
+    src, path = _visibility_bundle(tiny_workcell, tmp_path)
+    plain = PerceptionModel.from_workcell(tiny_workcell, PerceptionConfig(visibility_input=False))
+    assert unfilled_weights(plain, src.perception) == ["cell1.weight"]
+    assert unfilled_weights(src.perception, plain) == []  # more inputs: the new column starts at zero
+    cfg = PerceptionTrainConfig.smoke(num_envs=4, max_iters=1, critic_only=True)
+    with pytest.raises(PerceptionConfigError, match="init_from.*cell1.weight"):
+        train_perception(tiny_workcell, tmp_path / "run", cfg, PerceptionConfig(visibility_input=False),
+                         device="cpu", world_factory=_factory(tiny_world), init_from=path)  # fmt: skip
+    assert not (tmp_path / "run" / "bundle.pt").exists()
+
+
+def test_cli_architecture_flags_apply_on_top_of_the_init_bundle(tiny_workcell, tmp_path):
+    import argparse
+
+    from app.commands import train_perception as cmd
+
+    _, path = _visibility_bundle(tiny_workcell, tmp_path)
+    p = argparse.ArgumentParser()
+    cmd.add_arguments(p)
+    args = p.parse_args(["--init-from", str(path), "--critic-motion", "--critic-only"])
+    cfg = cmd._model_config(args, tiny_workcell)
+    assert cfg is not None and cfg.critic_motion and cfg.visibility_input
+    assert cmd._model_config(p.parse_args(["--init-from", str(path)]), tiny_workcell) is None
+    off = cmd._model_config(p.parse_args(["--init-from", str(path), "--no-visibility-input"]), tiny_workcell)
+    assert off is not None and not off.visibility_input

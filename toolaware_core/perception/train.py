@@ -214,6 +214,17 @@ def _critic_bce(
     )
 
 
+def _grew_inputs(d: torch.Tensor, v: torch.Tensor) -> bool:
+    """Whether weight ``d`` is ``v`` with more inputs (dim 1), the rest of its shape the same."""
+    return (
+        d.dim() >= 2
+        and d.dim() == v.dim()
+        and d.shape[0] == v.shape[0]
+        and d.shape[2:] == v.shape[2:]
+        and d.shape[1] > v.shape[1]
+    )
+
+
 @torch.no_grad()
 def warm_start(model: PerceptionModel, source: PerceptionModel) -> int:
     """Copy ``source``'s weights into ``model`` where they fit; returns how many tensors were copied.
@@ -233,17 +244,37 @@ def warm_start(model: PerceptionModel, source: PerceptionModel) -> int:
         if d.shape == v.shape:
             d.copy_(v)
             n += 1
-        elif (
-            d.dim() >= 2
-            and d.dim() == v.dim()
-            and d.shape[0] == v.shape[0]
-            and d.shape[2:] == v.shape[2:]
-            and d.shape[1] > v.shape[1]
-        ):
+        elif _grew_inputs(d, v):
             d.zero_()
             d[:, : v.shape[1]].copy_(v)
             n += 1
     return n
+
+
+def unfilled_weights(model: PerceptionModel, source: PerceptionModel) -> list[str]:
+    """The names of ``model``'s tensors that :func:`warm_start` cannot fill from ``source``: absent there,
+    or of a shape it does not extend (fewer inputs than the source's, another output size)."""
+    src = source.state_dict()
+    out = []
+    for k, d in model.state_dict().items():
+        v = src.get(k)
+        if v is None or not (d.shape == v.shape or _grew_inputs(d, v)):
+            out.append(k)
+    return out
+
+
+def _require_frozen_weights(model: PerceptionModel, source: PerceptionModel, name: str) -> None:
+    """A critic-only or heads-only run trains on top of frozen weights: every one must come from the
+    source, or the run would train a head on an untrained (random) encoder or occupancy head."""
+    frozen = {k for k, p in model.named_parameters() if not p.requires_grad}
+    missing = [k for k in unfilled_weights(model, source) if k in frozen]
+    if missing:
+        raise PerceptionConfigError(
+            "init_from",
+            name,
+            f"a bundle whose frozen weights fit the model being trained; {', '.join(missing)} do not (the "
+            "model's inputs differ from the bundle's: drop the architecture flag that removes one)",
+        )
 
 
 def _save_checkpoint(
@@ -315,6 +346,11 @@ def train_perception(
         # the run's schedule-independent settings may change between chunks; the seed stays
         cfg = dataclasses.replace(cfg, seed=saved_cfg.seed)
         state = TrainState(**ck["state"])
+    src_bundle: ModelBundle | None = None
+    if ck is None and init_from is not None:
+        src_bundle = ModelBundle.load(init_from, workcell)
+        if model_config is None:  # the source's architecture (its inputs, its memory rule)
+            model_config = src_bundle.perception.config
     torch.manual_seed(cfg.seed + 7919 * state.runs)
     model = PerceptionModel.from_workcell(workcell, model_config).to(dev)
     if cfg.occ_near_pos_weight is not None and model.self_distance is None:
@@ -340,13 +376,14 @@ def train_perception(
         opt.load_state_dict(ck["optim"])
         if frozen_latent:  # a frozen-latent run carries its source's policy across chunks
             keep_policy = ck.get("policy")
-    elif init_from is not None:
-        src_bundle = ModelBundle.load(init_from, workcell)
+    elif src_bundle is not None:
         src = src_bundle.perception
         if frozen_latent:  # the latent stays: the source's policy stays valid and is carried over
             keep_policy = src_bundle.policy
         state.warm_start = str(init_from)
         state.warm_start_keys = warm_start(model, src)
+        if frozen_latent:
+            _require_frozen_weights(model, src, str(init_from))
         target.load_state_dict(model.state_dict())
     else:
         batch0 = rollouts.collect(model, max(2, cfg.rollout_steps // 2))
