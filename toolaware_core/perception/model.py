@@ -26,13 +26,14 @@ it makes the removal of the robot's own body precise at a small cost.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from toolaware_core.perception.blocks import cpu_blocks
 from toolaware_core.perception.config import PerceptionConfig
 from toolaware_core.perception.features import proprio_dim
 from toolaware_core.perception.motion import MOTION_FEATURES, NO_FRAME, motion_cells, motion_features
@@ -65,6 +66,11 @@ class PerceptionOutput:
     def occupancy(self) -> torch.Tensor:
         """(N, nx, ny, nz) occupancy probabilities (feed back as ``prev_occ``)."""
         return torch.sigmoid(self.occ_logits)
+
+
+def _cat_field(parts: list[Any]) -> Any:
+    """The blocks' values of one :class:`PerceptionOutput` field joined along the batch (None stays)."""
+    return None if parts[0] is None else torch.cat(parts)
 
 
 def _down(n: int) -> int:
@@ -209,7 +215,32 @@ class PerceptionModel(nn.Module):
 
         ``lagged_cells`` (N, M): the :meth:`motion_cells` of ``config.motion_lag_ticks`` ago
         (:class:`~toolaware_core.perception.motion.CellHistory`), read only by the motion features
-        (``config.critic_motion``); None: no older frame (the lagged features copy the current ones)."""
+        (``config.critic_motion``); None: no older frame (the lagged features copy the current ones).
+
+        On the CPU a batch of more than :data:`~toolaware_core.perception.blocks.CPU_BLOCK_ENVS` envs runs in blocks of that many (the
+        same function): the model's (N, C, M) passes are memory-bound, and a block's tensors stay in
+        the cache (``perception/blocks.py``)."""
+        blocks = cpu_blocks(voxels.shape[0], voxels.device)
+        if blocks is not None:
+            outs = [
+                self._forward_block(
+                    voxels[b], prev_occ[b], proprio[b], None if lagged_cells is None else lagged_cells[b]
+                )
+                for b in blocks
+            ]
+            return PerceptionOutput(
+                *(_cat_field([getattr(o, f.name) for o in outs]) for f in fields(outs[0]))
+            )
+        return self._forward_block(voxels, prev_occ, proprio, lagged_cells)
+
+    def _forward_block(
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        lagged_cells: torch.Tensor | None,
+    ) -> PerceptionOutput:
+        """:meth:`forward` on one block of envs."""
         n = voxels.shape[0]
         occ_in = voxels.clamp_min(0.0)
         chans = [occ_in, prev_occ]

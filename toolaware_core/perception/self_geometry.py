@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from toolaware_core.geometry.transforms import make_transform
+from toolaware_core.perception.blocks import cpu_blocks
 from toolaware_core.perception.features import JOINT_HISTORY
 
 if TYPE_CHECKING:
@@ -106,6 +107,9 @@ class SelfDistance(nn.Module):
         self.register_buffer("cells_sq", (cells * cells).sum(-1, keepdim=True))
         # (3, M) copy for the (N, 3, M) layout; not persistent: bundles keep their state-dict keys
         self.register_buffer("cells_t", cells.t().contiguous(), persistent=False)
+        # homogeneous cells [x; y; z; 1; |p|^2] (5, M) for the capsules' one product (not persistent)
+        cells_h = torch.cat([cells.t(), torch.ones(1, cells.shape[0]), self.cells_sq.t()]).contiguous()
+        self.register_buffer("cells_h", cells_h, persistent=False)
         self.size_slice, self.offset_slice = proprio_tool_slices(self.nq)
 
     @classmethod
@@ -147,17 +151,39 @@ class SelfDistance(nn.Module):
 
     def capsule_parts(self, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Signed distances [m] of the M voxel centres to each body capsule (N, C, M) and to the tool box
-        (N, M); :meth:`parts` takes the minimum over the capsules."""
+        (N, M); :meth:`parts` takes the minimum over the capsules. On the CPU a large batch runs in env
+        blocks (``perception/blocks.py``)."""
+        blocks = cpu_blocks(proprio.shape[0], proprio.device)
+        if blocks is None:
+            return self._capsule_parts_block(proprio)
+        outs = [self._capsule_parts_block(proprio[b]) for b in blocks]
+        return torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
+
+    def _capsule_parts_block(self, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`capsule_parts` on one block of envs."""
         T_all = self.joint_frames(proprio[:, : self.nq])
         aw = T_all[:, self.cap_idx] @ self.cap_pts  # (N, C, 4, 2)
         a, w = aw[..., :3, 0], aw[..., :3, 1]  # (N, C, 3) segment start and unit axis, base frame
-        pa_pw = torch.cat([a, w], dim=1) @ self.cells_t  # (N, 2C, M)
-        nc = a.shape[1]
-        pa, pw = pa_pw[:, :nc], pa_pw[:, nc:]
-        ap2 = self.cells_sq.t() - 2 * pa + (a * a).sum(-1)[..., None]
-        s = pw - (a * w).sum(-1)[..., None]
+        n, nc = a.shape[0], a.shape[1]
+        # |p - a|^2 = [-2a, |a|^2, 1] . [p, 1, |p|^2] and s = [w, -a.w, 0] . [p, 1, |p|^2]: one product
+        # with the homogeneous cells (5, M) gives both, (N, 2C, M)
+        one = torch.ones(n, nc, 1, dtype=a.dtype, device=a.device)
+        rows = torch.cat(
+            [
+                torch.cat([-2 * a, (a * a).sum(-1, keepdim=True), one], dim=-1),
+                torch.cat([w, -(a * w).sum(-1, keepdim=True), torch.zeros_like(one)], dim=-1),
+            ],
+            dim=1,
+        )
+        ap2_s = rows @ self.cells_h
+        ap2, s = ap2_s[:, :nc], ap2_s[:, nc:]
         t = torch.minimum(s.clamp_min(0.0), self.cap_len[:, None])
-        d_caps = (ap2 - t * (2 * s - t)).clamp_min(0.0).sqrt() - self.cap_r[:, None]  # (N, C, M)
+        if torch.is_grad_enabled() and proprio.requires_grad:
+            d2 = ap2 - t * (2 * s - t)
+            d_caps = d2.clamp_min(0.0).sqrt() - self.cap_r[:, None]  # (N, C, M)
+        else:  # the same in place: these (N, C, M) passes are memory-bound
+            d_caps = ap2.addcmul_(t, torch.sub(t, s, alpha=2))  # |p - a|^2 + t (t - 2 s)
+            d_caps = d_caps.clamp_min_(0.0).sqrt_().sub_(self.cap_r[:, None])
         # Tool box in the flange frame: local = R^T (p - t) - offset.
         Tf = T_all[:, self.flange_joint + 1] @ self.T_joint_flange
         Rt = Tf[:, :3, :3].transpose(1, 2)
