@@ -84,3 +84,25 @@ def test_blocked_capsule_distances_equal_one_pass(
     assert caps.shape == (N, sd.cap_len.shape[0], sd.cells.shape[0])
     torch.testing.assert_close(caps, caps1, rtol=0, atol=1e-6)
     torch.testing.assert_close(tool, tool1, rtol=0, atol=1e-6)
+
+
+def test_blocked_clearance_inputs_equal_one_pass(
+    tiny_workcell: Workcell, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from toolaware_core.perception.clearance import clearance_inputs, perceived_clearances, shelled_clearances
+
+    model = PerceptionModel.from_workcell(tiny_workcell)
+    sd = model.self_distance
+    assert sd is not None
+    vox, mem, pro, _ = _inputs(model)
+    occ = torch.rand_like(mem)
+    clr, shelled = clearance_inputs(sd, vox.clamp_min(0), mem, occ, pro, clearance=True, shelled=True)
+    assert shelled is not None
+    monkeypatch.setattr(blocks, "CPU_BLOCK_ENVS", 10**6)
+    torch.testing.assert_close(
+        clr, perceived_clearances(sd, vox.clamp_min(0), mem, occ, pro), rtol=0, atol=1e-6
+    )
+    for a, b in zip(shelled, shelled_clearances(sd, mem, occ, pro), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+    none, only = clearance_inputs(sd, vox, mem, occ, pro, clearance=False, shelled=True)
+    assert none is None and only is not None

@@ -37,12 +37,7 @@ from toolaware_core.control.inputs import (
 from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinematics
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
-from toolaware_core.perception.clearance import (
-    ClosingSpeed,
-    part_distances,
-    perceived_clearances,
-    shelled_clearances,
-)
+from toolaware_core.perception.clearance import ClosingSpeed, clearance_inputs
 from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
@@ -567,15 +562,14 @@ class ToolAwareController:
             q_ik = self._nominal(q_t.cpu(), T).to(self.device)
         clr = closing = None
         sd = self._self_distance
-        needs = "clearance" in self._inputs or self._closing is not None
-        parts = part_distances(sd, proprio) if needs and sd is not None else None  # shared by both features
-        if "clearance" in self._inputs:
+        if "clearance" in self._inputs or self._closing is not None:
             assert sd is not None  # checked by the constructor
-            clr = perceived_clearances(sd, vox.float(), self._prev_occ, occ, proprio, parts=parts)
-        if self._closing is not None:
-            assert sd is not None
-            pred, mem = shelled_clearances(sd, self._prev_occ, occ, proprio, parts=parts)
-            closing = self._closing.update(pred, mem)
+            clr, shelled = clearance_inputs(
+                sd, vox.float(), self._prev_occ, occ, proprio,
+                clearance="clearance" in self._inputs, shelled=self._closing is not None,
+            )  # fmt: skip
+            if self._closing is not None and shelled is not None:
+                closing = self._closing.update(*shelled)
         out = policy_inputs(
             self._inputs, q=q_t, q_ik=q_ik, action_scale=self.policy.action_scale, clearance=clr,
             closing=closing,

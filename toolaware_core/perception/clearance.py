@@ -29,6 +29,7 @@ from __future__ import annotations
 import torch
 
 from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.blocks import cpu_blocks
 from toolaware_core.perception.self_geometry import SelfDistance
 
 CLEARANCE_KINDS = ("pred", "memory", "measured")
@@ -77,6 +78,36 @@ def part_distances(self_distance: SelfDistance, proprio: torch.Tensor) -> tuple[
     d_caps, d_tool = self_distance.capsule_parts(proprio)
     d = torch.cat([d_caps, d_tool[:, None]], dim=1)
     return d, torch.minimum(d_caps.amin(1), d_tool)[:, None]
+
+
+def clearance_inputs(
+    self_distance: SelfDistance,
+    voxels: torch.Tensor,
+    prev_occ: torch.Tensor,
+    occ: torch.Tensor,
+    proprio: torch.Tensor,
+    clearance: bool,
+    shelled: bool,
+) -> tuple[torch.Tensor | None, tuple[torch.Tensor, torch.Tensor] | None]:
+    """What the policy's optional inputs read from one tick's grids: :func:`perceived_clearances` (when
+    ``clearance``) and the :func:`shelled_clearances` pair (when ``shelled``), from one
+    :func:`part_distances` of ``proprio``; on the CPU in env blocks (``perception/blocks.py``).
+    Arguments as :func:`perceived_clearances`; defaults for the distances."""
+    blocks = cpu_blocks(proprio.shape[0], proprio.device) or [slice(None)]
+    clr: list[torch.Tensor] = []
+    pred: list[torch.Tensor] = []
+    mem: list[torch.Tensor] = []
+    for b in blocks:
+        parts = part_distances(self_distance, proprio[b])  # shared by both features
+        if clearance:
+            clr.append(
+                perceived_clearances(self_distance, voxels[b], prev_occ[b], occ[b], proprio[b], parts=parts)
+            )
+        if shelled:
+            p, m = shelled_clearances(self_distance, prev_occ[b], occ[b], proprio[b], parts=parts)
+            pred.append(p)
+            mem.append(m)
+    return (torch.cat(clr) if clearance else None), ((torch.cat(pred), torch.cat(mem)) if shelled else None)
 
 
 def _nearest(d: torch.Tensor, hit: torch.Tensor, far_m: float) -> torch.Tensor:
@@ -173,6 +204,7 @@ __all__ = [
     "CLEARANCE_KINDS",
     "ClosingSpeed",
     "clearance_dim",
+    "clearance_inputs",
     "part_distances",
     "perceived_clearances",
     "shelled_clearances",

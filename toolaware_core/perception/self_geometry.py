@@ -62,6 +62,7 @@ class SelfDistance(nn.Module):
     T_joint_flange: torch.Tensor
     cells: torch.Tensor
     cells_t: torch.Tensor
+    cells_h: torch.Tensor
 
     def __init__(self, chain: KinematicChain, cells_base: np.ndarray) -> None:
         super().__init__()

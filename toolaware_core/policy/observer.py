@@ -14,12 +14,7 @@ from typing import Any, Protocol
 import torch
 
 from toolaware_core.errors import ToolawareError
-from toolaware_core.perception.clearance import (
-    ClosingSpeed,
-    part_distances,
-    perceived_clearances,
-    shelled_clearances,
-)
+from toolaware_core.perception.clearance import ClosingSpeed, clearance_inputs
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
 
@@ -132,11 +127,11 @@ class PerceptionMemory:
                 raise ToolawareError(
                     "perceived clearances need a perception model with a self-distance channel"
                 )
-            parts = part_distances(sd, proprio)  # shared by both features
-            if clearance:
-                clr = perceived_clearances(sd, voxels, prev, occ, proprio, parts=parts)
-            if self._closing_args is not None:
-                pred, mem = shelled_clearances(sd, prev, occ, proprio, parts=parts)
+            clr, shelled = clearance_inputs(
+                sd, voxels, prev, occ, proprio, clearance=clearance, shelled=self._closing_args is not None
+            )
+            if shelled is not None and self._closing_args is not None:
+                pred, mem = shelled
                 if self.closing is None:
                     res_m, dt, tau_s = self._closing_args
                     self.closing = ClosingSpeed(
