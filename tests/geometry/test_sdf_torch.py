@@ -70,3 +70,30 @@ def test_segment_segment_distance_matches_numpy_reference() -> None:
     got = segment_segment_distance(*(torch.from_numpy(a[:, i]) for i in range(4))).numpy()
     ref = np.array([segment_distance(*r) for r in a])
     np.testing.assert_allclose(got, ref, atol=1e-9)
+
+
+def test_segment_point_distance_matches_the_numpy_reference() -> None:
+    """The Gram-form point-segment distance against the numpy segment distance (a point as a
+    degenerate segment), in float32 at workcell scale: random points, points on the segments, and a
+    degenerate segment."""
+    from toolaware_core.geometry.sdf_torch import segment_point_distance
+
+    rng = np.random.default_rng(4)
+    B, C, P = 3, 4, 60
+    a = rng.uniform(-0.5, 1.0, (B, C, 3))
+    b = a + rng.normal(0, 0.2, (B, C, 3))
+    b[0, 0] = a[0, 0]  # a point
+    p = rng.uniform(-0.6, 1.1, (B, P, 3))
+    u = rng.uniform(0, 1, (B, 10, 1))
+    p[:, :10] = a[:, 1:2] + u * (b[:, 1:2] - a[:, 1:2])  # on segment 1
+    got = segment_point_distance(*(torch.tensor(x, dtype=torch.float32) for x in (a, b, p))).numpy()
+    ref = np.array(
+        [
+            [[segment_distance(a[i, c], b[i, c], p[i, k], p[i, k]) for k in range(P)] for c in range(C)]
+            for i in range(B)
+        ]
+    )
+    off = ref > 0.005
+    np.testing.assert_allclose(got[off], ref[off], atol=5e-5, rtol=0)
+    np.testing.assert_allclose(got[~off], ref[~off], atol=1e-3, rtol=0)  # at contact: under a millimetre
+    assert (~off).sum() >= 3 * 10

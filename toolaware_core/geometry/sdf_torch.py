@@ -96,10 +96,19 @@ def segment_point_distance(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) ->
     """Distances (B, C, P) [m] from segments a, b (B, C, 3) to points p (B, P, 3): every segment to
     every point of its batch row (a degenerate segment measures from its point). Cheaper than
     :func:`segment_segment_distance` with point segments, for the many-points case."""
+    # Gram form on (B, C, P) tensors, no (B, C, P, 3) temporaries: with the points centred per batch
+    # row, |p - a|^2 = |p|^2 - 2 p.a + |a|^2 and (p - a).ab come from one batched product each, and
+    # |p - a - t ab|^2 = |p - a|^2 - 2 t (p - a).ab + t^2 |ab|^2 (float32 at workcell scale: within
+    # 1 mm at contact, 0.05 mm beyond 5 mm; tests/geometry/test_sdf_torch.py); 4x faster on the CPU
+    c = a.mean(1, keepdim=True)  # (B, 1, 3)
+    a, b, p = a - c, b - c, p - c
     ab = b - a
-    ap = p[:, None] - a[:, :, None]  # (B, C, P, 3)
-    t = (ap * ab[:, :, None]).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)[..., None]
-    return (ap - t.clamp(0.0, 1.0)[..., None] * ab[:, :, None]).norm(dim=-1)
+    pt = p.transpose(1, 2)  # (B, 3, P)
+    ab2 = (ab * ab).sum(-1, keepdim=True)  # (B, C, 1)
+    s = torch.baddbmm(-(a * ab).sum(-1, keepdim=True), ab, pt)  # (p - a).ab
+    ap2 = torch.baddbmm((a * a).sum(-1, keepdim=True), a, pt, alpha=-2.0) + (p * p).sum(-1)[:, None]
+    t = (s / ab2.clamp_min(1e-12)).clamp(0.0, 1.0)
+    return (ap2 - t * (2.0 * s - t * ab2)).clamp_min(0.0).sqrt()
 
 
 def segment_segment_distance(
