@@ -217,9 +217,9 @@ class PerceptionModel(nn.Module):
         (:class:`~toolaware_core.perception.motion.CellHistory`), read only by the motion features
         (``config.critic_motion``); None: no older frame (the lagged features copy the current ones).
 
-        On the CPU a batch of more than :data:`~toolaware_core.perception.blocks.CPU_BLOCK_ENVS` envs runs in blocks of that many (the
-        same function): the model's (N, C, M) passes are memory-bound, and a block's tensors stay in
-        the cache (``perception/blocks.py``)."""
+        On the CPU a batch of more than ``CPU_BLOCK_ENVS`` envs runs in blocks of that many (the same
+        function): the model's (N, C, M) passes are memory-bound, and a block's tensors stay in the
+        cache (``perception/blocks.py``)."""
         blocks = cpu_blocks(voxels.shape[0], voxels.device)
         if blocks is not None:
             outs = [

@@ -303,7 +303,8 @@ def train_perception(
     """Train (or resume training) for ``workcell``; write checkpoint.pt and bundle.pt into ``out_dir``.
 
     ``init_from``: a bundle of the same workcell whose perception weights start a new run (see
-    :func:`warm_start`); ignored when resuming from a checkpoint.
+    :func:`warm_start`); ignored when resuming from a checkpoint. ``model_config``: the architecture
+    (None: ``init_from``'s, else the defaults; a resumed checkpoint keeps its own).
 
     Returns a summary dict (iterations, samples, elapsed_s, losses, metrics, paths).
     """
