@@ -55,8 +55,16 @@ def _brute(points, a, b, r, T, size, offset, fixtures, cfg):  # type: ignore[no-
     return out
 
 
-@pytest.mark.parametrize("min_neighbours", [0, 1, 2])
-def test_filter_against_brute_force(min_neighbours: int) -> None:
+@pytest.mark.parametrize(
+    ("min_neighbours", "one_env_chunks"), [(0, False), (1, False), (2, False), (2, True)]
+)
+def test_filter_against_brute_force(
+    min_neighbours: int, one_env_chunks: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if one_env_chunks:  # every env its own chunk of point-capsule pairs
+        import toolaware_core.perception.near_points as near_points
+
+        monkeypatch.setattr(near_points, "PAIR_CHUNK_CPU", 1)
     g = torch.Generator().manual_seed(0)
     N, P, Cn = 3, 400, 4
     a = torch.rand(N, Cn, 3, generator=g) * 0.4

@@ -35,7 +35,11 @@ from toolaware_core.errors import ToolawareError
 from toolaware_core.geometry.sdf_torch import box_sdf_local, prism_sdf, segment_point_distance
 
 PAIR_CHUNK = 4_000_000
-"""Point-capsule pairs per chunk of environments (bounds peak memory on large batches)."""
+"""Point-capsule pairs per chunk of environments on a GPU (bounds peak memory on large batches)."""
+PAIR_CHUNK_CPU = 1_000_000
+"""The same on the CPU, where the chunk's passes are memory-bound: 200 envs x 4,871 returns on this
+project's VM, one thread, took 308-431 ms in chunks of 4 M pairs, 189-282 ms of 1 M, 207-296 ms of
+0.25 M (session 20)."""
 
 
 @dataclass(frozen=True)
@@ -134,7 +138,8 @@ def near_obstacle_points(
     out = torch.full((N, int(cfg.count), 3), float("inf"), dtype=points.dtype, device=points.device)
     if N == 0 or k == 0:
         return out
-    step = max(1, PAIR_CHUNK // max(P * cap_a.shape[1], 1))
+    pairs = PAIR_CHUNK_CPU if points.device.type == "cpu" else PAIR_CHUNK
+    step = max(1, pairs // max(P * cap_a.shape[1], 1))
     for s in range(0, N, step):
         sl = slice(s, s + step)
         p = points[sl]
