@@ -12,6 +12,7 @@ from toolaware_core.perception import blocks
 from toolaware_core.perception.blocks import cpu_blocks
 from toolaware_core.perception.config import PerceptionConfig
 from toolaware_core.perception.model import PerceptionModel
+from toolaware_core.perception.self_geometry import SelfDistance
 from toolaware_core.workcell import Workcell
 
 N = 2 * blocks.CPU_BLOCK_ENVS + 7  # three blocks, the last one short
@@ -24,6 +25,12 @@ def test_cpu_blocks_cover_the_batch() -> None:
     got = cpu_blocks(N, cpu)
     assert got is not None and len(got) == 3
     assert torch.equal(torch.cat([torch.arange(N)[b] for b in got]), torch.arange(N))
+
+
+def _with_self_distance(wc: Workcell) -> tuple[PerceptionModel, SelfDistance]:
+    model = PerceptionModel.from_workcell(wc)
+    assert model.self_distance is not None
+    return model, model.self_distance
 
 
 def _inputs(model: PerceptionModel) -> tuple[torch.Tensor, ...]:
@@ -73,9 +80,7 @@ def test_blocked_forward_equals_one_pass(
 def test_blocked_capsule_distances_equal_one_pass(
     tiny_workcell: Workcell, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    model = PerceptionModel.from_workcell(tiny_workcell)
-    sd = model.self_distance
-    assert sd is not None
+    model, sd = _with_self_distance(tiny_workcell)
     _, _, pro, _ = _inputs(model)
     with torch.no_grad():
         caps, tool = sd.capsule_parts(pro)
@@ -91,9 +96,7 @@ def test_blocked_clearance_inputs_equal_one_pass(
 ) -> None:
     from toolaware_core.perception.clearance import clearance_inputs, perceived_clearances, shelled_clearances
 
-    model = PerceptionModel.from_workcell(tiny_workcell)
-    sd = model.self_distance
-    assert sd is not None
+    model, sd = _with_self_distance(tiny_workcell)
     vox, mem, pro, _ = _inputs(model)
     occ = torch.rand_like(mem)
     clr, shelled = clearance_inputs(sd, vox.clamp_min(0), mem, occ, pro, clearance=True, shelled=True)
