@@ -53,6 +53,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "at zero with --init-from)",
     )
     p.add_argument(
+        "--critic-path",
+        action="store_true",
+        help="give the critic the path look-ahead: the nominal IK's next 0.5 s and its clearance to the "
+        "predicted cells (docs/perception.md, session 21; new inputs start at zero with --init-from)",
+    )
+    p.add_argument(
         "--visibility-input",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -193,6 +199,8 @@ def _model_config(args: argparse.Namespace, wc: Workcell) -> PerceptionConfig | 
     from toolaware_core.perception.config import PerceptionConfig
 
     over: dict[str, Any] = {"critic_motion": True} if args.critic_motion else {}
+    if args.critic_path:
+        over["critic_path"] = True
     for name in ("visibility_input", "memory_hold"):
         if getattr(args, name) is not None:
             over[name] = bool(getattr(args, name))

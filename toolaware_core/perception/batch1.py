@@ -43,6 +43,8 @@ def supports(model: PerceptionModel) -> bool:
         return False
     if getattr(model, "measured", False) and not hasattr(model, "measured_radii"):
         return False
+    if getattr(model, "path", False):  # the path look-ahead: the model's own forward is traced
+        return False
     if len(model.mlp) != 3 or not isinstance(model.mlp[1], nn.ELU) or len(model.critic) != 3:
         return False
     sd = model.self_distance

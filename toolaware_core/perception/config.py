@@ -84,6 +84,19 @@ class PerceptionConfig:
     the arm's joint displacement over that lag. The caller keeps the older cells
     (:class:`~toolaware_core.perception.motion.CellHistory`). Needs ``critic_measured``. Bundles written
     before this field existed load with it off."""
+    critic_path: bool = False
+    """Also give the critic the *path look-ahead* (:mod:`~toolaware_core.perception.path_lookahead`):
+    ``path_steps`` poses of the nominal IK's coarse future path toward the target (from the proprio
+    vector), and at each the distance of the body and of the tool box to the nearest cell predicted
+    occupied beyond the measured shell, for this tick's prediction and for the memory input (2 x 2 x
+    ``path_steps`` features). Needs ``critic_measured``. Bundles written before this field existed load
+    with it off."""
+    path_steps: int = 5
+    """Poses of the path look-ahead."""
+    path_stride_ticks: int = 5
+    """Control ticks per path step (5 x 5 ticks = 0.5 s at 50 Hz, the critic label's horizon)."""
+    path_clip_m: float = 0.3
+    """Path look-ahead distances are clipped at this and divided by it [m]."""
     visibility_input: bool = False
     """Let the decoder's per-cell head read which cells the cameras saw this frame: the input grid is
     then an observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen; the batched
@@ -136,6 +149,16 @@ class PerceptionConfig:
                 self.motion_clip_m,
                 f"a distance > measured_inner_m ({self.measured_inner_m} m)",
             )
+        for name in ("path_steps", "path_stride_ticks"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise PerceptionConfigError(name, v, "a positive integer")
+        if not (math.isfinite(self.path_clip_m) and self.path_clip_m > self.measured_inner_m):
+            raise PerceptionConfigError(
+                "path_clip_m", self.path_clip_m, f"a distance > measured_inner_m ({self.measured_inner_m} m)"
+            )
+        if self.critic_path and not (self.critic_measured and self.critic_proximity):
+            raise PerceptionConfigError("critic_path", True, "with critic_measured and critic_proximity on")
         if self.critic_motion and not (self.critic_measured and self.critic_proximity):
             raise PerceptionConfigError("critic_motion", True, "with critic_measured and critic_proximity on")
 

@@ -34,9 +34,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from toolaware_core.perception.blocks import cpu_blocks
-from toolaware_core.perception.config import PerceptionConfig
+from toolaware_core.perception.config import PerceptionConfig, PerceptionConfigError
 from toolaware_core.perception.features import proprio_dim
 from toolaware_core.perception.motion import MOTION_FEATURES, NO_FRAME, motion_cells, motion_features
+from toolaware_core.perception.path_lookahead import NominalPath, path_clearances
 from toolaware_core.perception.self_geometry import SelfDistance
 
 if TYPE_CHECKING:
@@ -105,6 +106,7 @@ class PerceptionModel(nn.Module):
         config: PerceptionConfig | None = None,
         self_distance: SelfDistance | None = None,
         measured_mask: torch.Tensor | None = None,
+        nominal_path: NominalPath | None = None,
     ) -> None:
         super().__init__()
         cfg = config if config is not None else PerceptionConfig()
@@ -159,6 +161,13 @@ class PerceptionModel(nn.Module):
         n_prox = 2 * len(cfg.proximity_radii_m) if self.proximity else 0
         n_prox += 2 * len(cfg.measured_radii_m) if self.measured else 0
         n_prox += MOTION_FEATURES if self.motion else 0
+        self.path = self.measured and cfg.critic_path
+        if self.path and nominal_path is None:
+            raise PerceptionConfigError(
+                "critic_path", True, "a model built with its nominal path (PerceptionModel.from_workcell)"
+            )
+        self.nominal_path = nominal_path if self.path else None
+        n_prox += 4 * cfg.path_steps if self.path else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
         self.critic = nn.Sequential(
             nn.Linear(cfg.latent_dim + n_prox, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 2)
@@ -180,8 +189,18 @@ class PerceptionModel(nn.Module):
         chain = load_chain(wc)
         sd = SelfDistance.from_workcell(wc, chain) if cfg.self_distance else None
         mask = fixture_free_cells(wc) if cfg.critic_measured else None
+        path = (
+            NominalPath.from_workcell(wc, chain, cfg.path_steps, cfg.path_stride_ticks)
+            if cfg.critic_path
+            else None
+        )
         return cls(
-            wc.workspace.grid_shape, proprio_dim(chain.nq), config=cfg, self_distance=sd, measured_mask=mask
+            wc.workspace.grid_shape,
+            proprio_dim(chain.nq),
+            config=cfg,
+            self_distance=sd,
+            measured_mask=mask,
+            nominal_path=path,
         )
 
     def set_proprio_normalizer(self, mean: torch.Tensor, std: torch.Tensor) -> None:
@@ -276,6 +295,8 @@ class PerceptionModel(nn.Module):
                 feats.append(self.measured_features(occ_in, parts[0], parts[1]))
             if self.motion:
                 feats.append(self.motion_features(occ, lagged_cells, proprio, parts[0], parts[1]))
+            if self.path:
+                feats.append(self.path_features(occ, prev_occ, proprio, parts[0], parts[1]))
             c_in = torch.cat(feats, dim=-1)
         else:
             c_in = z
@@ -318,6 +339,35 @@ class PerceptionModel(nn.Module):
         fb = (x * (out & (d_body[:, None] < self.measured_radii))).amax(-1)
         ft = (x * (out & (d_tool[:, None] < self.measured_radii))).amax(-1)
         return torch.cat([fb, ft], dim=-1)
+
+    def path_features(
+        self,
+        occ_logits: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        d_body: torch.Tensor,
+        d_tool: torch.Tensor,
+    ) -> torch.Tensor:
+        """(N, 4 K) critic features of the path look-ahead (:mod:`~toolaware_core.perception.path_lookahead`):
+        the body's and the tool box's distance at each of the nominal IK's K path poses to the nearest
+        cell predicted occupied this tick (occupancy logit > 0), then the same for the memory input
+        (> 0.5), counting only cells beyond ``measured_inner_m`` of body and tool box now (their own
+        points fall nearer) and off the fixtures. Computed without gradient (inputs of the critic only).
+
+        Args:
+            occ_logits: (N, nx, ny, nz) predicted occupancy logits of this tick.
+            prev_occ: (N, nx, ny, nz) the memory input.
+            proprio: (N, P).
+            d_body, d_tool: (N, M) cell distances to the body capsules and to the tool box now [m].
+        """
+        assert self.nominal_path is not None and self.self_distance is not None
+        n = occ_logits.shape[0]
+        with torch.no_grad():
+            keep = (torch.minimum(d_body, d_tool) > self.config.measured_inner_m) & (self.measured_mask > 0)
+            now = (occ_logits.reshape(n, -1) > 0) & keep
+            mem = (prev_occ.reshape(n, -1) > 0.5) & keep
+            path_q = self.nominal_path(proprio)
+            return path_clearances(self.self_distance, proprio, path_q, [now, mem], self.config.path_clip_m)
 
     def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:
         """(N, M) bool: this tick's cells for :class:`~toolaware_core.perception.motion.CellHistory`
