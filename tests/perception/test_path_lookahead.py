@@ -168,3 +168,21 @@ def test_the_cli_flag_turns_the_path_look_ahead_on(tiny_workcell) -> None:  # no
 def test_path_config_errors_name_the_field(kw: dict, field: str) -> None:
     with pytest.raises(PerceptionConfigError, match=field):
         PerceptionConfig(**kw)
+
+
+def test_a_path_model_bundle_loads_with_its_path(tiny_workcell, tmp_path) -> None:  # noqa: ANN001
+    from toolaware_core.perception.bundle import ModelBundle
+
+    cfg = PerceptionConfig(critic_path=True, path_steps=3, path_stride_ticks=4)
+    b = ModelBundle.untrained(tiny_workcell, cfg, seed=2)
+    _randomize(b.perception, 4)
+    c = ModelBundle.load(b.save(tmp_path / "m.pt"), tiny_workcell)
+    assert c.perception.nominal_path is not None and c.perception.config.path_steps == 3
+    assert c.perception.nominal_path.step_s == pytest.approx(4 * tiny_workcell.dt)
+    rng = np.random.default_rng(6)
+    pr = torch.cat([_proprio(load_chain_cached(b.perception), rng) for _ in range(2)])
+    x = torch.as_tensor(rng.random((2, *b.perception.grid_shape)) < 0.2, dtype=torch.float32)
+    with torch.no_grad():
+        o1, o2 = b.perception(x, x * 0.5, pr), c.perception(x, x * 0.5, pr)
+    torch.testing.assert_close(o2.v_body_logit, o1.v_body_logit)
+    torch.testing.assert_close(o2.v_tool_logit, o1.v_tool_logit)
