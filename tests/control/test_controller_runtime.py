@@ -267,6 +267,32 @@ def test_critic_motion_features_run_frozen_and_eager_alike(workcell: Workcell) -
 
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_critic_path_look_ahead_runs_frozen_and_eager_alike(workcell: Workcell) -> None:
+    """A perception model with the critic's path look-ahead: no fused graph (the model's traced
+    forward at batch 1), and frozen and eager paths give the same critics and commands."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.perception.model import PerceptionModel
+    from toolaware_core.perception.train import warm_start
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    cfg = dataclasses.replace(b.perception.config, critic_path=True)
+    m = PerceptionModel.from_workcell(workcell, cfg)
+    warm_start(m, b.perception)
+    with torch.no_grad():
+        m.critic[0].weight[:, -4 * cfg.path_steps :].normal_(0, 1.0)  # the path inputs count
+    b2 = dataclasses.replace(b, perception=m.eval())
+    depth = bench_frames(workcell, 1)[0][0]
+    runs = []
+    for freeze in (False, True):
+        c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=freeze, critic_threshold=0.0))
+        assert c._fused is None
+        cmds, _, _ = _drive(c, depth, 4)
+        runs.append([(k.diag.v_body, k.diag.v_tool, *k.q_des) for k in cmds])
+    np.testing.assert_allclose(np.array(runs[1]), np.array(runs[0]), atol=1e-5)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
 def test_visibility_model_reads_the_observation_grid(workcell: Workcell) -> None:
     """A model with ``visibility_input``: the controller hands it the observation grid (the depth
     image's cells, UNSEEN where the camera saw no centre), from a depth image and from its cloud alike,
