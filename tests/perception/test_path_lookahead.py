@@ -13,6 +13,7 @@ import torch
 from toolaware_core.perception.config import PerceptionConfig, PerceptionConfigError
 from toolaware_core.perception.model import FrozenPerception, PerceptionModel
 from toolaware_core.perception.path_lookahead import NominalPath, path_clearances, target_pose_from_proprio
+from toolaware_core.perception.self_geometry import SelfDistance
 from toolaware_core.perception.train import warm_start
 from toolaware_core.world import BatchedWorld, WorldConfig
 from toolaware_core.world.nominal_ik import diff_ik_step_batched
@@ -39,7 +40,7 @@ def test_one_path_step_of_one_tick_is_the_worlds_nominal_action(tiny_workcell) -
     world, proprio = _world(tiny_workcell)
     chain = load_chain_cached(PerceptionModel.from_workcell(tiny_workcell))
     path = NominalPath.from_workcell(tiny_workcell, chain, steps=1, stride_ticks=1)
-    got = path(proprio)
+    got = path(proprio, SelfDistance.from_workcell(tiny_workcell, chain))
     assert got.shape == (4, 1, world.nq)
     torch.testing.assert_close(got[:, 0], world.nominal_action().to(got.dtype), atol=1e-5, rtol=0)
 
@@ -48,7 +49,7 @@ def test_the_path_chains_coarse_ik_steps_toward_the_target(tiny_workcell) -> Non
     world, proprio = _world(tiny_workcell)
     chain = load_chain_cached(PerceptionModel.from_workcell(tiny_workcell))
     path = NominalPath.from_workcell(tiny_workcell, chain, steps=4, stride_ticks=5)
-    got = path(proprio)
+    got = path(proprio, SelfDistance.from_workcell(tiny_workcell, chain))
     q = world.q.clone()
     for k in range(4):  # the world's own IK, each step 5 ticks long
         q = diff_ik_step_batched(
@@ -93,6 +94,16 @@ def test_path_clearances_match_a_loop_over_envs_poses_and_cells(workcell) -> Non
                     want[i, (2 * s + part) * k + j] = max(near, 0.0) / clip
     np.testing.assert_allclose(got, want, atol=1e-6)
     assert np.all(got[1, : 2 * k] == 1.0) and np.all(got[:, 2 * k :] < 1.0)
+    for i in range(n):  # batch 1 measures its own cells (another code path), the same values
+        one = path_clearances(
+            m.self_distance, pr[i : i + 1], path_q[i : i + 1], [c[i : i + 1] for c in cells], clip
+        )
+        np.testing.assert_allclose(one.numpy()[0], want[i], atol=1e-6)
+    none = [torch.zeros(1, M, dtype=torch.bool)] * 2  # no cell at all: every distance clips
+    assert torch.all(path_clearances(m.self_distance, pr[:1], path_q[:1], none, clip) == 1.0)
+    assert torch.all(
+        path_clearances(m.self_distance, pr[:2], path_q[:2], [x.expand(2, M) for x in none], clip) == 1.0
+    )
 
 
 def test_path_features_count_only_cells_off_the_shell_and_the_fixtures(workcell) -> None:  # noqa: ANN001
@@ -108,7 +119,9 @@ def test_path_features_count_only_cells_off_the_shell_and_the_fixtures(workcell)
     got = m.path_features(occ, prev, pr, db, dt)
     keep = (torch.minimum(db, dt) > m.config.measured_inner_m) & (m.measured_mask.reshape(1, M) > 0)
     cells = [(occ.reshape(2, M) > 0) & keep, (prev.reshape(2, M) > 0.5) & keep]
-    want = path_clearances(m.self_distance, pr, m.nominal_path(pr), cells, m.config.path_clip_m)
+    want = path_clearances(
+        m.self_distance, pr, m.nominal_path(pr, m.self_distance), cells, m.config.path_clip_m
+    )
     torch.testing.assert_close(got, want)
     # env 1's arm is in the grid: cells inside its shell or on a fixture change nothing, open ones do
     inner = ~keep[1]
@@ -143,6 +156,10 @@ def test_a_path_model_warm_started_from_one_without_computes_the_same_values(tin
     with torch.no_grad():
         f = frozen(x[:1], x[:1] * 0.5, pr[:1])
     np.testing.assert_allclose(float(f.v_body_logit.reshape(-1)[0]), float(c.v_body_logit[0]), atol=1e-4)
+    with torch.no_grad():  # a traced batch > 1 measures the whole grid (no count baked in)
+        f3 = FrozenPerception(m, batch=3)(x, x * 0.5, pr)
+    torch.testing.assert_close(f3.v_body_logit, c.v_body_logit, atol=1e-4, rtol=0)
+    torch.testing.assert_close(f3.v_tool_logit, c.v_tool_logit, atol=1e-4, rtol=0)
 
 
 def test_the_cli_flag_turns_the_path_look_ahead_on(tiny_workcell) -> None:  # noqa: ANN001

@@ -366,7 +366,7 @@ class PerceptionModel(nn.Module):
             keep = (torch.minimum(d_body, d_tool) > self.config.measured_inner_m) & (self.measured_mask > 0)
             now = (occ_logits.reshape(n, -1) > 0) & keep
             mem = (prev_occ.reshape(n, -1) > 0.5) & keep
-            path_q = self.nominal_path(proprio)
+            path_q = self.nominal_path(proprio, self.self_distance)
             return path_clearances(self.self_distance, proprio, path_q, [now, mem], self.config.path_clip_m)
 
     def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:

@@ -53,11 +53,29 @@ def target_pose_from_proprio(proprio: torch.Tensor, nq: int) -> torch.Tensor:
     return T
 
 
+class _GeometryJacobian:
+    """Flange pose and geometric Jacobian (base frame, ``BatchedKinematics.jacobian``'s convention) from
+    the self-distance's joint frames: one batched Rodrigues for every joint, fewer ops than the generic
+    kinematics (which matters at batch 1)."""
+
+    def __init__(self, geometry: SelfDistance, axes: torch.Tensor) -> None:
+        self.geometry = geometry
+        self.axes = axes
+
+    def jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        g = self.geometry
+        T_all = g.joint_frames(q)  # (N, nq + 1, 4, 4), index 0 the base
+        T = T_all[:, g.flange_joint + 1] @ g.T_joint_flange
+        z = (T_all[:, 1:, :3, :3] @ self.axes[:, :, None]).squeeze(-1)  # (N, nq, 3) joint axes
+        lin = torch.linalg.cross(z, T[:, None, :3, 3] - T_all[:, 1:, :3, 3])
+        return T, torch.cat([lin.transpose(1, 2), z.transpose(1, 2)], dim=1)
+
+
 class NominalPath(nn.Module):
     """The nominal IK's coarse future path from the proprio vector: (N, P) -> (N, steps, nq) [rad].
 
     Args:
-        chain: the robot's kinematic chain (flange = its ``ee_frame``).
+        chain: the robot's kinematic chain (flange = its ``ee_frame``; joint axes and limits).
         ik: the nominal IK's gains and limits (the training world's: ``world.nominal_ik_config``).
         dt: control period [s].
         steps: path poses.
@@ -67,20 +85,21 @@ class NominalPath(nn.Module):
     q_lower: torch.Tensor
     q_upper: torch.Tensor
     dq_max: torch.Tensor
+    axes: torch.Tensor
 
     def __init__(
         self, chain: KinematicChain, ik: NominalIKConfig, dt: float, steps: int, stride_ticks: int
     ) -> None:
         super().__init__()
-        self.chain = chain
         self.ik = ik
         self.nq = int(chain.nq)
         self.step_s = float(dt) * int(stride_ticks)
         self.steps = int(steps)
-        self.register_buffer("q_lower", torch.as_tensor(chain.q_lower, dtype=torch.float32), persistent=False)
-        self.register_buffer("q_upper", torch.as_tensor(chain.q_upper, dtype=torch.float32), persistent=False)
-        self.register_buffer("dq_max", torch.as_tensor(chain.dq_max, dtype=torch.float32), persistent=False)
-        self._kin: dict[str, object] = {}
+        f = torch.float32
+        self.register_buffer("q_lower", torch.as_tensor(chain.q_lower, dtype=f), persistent=False)
+        self.register_buffer("q_upper", torch.as_tensor(chain.q_upper, dtype=f), persistent=False)
+        self.register_buffer("dq_max", torch.as_tensor(chain.dq_max, dtype=f), persistent=False)
+        self.register_buffer("axes", torch.as_tensor(chain.axes, dtype=f), persistent=False)
 
     @classmethod
     def from_workcell(cls, wc: Workcell, chain: KinematicChain, steps: int, stride_ticks: int) -> NominalPath:
@@ -91,17 +110,10 @@ class NominalPath(nn.Module):
         w = WorldConfig()
         return cls(chain, nominal_ik_config(wc, w.ik_gain, w.ik_speed_margin), wc.dt, steps, stride_ticks)
 
-    def _kinematics(self, device: torch.device) -> object:
-        key = str(device)
-        if key not in self._kin:
-            from toolaware_core.robot.fk_torch import BatchedKinematics
-
-            self._kin[key] = BatchedKinematics(self.chain, device=device, dtype=torch.float32)
-        return self._kin[key]
-
-    def forward(self, proprio: torch.Tensor) -> torch.Tensor:
-        """(N, steps, nq) joint positions after 1 .. ``steps`` coarse IK steps [rad]."""
-        kin = self._kinematics(proprio.device)
+    def forward(self, proprio: torch.Tensor, geometry: SelfDistance) -> torch.Tensor:
+        """(N, steps, nq) joint positions after 1 .. ``steps`` coarse IK steps [rad]; ``geometry`` is the
+        model's self distance of the same chain (its joint frames give the kinematics)."""
+        kin = _GeometryJacobian(geometry, self.axes)
         q = proprio[:, : self.nq]
         T_target = target_pose_from_proprio(proprio, self.nq)
         out = []
@@ -120,6 +132,20 @@ class NominalPath(nn.Module):
         return torch.stack(out, dim=1)
 
 
+def _cells_of(union: torch.Tensor) -> torch.Tensor:
+    """(N, K) indices of cells that cover every env's cells of ``union`` (N, M) bool. Batch 1: its
+    cells (and cell 0, so that K >= 1); else the first K of each env's row sorted with its cells first,
+    K = the largest count; the whole grid while tracing a batch > 1 (a count would be baked in)."""
+    n, m = union.shape
+    if n == 1:
+        i = torch.nonzero(union[0]).reshape(1, -1)
+        return torch.cat([i, torch.zeros(1, 1, dtype=i.dtype, device=i.device)], dim=1)
+    if torch.jit.is_tracing():
+        return torch.arange(m, device=union.device).expand(n, m)
+    k = max(int(union.sum(-1).max()), 1)
+    return union.to(torch.float32).topk(k, dim=-1).indices
+
+
 def path_clearances(
     self_distance: SelfDistance,
     proprio: torch.Tensor,
@@ -129,7 +155,8 @@ def path_clearances(
 ) -> torch.Tensor:
     """(N, 2 S K) critic features: for each cell set s (``cells``: (N, M) bool each) and each path pose k,
     the distance of the body capsules (first K of the set) and of the tool box (next K) to the nearest
-    cell of the set [m], clipped to [0, clip_m] and divided by it (1 = nothing within clip_m).
+    cell of the set [m], clipped to [0, clip_m] and divided by it (1 = nothing within clip_m). Only the
+    sets' cells are measured (they are few; the grid's other cells cannot count).
 
     Args:
         self_distance: the model's voxel distance to body and tool box.
@@ -138,12 +165,16 @@ def path_clearances(
         cells: the cell sets (N, M) bool.
     """
     n, k, nq = path_q.shape
+    union = cells[0]
+    for c in cells[1:]:
+        union = union | c
+    idx = _cells_of(union)  # (N, L) cells to measure
     pk = proprio[:, None].expand(n, k, proprio.shape[1])
     pk = torch.cat([path_q, pk[..., nq:]], dim=-1).reshape(n * k, -1)
-    d_body, d_tool = self_distance.parts(pk)  # (N K, M)
+    d_body, d_tool = self_distance.parts_at(pk, idx.repeat_interleave(k, dim=0))  # (N K, L)
     out = []
     for c in cells:
-        ok = c[:, None].expand(n, k, c.shape[-1]).reshape(n * k, -1)
+        ok = torch.gather(c, 1, idx).repeat_interleave(k, dim=0)
         for d in (d_body, d_tool):
             near = torch.where(ok, d, torch.full_like(d, clip_m)).amin(-1)
             out.append(near.clamp(0.0, clip_m).reshape(n, k) / clip_m)

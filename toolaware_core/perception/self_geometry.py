@@ -160,8 +160,20 @@ class SelfDistance(nn.Module):
         outs = [self._capsule_parts_block(proprio[b]) for b in blocks]
         return torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
 
-    def _capsule_parts_block(self, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`capsule_parts` on one block of envs."""
+    def parts_at(self, proprio: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """As :meth:`parts`, for some cells of each env only: ``idx`` (N, K) cell indices -> signed
+        distances (N, K) [m] of those cells to the body capsules and to the tool box."""
+        cells_h = self.cells_h[:, idx].permute(1, 0, 2)  # (N, 5, K)
+        d_caps, d_tool = self._capsule_parts_block(proprio, cells_h, cells_h[:, :3])
+        return d_caps.amin(dim=1), d_tool
+
+    def _capsule_parts_block(
+        self, proprio: torch.Tensor, cells_h: torch.Tensor | None = None, cells_t: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`capsule_parts` on one block of envs; ``cells_h`` (N, 5, K) and ``cells_t`` (N, 3, K)
+        give each env its own cells (default: the grid's, (5, M) and (3, M))."""
+        cells_h = self.cells_h if cells_h is None else cells_h
+        cells_t = self.cells_t if cells_t is None else cells_t
         T_all = self.joint_frames(proprio[:, : self.nq])
         aw = T_all[:, self.cap_idx] @ self.cap_pts  # (N, C, 4, 2)
         a, w = aw[..., :3, 0], aw[..., :3, 1]  # (N, C, 3) segment start and unit axis, base frame
@@ -176,7 +188,7 @@ class SelfDistance(nn.Module):
             ],
             dim=1,
         )
-        ap2_s = rows @ self.cells_h
+        ap2_s = rows @ cells_h
         ap2, s = ap2_s[:, :nc], ap2_s[:, nc:]
         t = torch.minimum(s.clamp_min(0.0), self.cap_len[:, None])
         if torch.is_grad_enabled() and proprio.requires_grad:
@@ -189,7 +201,7 @@ class SelfDistance(nn.Module):
         Tf = T_all[:, self.flange_joint + 1] @ self.T_joint_flange
         Rt = Tf[:, :3, :3].transpose(1, 2)
         t_local = (Rt @ Tf[:, :3, 3:])[..., 0] + proprio[:, self.offset_slice]  # (N, 3)
-        local = Rt @ self.cells_t - t_local[..., None]  # (N, 3, M)
+        local = Rt @ cells_t - t_local[..., None]  # (N, 3, M)
         qd = local.abs() - proprio[:, self.size_slice, None] / 2
         out = qd.clamp_min(0)
         d_tool = (out * out).sum(1).sqrt() + qd.amax(dim=1).clamp_max(0)
