@@ -2,7 +2,7 @@
 the perceived obstacles on the way (``PerceptionConfig.critic_path``).
 
 The critic predicts "a violation within the next 0.5 s under the nominal controller". Ranked against
-that label on held-out episodes (docs/perception.md, session 21), the true distance along the nominal
+that label on held-out episodes (docs/perception.md, "Sessions 21-22"), the true distance along the nominal
 IK's own future path, with the obstacles moved along their velocities, scores AUROC 0.9999 (body) /
 0.9971 (tool): the label is the path's clearance. Distances at the current pose alone cannot know where
 the arm goes next. This module gives the critic that path, robot-only and from the proprio vector:
