@@ -176,7 +176,7 @@ def path_clearances(
     for c in cells:
         ok = torch.gather(c, 1, idx).repeat_interleave(k, dim=0)
         for d in (d_body, d_tool):
-            near = torch.where(ok, d, torch.full_like(d, clip_m)).amin(-1)
+            near = d.masked_fill(~ok, clip_m).amin(-1)
             out.append(near.clamp(0.0, clip_m).reshape(n, k) / clip_m)
     return torch.cat(out, dim=-1)
 
