@@ -16,6 +16,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--bundle", default=None, help="bundle with perception and policy (default models/<workcell>.pt)"
     )
+    p.add_argument(
+        "--perception-from",
+        default=None,
+        metavar="B2",
+        help="run the bundle's policy on the perception of bundle B2 (its decoder, memory rule and critics; "
+        "B2's encoder must equal the bundle's, as after train perception --heads-only or --critic-only)",
+    )
     p.add_argument("--episodes", type=int, default=200, help="episodes per mode (10 s each)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="evaluation device")
     p.add_argument("--max-envs", type=int, default=4096, help="parallel environments per chunk")
@@ -139,6 +146,8 @@ def run(args: argparse.Namespace) -> int:
     bundle = ModelBundle.load(
         Path(args.bundle) if args.bundle else Path("models") / f"{wc_path.stem}.pt", wc, device
     )
+    if args.perception_from:
+        bundle = bundle.with_perception_of(ModelBundle.load(Path(args.perception_from), wc, device))
     ctrls = (
         CONTROLLERS
         + (("gt_switch",) if args.gt_switch else ())

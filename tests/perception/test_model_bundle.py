@@ -115,3 +115,27 @@ def test_frozen_perception_matches_eager(tiny_workcell):
     torch.testing.assert_close(a.occ_logits, b.occ_logits)
     torch.testing.assert_close(a.v_tool, b.v_tool)
     torch.testing.assert_close(a.latent, b.latent)
+
+
+def test_with_perception_of_takes_the_heads_and_keeps_the_policy(tiny_workcell, workcell):
+    """A perception with the same encoder (new decoder and critics, another memory rule) replaces the
+    bundle's, the policy stays; another encoder or another workcell is refused, naming what differs."""
+    base = ModelBundle.untrained(tiny_workcell, seed=3).with_policy({"marker": [1]})
+    cfg = dataclasses.replace(base.perception.config, memory_hold=not base.perception.config.memory_hold)
+    heads = ModelBundle.untrained(tiny_workcell, cfg, seed=4)
+    enc = {
+        k: v for k, v in base.perception.state_dict().items() if not k.startswith(("dec.", "cell", "critic."))
+    }
+    heads.perception.load_state_dict(enc, strict=False)
+    got = base.with_perception_of(heads)
+    assert got.policy == {"marker": [1]} and got.perception is heads.perception
+    inp = _inputs(base.perception)
+    with torch.no_grad():  # the latent the policy reads is the same
+        torch.testing.assert_close(got.perception(*inp).latent, base.perception(*inp).latent, rtol=0, atol=0)
+        assert not torch.equal(got.perception(*inp).occ_logits, base.perception(*inp).occ_logits)
+    other = ModelBundle.untrained(tiny_workcell, seed=5)  # another encoder
+    with pytest.raises(BundleError, match="encoder differs .*conv1"):
+        base.with_perception_of(other)
+    elsewhere = ModelBundle.untrained(workcell, seed=3)
+    with pytest.raises(BundleError, match="workcell hash"):
+        base.with_perception_of(elsewhere)

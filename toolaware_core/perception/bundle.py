@@ -96,6 +96,34 @@ class ModelBundle:
         """A copy of this bundle carrying ``section`` as its policy (the perception part is shared)."""
         return dataclasses.replace(self, policy=section)
 
+    def with_perception_of(self, other: ModelBundle) -> ModelBundle:
+        """A copy of this bundle (its policy) with ``other``'s perception: its occupancy decoder and
+        critics on this bundle's latent. BundleError when the two are for different workcells or their
+        encoders differ in any tensor (the policy reads the latent; a heads-only or critic-only run keeps
+        the encoder), naming the first that differs."""
+        from toolaware_core.perception.train import HEAD_PREFIXES
+
+        if other.workcell_hash != self.workcell_hash:
+            raise BundleError(
+                f"--perception-from: that bundle is for workcell hash {other.workcell_hash} "
+                f"({other.workcell_name or 'unnamed'}), this one for {self.workcell_hash}"
+            )
+        mine, theirs = self.perception.state_dict(), other.perception.state_dict()
+        for k, v in mine.items():
+            if k.startswith(HEAD_PREFIXES):
+                continue
+            w = theirs.get(k)
+            if w is None or w.shape != v.shape or not torch.equal(w.cpu(), v.cpu()):
+                raise BundleError(
+                    f"--perception-from: its encoder differs from this bundle's at {k!r}, so this bundle's "
+                    "policy would read another latent; allowed: a perception trained from this bundle with "
+                    "--heads-only or --critic-only"
+                )
+        extra = [k for k in theirs if k not in mine and not k.startswith(HEAD_PREFIXES)]
+        if extra:
+            raise BundleError(f"--perception-from: its encoder has tensors this bundle's lacks: {extra[:3]}")
+        return dataclasses.replace(self, perception=other.perception)
+
     def check_workcell(self, workcell: Workcell) -> None:
         """Raise BundleError when this bundle was made for another workcell than ``workcell``."""
         h = workcell_hash(workcell)

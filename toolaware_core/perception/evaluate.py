@@ -12,6 +12,11 @@ ticks and environments):
                               the same IoU for a reference memory that keeps each cell's label from the
                               last frame that saw it: what remembering alone can reach (obstacles move
                               while unseen), a ceiling for ``iou_occluded_seen`` up to prediction;
+    near_arm_recall_<r> / near_arm_precision_<r>
+                              recall and precision of (p > 0.5) against the label over the cells within
+                              r of the body or the tool box (r = 5.5, 10, 20 cm; every cell, seen or
+                              not): the obstacle cells next to the arm, which the critic's proximity
+                              features and the guard read;
     robot_tool_false_positive_rate
                               share of the cells the camera reports occupied because of the robot or its
                               tool (occupied in the input grid, within half a voxel diagonal of the
@@ -45,6 +50,8 @@ from toolaware_core.world.world import occupancy_radius
 
 HORIZON_TICKS = 25
 """0.5 s at 50 Hz: the horizon of the critic's evaluation label."""
+NEAR_ARM_RADII_M = (0.055, 0.10, 0.20)
+"""Radii [m] of the near-arm recall and precision: the 5.5 cm self-shell, and 10 and 20 cm."""
 OCC_BINS = 10
 
 
@@ -104,6 +111,11 @@ def inference_ms_cpu_batch1(
     return {"median": float(np.median(a)), "p90": float(a[int(0.9 * (len(a) - 1))])}
 
 
+def _radius_name(r: float) -> str:
+    """0.055 -> '5.5cm', 0.1 -> '10cm' (the metric keys' suffix)."""
+    return f"{round(r * 100, 1):g}cm"
+
+
 def _cpu_copy(model: PerceptionModel) -> PerceptionModel:
     import copy
 
@@ -144,6 +156,9 @@ def evaluate_model(
         key: torch.zeros((), dtype=torch.float64, device=device)
         for key in ("vi", "vu", "oi", "ou", "li", "lu", "rt", "rtfp")
     }
+    near_tp, near_y, near_pred = (
+        torch.zeros(len(NEAR_ARM_RADII_M), dtype=torch.float64, device=device) for _ in range(3)
+    )
     occ_hist = torch.zeros(OCC_BINS, dtype=torch.float64, device=device)
     occ_pos = torch.zeros(OCC_BINS, dtype=torch.float64, device=device)
     occ_psum = torch.zeros(OCC_BINS, dtype=torch.float64, device=device)
@@ -170,7 +185,13 @@ def evaluate_model(
         cnt["li"] += (last_seen & y & occl_seen).sum()
         cnt["lu"] += ((last_seen | y) & occl_seen).sum()
         last_seen = torch.where(vis, y, last_seen)
-        rt = (obs.voxels > 0.5) & (sd(obs.proprio) < near) & ~y
+        d_self = sd(obs.proprio)
+        rt = (obs.voxels > 0.5) & (d_self < near) & ~y
+        for i, r in enumerate(NEAR_ARM_RADII_M):
+            close = d_self < r
+            near_tp[i] += (pred & y & close).sum()
+            near_y[i] += (y & close).sum()
+            near_pred[i] += (pred & close).sum()
         cnt["rt"] += rt.sum()
         cnt["rtfp"] += (rt & pred).sum()
         b = (prob[vis] * OCC_BINS).long().clamp(0, OCC_BINS - 1)
@@ -213,6 +234,11 @@ def evaluate_model(
         "episodes": float(episodes),
         "ticks": float(T * n),
     }
+    for i, r in enumerate(NEAR_ARM_RADII_M):
+        tp, ny, npred = float(near_tp[i]), float(near_y[i]), float(near_pred[i])
+        name = _radius_name(r)
+        metrics[f"near_arm_recall_{name}"] = tp / ny if ny > 0 else float("nan")
+        metrics[f"near_arm_precision_{name}"] = tp / npred if npred > 0 else float("nan")
     if measure_speed:
         sp = inference_ms_cpu_batch1(model, frozen=True)  # what the controller runs
         metrics["inference_ms_cpu_batch1"] = sp["median"]
