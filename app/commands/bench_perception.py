@@ -24,6 +24,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--repeats", type=int, default=1000, help="timed calls per round and bundle (default 1000)"
     )
     p.add_argument("--rounds", type=int, default=3, help="rounds over the bundles (default 3)")
+    p.add_argument(
+        "--torch-kinematics",
+        action="store_true",
+        help="also time each bundle with the self distance's kinematics in torch ops instead of one warp launch",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -43,6 +48,12 @@ def run(args: argparse.Namespace) -> int:
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
         raise ToolawareError(f"--bundle: {', '.join(missing)} does not exist; allowed: model bundle files")
-    res = bench_perception(load_workcell(wc_path), paths, repeats=args.repeats, rounds=args.rounds)
+    res = bench_perception(
+        load_workcell(wc_path),
+        paths,
+        repeats=args.repeats,
+        rounds=args.rounds,
+        torch_kinematics=args.torch_kinematics,
+    )
     print(json.dumps(res, indent=2))
     return 0

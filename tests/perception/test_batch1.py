@@ -13,6 +13,7 @@ from toolaware_core.perception.config import PerceptionConfig
 from toolaware_core.perception.features import JOINT_HISTORY, build_proprio
 from toolaware_core.perception.model import FrozenPerception, PerceptionModel
 from toolaware_core.perception.motion import NO_FRAME
+from toolaware_core.perception.self_kinematics import SelfKinematics
 from toolaware_core.perception.voxelizer import UNSEEN
 from toolaware_core.robot import load_chain
 
@@ -48,8 +49,12 @@ def _check(m: PerceptionModel, seed: int, atol: float = 1e-5) -> None:
     mask_rng = np.random.default_rng(seed + 1)  # its own stream: the other inputs stay those of seed
     chain = load_chain_cached(m)
     b1 = Batch1Graph(m).eval()
-    frozen = FrozenPerception(m)
-    assert frozen.graph == "batch1"
+    frozen = FrozenPerception(m)  # the self distance's kinematics in warp, where the model has one
+    frozen_torch = FrozenPerception(m, warp_kinematics=False)
+    assert frozen.graph == frozen_torch.graph == "batch1"
+    assert frozen.kinematics == ("warp" if m.self_distance is not None else "torch")
+    assert frozen_torch.kinematics == "torch"
+    kin = SelfKinematics(b1) if m.self_distance is not None else None
     for i in range(6):
         vox = torch.as_tensor(rng.random((1, *m.grid_shape)) < 0.15, dtype=torch.float32)
         unseen = torch.as_tensor(mask_rng.random((1, *m.grid_shape)) < 0.25) & (vox == 0)
@@ -63,16 +68,22 @@ def _check(m: PerceptionModel, seed: int, atol: float = 1e-5) -> None:
             ref = m(vox, prev, pr, lag)
             z, occ, vb, vt = b1(vox, prev, pr, lag)
             fo = frozen(vox, prev, pr, lag)
-        for got in ((z, occ, vb, vt), (fo.latent, fo.occ_logits, fo.v_body_logit, fo.v_tool_logit)):
+            ft = frozen_torch(vox, prev, pr, lag)
+        outs = [(z, occ, vb, vt)] + [
+            (f.latent, f.occ_logits, f.v_body_logit, f.v_tool_logit) for f in (fo, ft)
+        ]
+        for got in outs:
             torch.testing.assert_close(got[0], ref.latent, atol=atol, rtol=1e-5)
             torch.testing.assert_close(got[1], ref.occ_logits, atol=atol, rtol=1e-5)
             torch.testing.assert_close(got[2], ref.v_body_logit, atol=atol, rtol=1e-5)
             torch.testing.assert_close(got[3], ref.v_tool_logit, atol=atol, rtol=1e-5)
         torch.testing.assert_close(fo.v_body, ref.v_body, atol=atol, rtol=1e-5)
-        if m.self_distance is not None:
+        if kin is not None:
             with torch.no_grad():
                 db, dt = m.self_distance.parts(pr)
                 gb, gt = b1.self_distance(pr[0])
+                # warp's kinematics against the graph's torch ones (float32 both, other order)
+                torch.testing.assert_close(kin(pr), b1.self_coefficients(pr[0]), atol=2e-6, rtol=1e-5)
             # |p|^2 - 2 p.a + |a|^2 in float32 (both) rounds to ~1e-6 m (|p| ~ 1 m), more near the capsules; the matmul order differs
             torch.testing.assert_close(gb, db[0], atol=2e-5, rtol=0)
             torch.testing.assert_close(gt, dt[0], atol=2e-5, rtol=0)
@@ -123,3 +134,31 @@ def test_other_batch_sizes_use_the_traced_forward(tiny_workcell) -> None:  # noq
     m = PerceptionModel.from_workcell(tiny_workcell).eval()
     assert FrozenPerception(m, batch=2).graph == "traced_forward"
     assert FrozenPerception(m, fast=False).graph == "traced_forward"
+    assert FrozenPerception(m, batch=2).kinematics == "torch"
+
+
+def test_warp_kinematics_of_a_moving_arm_and_a_resized_tool(workcell) -> None:  # noqa: ANN001
+    """SelfKinematics against the graph's torch kinematics over many configurations and tool boxes, and
+    the coefficients against their definition: rows [-2 a, |a|^2, 1], [w, -a.w, 0] from the chain's own
+    capsule segments (numpy FK), the box frame from the flange pose and the tool offset."""
+    m = PerceptionModel.from_workcell(workcell).eval()
+    b1 = Batch1Graph(m).eval()
+    kin = SelfKinematics(b1)
+    chain = load_chain_cached(m)
+    rng = np.random.default_rng(4)
+    nc = b1.n_caps
+    for _ in range(20):
+        pr = _proprio(chain, rng)
+        with torch.no_grad():
+            got = kin(pr).clone()
+            torch.testing.assert_close(got, b1.self_coefficients(pr[0]), atol=2e-6, rtol=1e-5)
+        q = pr[0, : chain.nq].double().numpy()
+        rows = got[: 10 * nc].view(2 * nc, 5).double().numpy()
+        for c, (a, b) in enumerate(chain.capsule_segments(q)):
+            w = (b - a) / np.linalg.norm(b - a)
+            np.testing.assert_allclose(rows[c], [*(-2 * a), a @ a, 1.0], atol=2e-5)
+            np.testing.assert_allclose(rows[nc + c], [*w, -(a @ w), 0.0], atol=2e-5)
+        T = chain.link_pose(q, chain.ee_frame)
+        off = pr[0, b1.offset_start : b1.offset_start + 3].double().numpy()
+        want = np.concatenate([T[:3, :3].T, -(T[:3, :3].T @ T[:3, 3] + off)[:, None]], 1)
+        np.testing.assert_allclose(got[10 * nc :].view(3, 4).double().numpy(), want, atol=2e-5)

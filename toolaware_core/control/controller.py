@@ -169,26 +169,56 @@ def _frozen_policy(policy: Any, latent_dim: int, proprio_dim: int) -> Any:
 
 class _FusedStep(torch.nn.Module):
     """Perception (batch-1 graph) and the deterministic policy in one frozen graph: one call per
-    tick, returning occupancy probabilities (1, nx, ny, nz), [V_body, V_tool] (2,) and a (1, nq)."""
+    tick, returning occupancy probabilities (1, nx, ny, nz), [V_body, V_tool] (2,) and a (1, nq).
+    ``self_coefficients``: the self distance's kinematics computed outside (warp), or an empty tensor
+    (the graph computes them)."""
 
-    def __init__(self, graph: torch.nn.Module, policy_mean: torch.nn.Module) -> None:
+    def __init__(self, graph: torch.nn.Module, policy_mean: torch.nn.Module, external: bool) -> None:
         super().__init__()
         self.graph = graph
         self.policy_mean = policy_mean
+        self.external = external
 
     def forward(
-        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        self_coefficients: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        z, occ, vb, vt = self.graph(voxels, prev_occ, proprio)
+        k = self_coefficients if self.external else None
+        z, occ, vb, vt = self.graph(voxels, prev_occ, proprio, None, k)
         a = self.policy_mean(z, proprio, z[:, :0])
         return torch.sigmoid(occ), torch.sigmoid(torch.cat([vb, vt])), a
 
 
+class _FusedCall:
+    """``(voxels, prev_occ, proprio) -> (occupancy, [V_body, V_tool], a)``: the frozen :class:`_FusedStep`,
+    with the self distance's kinematics in one warp launch first where warp loads (one lock around both)."""
+
+    def __init__(self, fn: Any, kinematics: Any) -> None:
+        import threading
+
+        self._fn = fn
+        self._kin = kinematics
+        self._none = torch.zeros(0)
+        self._lock = threading.Lock()
+
+    def __call__(
+        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if self._kin is None:
+            return self._fn(voxels, prev_occ, proprio, self._none)  # type: ignore[no-any-return]
+        with self._lock:
+            return self._fn(voxels, prev_occ, proprio, self._kin(proprio))  # type: ignore[no-any-return]
+
+
 def _fused_step(perception: Any, policy: Any) -> Any:
     """The frozen :class:`_FusedStep` of a PerceptionModel that the batch-1 graph supports and a
-    ``Policy`` without optional inputs; None otherwise (then perception and policy are called
-    separately: the inputs are computed between them)."""
+    ``Policy`` without optional inputs, as a :class:`_FusedCall`; None otherwise (then perception and
+    policy are called separately: the inputs are computed between them)."""
     try:
+        from toolaware_core.perception import self_kinematics
         from toolaware_core.perception.batch1 import Batch1Graph, supports
         from toolaware_core.perception.model import PerceptionModel
         from toolaware_core.policy.actor_critic import Policy
@@ -202,12 +232,16 @@ def _fused_step(perception: Any, policy: Any) -> Any:
     import warnings
 
     pm = _PolicyMean(copy.deepcopy(policy).cpu().eval()).eval()
-    m = _FusedStep(Batch1Graph(copy.deepcopy(perception).cpu().eval()), pm).eval()
+    graph = Batch1Graph(copy.deepcopy(perception).cpu().eval())
+    kin = self_kinematics.SelfKinematics(graph) if graph.has_self and self_kinematics.available() else None
+    m = _FusedStep(graph, pm, kin is not None).eval()
     g = perception.grid_shape
-    ex = (torch.zeros(1, *g), torch.zeros(1, *g), torch.zeros(1, perception.proprio_dim))
+    pr = torch.zeros(1, perception.proprio_dim)
+    coef = kin(pr).clone() if kin is not None else torch.zeros(0)
+    ex = (torch.zeros(1, *g), torch.zeros(1, *g), pr, coef)
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")
-        return torch.jit.freeze(torch.jit.trace(m, ex, check_trace=False))
+        return _FusedCall(torch.jit.freeze(torch.jit.trace(m, ex, check_trace=False)), kin)
 
 
 def _untrained(workcell: Workcell) -> object:

@@ -4,7 +4,8 @@ The latency is :func:`~toolaware_core.perception.evaluate.inference_ms_cpu_batch
 frozen graph the controller runs), the number ``eval perception`` stores as ``inference_ms_cpu_batch1``,
 without the rest of the evaluation. Several bundles are timed in turns, round after round, so that on a
 shared machine a slow minute costs each of them alike; the load average before and after says how
-quiet the machine was.
+quiet the machine was. ``torch_kinematics`` also times each bundle with the self distance's kinematics
+in the graph's torch ops instead of the warp launch (an entry ``<path> (torch kinematics)``).
 """
 
 from __future__ import annotations
@@ -17,12 +18,17 @@ from toolaware_core.workcell import Workcell
 
 
 def bench_perception(
-    workcell: Workcell, bundles: list[Path], repeats: int = 1000, rounds: int = 3, warmup: int = 50
+    workcell: Workcell,
+    bundles: list[Path],
+    repeats: int = 1000,
+    rounds: int = 3,
+    warmup: int = 50,
+    torch_kinematics: bool = False,
 ) -> dict[str, Any]:
     """Median and p90 [ms] per round of each bundle's frozen batch-1 perception, timed in turns.
 
-    Returns ``{"bundles": {path: {"graph", "median_ms": [...], "p90_ms": [...], "best_median_ms"}},
-    "repeats", "rounds", "loadavg_1min": [before, after]}``.
+    Returns ``{"bundles": {name: {"graph", "kinematics", "median_ms": [...], "p90_ms": [...],
+    "best_median_ms"}}, "repeats", "rounds", "loadavg_1min": [before, after]}``.
     """
     from toolaware_core.perception.bundle import ModelBundle
     from toolaware_core.perception.evaluate import inference_ms_cpu_batch1
@@ -32,16 +38,22 @@ def bench_perception(
         raise ValueError(
             f"repeats, rounds, warmup: got {repeats}, {rounds}, {warmup}; allowed: >= 1, >= 1, >= 0"
         )
-    models = {str(p): ModelBundle.load(p, workcell).perception for p in bundles}
-    out: dict[str, Any] = {
-        str(p): {"graph": FrozenPerception(m).graph, "median_ms": [], "p90_ms": []} for p, m in models.items()
-    }
+    runs: dict[str, tuple[Any, bool | None]] = {}
+    for p in bundles:
+        m = ModelBundle.load(p, workcell).perception
+        runs[str(p)] = (m, None)
+        if torch_kinematics:
+            runs[f"{p} (torch kinematics)"] = (m, False)
+    out: dict[str, Any] = {}
+    for name, (m, warp) in runs.items():
+        f = FrozenPerception(m, warp_kinematics=warp)
+        out[name] = {"graph": f.graph, "kinematics": f.kinematics, "median_ms": [], "p90_ms": []}
     load0 = os.getloadavg()[0]
     for _ in range(rounds):
-        for p, m in models.items():
-            r = inference_ms_cpu_batch1(m, repeats=repeats, warmup=warmup, frozen=True)
-            out[p]["median_ms"].append(r["median"])
-            out[p]["p90_ms"].append(r["p90"])
+        for name, (m, warp) in runs.items():
+            r = inference_ms_cpu_batch1(m, repeats=repeats, warmup=warmup, frozen=True, warp_kinematics=warp)
+            out[name]["median_ms"].append(r["median"])
+            out[name]["p90_ms"].append(r["p90"])
     for v in out.values():
         v["best_median_ms"] = min(v["median_ms"])
     return {"bundles": out, "repeats": repeats, "rounds": rounds, "loadavg_1min": [load0, os.getloadavg()[0]]}

@@ -147,6 +147,7 @@ class Batch1Graph(nn.Module):
         self.half_shape = tuple(int(g) for g in m.half_shape)
         self.quarter_shape = tuple(int(g) for g in m.quarter_shape)
         self.n_cells = int(math.prod(self.grid_shape))
+        self.proprio_dim = int(m.proprio_dim)
         self.in_channels = int(m.in_channels)
         self.visibility = bool(getattr(m, "visibility", False))
         self.dec_channels = int(m.config.dec_channels)
@@ -238,12 +239,11 @@ class Batch1Graph(nn.Module):
             self.offset_start = int(sd.offset_slice.start)
             self.n_caps = n_caps
 
-    def self_distance(self, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(M,), (M,) signed distances [m] of the voxel centres to the capsules and to the tool box;
-        proprio (P,). The formulas of ``SelfDistance.parts`` (serial chain), on (C, M) tensors: with
-        a = segment start, w = unit axis, |p - a|^2 = |p|^2 - 2 p.a + |a|^2 and s = (p - a).w both
-        come from one product with the homogeneous cells, t = clip(s, 0, L) and
-        d^2 = |p - a|^2 - t (2 s - t)."""
+    def self_coefficients(self, proprio: torch.Tensor) -> torch.Tensor:
+        """(10 C + 12,) the self distance's kinematics from proprio (P,): per capsule the rows
+        [-2 a, |a|^2, 1] and [w, -a.w, 0] (a = segment start, w = unit axis; all C first rows, then
+        all C second rows), then the tool box's (3, 4) [R^T, -(R^T t + offset)], row-major.
+        :class:`~toolaware_core.perception.self_kinematics.SelfKinematics` computes the same in warp."""
         nq = self.nq
         q = proprio[:nq]
         coef = torch.stack([self.ones_q, torch.sin(q), 1 - torch.cos(q)], dim=1)  # (nq, 3)
@@ -259,17 +259,30 @@ class Batch1Graph(nn.Module):
         rows = torch.cat(
             [torch.cat([-2 * a, a2, self.col_one], 1), torch.cat([w, -aw_dot, self.col_zero], 1)]
         )
-        ap2_sp = rows @ self.cells_h  # (2C, M): |p - a|^2, then s
+        Tf = T_all[self.flange_frame] @ self.T_joint_flange
+        Rt = Tf[:3, :3].t()
+        off = proprio[self.offset_start : self.offset_start + 3]
+        to_tool = torch.cat([Rt, -(Rt @ Tf[:3, 3] + off)[:, None]], dim=1)  # (3, 4): R^T (p - t) - offset
+        return torch.cat([rows.reshape(-1), to_tool.reshape(-1)])
+
+    def self_distance(
+        self, proprio: torch.Tensor, coefficients: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(M,), (M,) signed distances [m] of the voxel centres to the capsules and to the tool box;
+        proprio (P,); ``coefficients``: :meth:`self_coefficients` computed outside (else here). The
+        formulas of ``SelfDistance.parts`` (serial chain), on (C, M) tensors: with a = segment start,
+        w = unit axis, |p - a|^2 = |p|^2 - 2 p.a + |a|^2 and s = (p - a).w both come from one product
+        with the homogeneous cells, t = clip(s, 0, L) and d^2 = |p - a|^2 - t (2 s - t)."""
+        k = self.self_coefficients(proprio) if coefficients is None else coefficients
         nc = self.n_caps
+        rows = k[: 10 * nc].view(2 * nc, 5)
+        to_tool = k[10 * nc :].view(3, 4)
+        ap2_sp = rows @ self.cells_h  # (2C, M): |p - a|^2, then s
         ap2, sp = ap2_sp[:nc], ap2_sp[nc:]
         t = torch.minimum(sp.clamp_min(0.0), self.cap_len)
         d2 = torch.addcmul(ap2, t, torch.sub(t, sp, alpha=2))  # |p - a|^2 + t (t - 2 s)
         d_body = (d2.clamp_min(0.0).sqrt() - self.cap_r).amin(dim=0)  # (M,)
-        Tf = T_all[self.flange_frame] @ self.T_joint_flange
-        Rt = Tf[:3, :3].t()
-        off = proprio[self.offset_start : self.offset_start + 3]
         half = proprio[self.size_start : self.size_start + 3] / 2
-        to_tool = torch.cat([Rt, -(Rt @ Tf[:3, 3] + off)[:, None]], dim=1)  # (3, 4): R^T (p - t) - offset
         qd = (to_tool @ self.cells_h[:4]).abs() - half[:, None]  # (3, M)
         out = qd.clamp_min(0)
         d_tool = (out * out).sum(0).sqrt() + qd.amax(dim=0).clamp_max(0)
@@ -281,9 +294,11 @@ class Batch1Graph(nn.Module):
         prev_occ: torch.Tensor,
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
+        self_coefficients: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits;
-        ``lagged_cells`` (1, M) as ``PerceptionModel.forward``."""
+        ``lagged_cells`` (1, M) as ``PerceptionModel.forward``; ``self_coefficients`` as
+        :meth:`self_coefficients` of this proprio, computed outside (else in the graph)."""
         pr = proprio.reshape(-1)
         vf = voxels.reshape(-1)
         occ_in = vf.clamp_min(0.0)  # the observation grid's occupancy (UNSEEN -> 0)
@@ -291,7 +306,7 @@ class Batch1Graph(nn.Module):
         d_body, d_tool = self.zero1, self.zero1
         d_min = self.zero1
         if self.has_self:
-            d_body, d_tool = self.self_distance(pr)
+            d_body, d_tool = self.self_distance(pr, self_coefficients)
             d_min = torch.minimum(d_body, d_tool)  # the self channel; reused by the measured shell
             chans.append(d_min.clamp(0.0, self.clip) / self.clip)
         chans.append(self.zero1)
@@ -346,3 +361,24 @@ class Batch1Graph(nn.Module):
                     )
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
         return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]
+
+
+class Batch1WithCoefficients(nn.Module):
+    """A :class:`Batch1Graph` whose self-distance kinematics come in as an input: ``forward(voxels,
+    prev_occ, proprio, lagged_cells, self_coefficients)``, ``lagged_cells`` read only by a model with
+    motion features (the others get any (1, M) tensor), so one traced signature serves both."""
+
+    def __init__(self, graph: Batch1Graph) -> None:
+        super().__init__()
+        self.graph = graph
+
+    def forward(
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        lagged_cells: torch.Tensor,
+        self_coefficients: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        lag = lagged_cells if self.graph.motion else None
+        return self.graph(voxels, prev_occ, proprio, lag, self_coefficients)  # type: ignore[no-any-return]

@@ -460,14 +460,21 @@ class FrozenPerception:
     rounding); inference only, weights fixed at creation. At batch 1 it freezes the model's batch-1
     graph (:class:`~toolaware_core.perception.batch1.Batch1Graph`: im2col convolutions, folded
     normalization, (C, M) self distance; about 2x faster than the traced forward), else, or with
-    ``fast=False``, the traced forward (``graph`` says which).
+    ``fast=False``, the traced forward (``graph`` says which). With the batch-1 graph the self
+    distance's kinematics run in one warp launch
+    (:class:`~toolaware_core.perception.self_kinematics.SelfKinematics`) when warp loads, unless
+    ``warp_kinematics=False`` (``kinematics`` says which); calls are then serialized by a lock.
     """
 
-    def __init__(self, model: PerceptionModel, batch: int = 1, fast: bool = True) -> None:
+    def __init__(
+        self, model: PerceptionModel, batch: int = 1, fast: bool = True, warp_kinematics: bool | None = None
+    ) -> None:
         import copy
+        import threading
         import warnings
 
-        from toolaware_core.perception.batch1 import Batch1Graph, supports
+        from toolaware_core.perception import self_kinematics
+        from toolaware_core.perception.batch1 import Batch1Graph, Batch1WithCoefficients, supports
 
         m = copy.deepcopy(model).cpu().eval()
         g = m.grid_shape
@@ -484,6 +491,18 @@ class FrozenPerception:
         module: nn.Module = Batch1Graph(m) if use_b1 else _TupleForward(m)
         self.graph = "batch1" if use_b1 else "traced_forward"
         """Which graph was frozen: ``batch1`` or ``traced_forward``."""
+        self._kin: self_kinematics.SelfKinematics | None = None
+        if isinstance(module, Batch1Graph) and module.has_self and warp_kinematics is not False:
+            if warp_kinematics or self_kinematics.available():
+                self._kin = self_kinematics.SelfKinematics(module)
+                if not self.motion:
+                    ex = (*ex, torch.zeros(1, math.prod(g)))  # an unused lagged-cells input
+                ex = (*ex, self._kin(ex[2]).clone())
+                module = Batch1WithCoefficients(module)
+        self.kinematics = "warp" if self._kin is not None else "torch"
+        """Where the batch-1 self distance's kinematics run: ``warp`` (one launch) or ``torch``."""
+        self._lock = threading.Lock()
+        self._no_lag = torch.zeros(1, math.prod(g))
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")
             self._fn = torch.jit.freeze(torch.jit.trace(module.eval(), ex, check_trace=False))
@@ -508,9 +527,13 @@ class FrozenPerception:
         """voxels, prev_occ (N, nx, ny, nz), proprio (N, P) on the CPU -> :class:`PerceptionOutput`;
         ``lagged_cells`` as :meth:`PerceptionModel.forward` (read only with motion features)."""
         with torch.no_grad():
-            if self.motion:
-                if lagged_cells is None:
-                    lagged_cells = torch.full((voxels.shape[0], math.prod(self.grid_shape)), NO_FRAME)
+            if self.motion and lagged_cells is None:
+                lagged_cells = torch.full((voxels.shape[0], math.prod(self.grid_shape)), NO_FRAME)
+            if self._kin is not None:
+                with self._lock:
+                    lag = lagged_cells if self.motion else self._no_lag
+                    z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio))
+            elif self.motion:
                 z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lagged_cells)
             else:
                 z, occ, vb, vt = self._fn(voxels, prev_occ, proprio)
