@@ -140,7 +140,8 @@ def test_other_batch_sizes_use_the_traced_forward(tiny_workcell) -> None:  # noq
 def test_warp_kinematics_of_a_moving_arm_and_a_resized_tool(workcell) -> None:  # noqa: ANN001
     """SelfKinematics against the graph's torch kinematics over many configurations and tool boxes, and
     the coefficients against their definition: rows [-2 a, |a|^2, 1], [w, -a.w, 0] from the chain's own
-    capsule segments (numpy FK), the box frame from the flange pose and the tool offset."""
+    capsule segments (numpy FK), the box frame's rows from the flange pose and the tool offset, the half
+    size."""
     m = PerceptionModel.from_workcell(workcell).eval()
     b1 = Batch1Graph(m).eval()
     kin = SelfKinematics(b1)
@@ -153,12 +154,14 @@ def test_warp_kinematics_of_a_moving_arm_and_a_resized_tool(workcell) -> None:  
             got = kin(pr).clone()
             torch.testing.assert_close(got, b1.self_coefficients(pr[0]), atol=2e-6, rtol=1e-5)
         q = pr[0, : chain.nq].double().numpy()
-        rows = got[: 10 * nc].view(2 * nc, 5).double().numpy()
+        rows = got[: 5 * (2 * nc + 3)].view(2 * nc + 3, 5).double().numpy()
         for c, (a, b) in enumerate(chain.capsule_segments(q)):
             w = (b - a) / np.linalg.norm(b - a)
             np.testing.assert_allclose(rows[c], [*(-2 * a), a @ a, 1.0], atol=2e-5)
             np.testing.assert_allclose(rows[nc + c], [*w, -(a @ w), 0.0], atol=2e-5)
         T = chain.link_pose(q, chain.ee_frame)
         off = pr[0, b1.offset_start : b1.offset_start + 3].double().numpy()
-        want = np.concatenate([T[:3, :3].T, -(T[:3, :3].T @ T[:3, 3] + off)[:, None]], 1)
-        np.testing.assert_allclose(got[10 * nc :].view(3, 4).double().numpy(), want, atol=2e-5)
+        want = np.concatenate([T[:3, :3].T, -(T[:3, :3].T @ T[:3, 3] + off)[:, None], np.zeros((3, 1))], 1)
+        np.testing.assert_allclose(rows[2 * nc :], want, atol=2e-5)
+        size = pr[0, b1.size_start : b1.size_start + 3].double().numpy()
+        np.testing.assert_allclose(got[5 * (2 * nc + 3) :].double().numpy(), size / 2, atol=1e-7)

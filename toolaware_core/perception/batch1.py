@@ -52,8 +52,9 @@ def supports(model: PerceptionModel) -> bool:
 
 
 def _im2col_index(in_shape: tuple[int, ...], out_sp: tuple[int, ...], stride: int) -> torch.Tensor:
-    """(C * 27, prod(out_sp)) indices into a flattened (C, a, b, c) input with one zero appended
-    (index C * a * b * c) for a kernel-3, padding-1 convolution of the given stride."""
+    """(C * 27 + 1, prod(out_sp)) indices into a flattened (C, a, b, c) input with a zero and a one
+    appended (indices C * a * b * c and that + 1) for a kernel-3, padding-1 convolution of the given
+    stride: the padding gathers the zero, the last row the one (the bias's column of the weights)."""
     c, a, b, d = in_shape
     zero = c * a * b * d
     oa, ob, od = out_sp
@@ -69,6 +70,7 @@ def _im2col_index(in_shape: tuple[int, ...], out_sp: tuple[int, ...], stride: in
                     ok = (pa >= 0) & (pa < a) & (pb >= 0) & (pb < b) & (pc >= 0) & (pc < d)
                     flat = ((ch * a + pa) * b + pb) * d + pc
                     rows.append(np.where(ok, flat, zero).reshape(-1))
+    rows.append(np.full(oa * ob * od, zero + 1))
     return torch.as_tensor(np.stack(rows), dtype=torch.long)
 
 
@@ -98,16 +100,14 @@ class Batch1Graph(nn.Module):
     idx2: torch.Tensor
     idx3: torch.Tensor
     zero1: torch.Tensor
+    one: torch.Tensor
     neg_logit: torch.Tensor
     m_radii: torch.Tensor
     m_inner: torch.Tensor
     m_mask: torch.Tensor
     w1: torch.Tensor
-    b1: torch.Tensor
     w2: torch.Tensor
-    b2: torch.Tensor
     w3: torch.Tensor
-    b3: torch.Tensor
     w_mlp0: torch.Tensor
     b_mlp0: torch.Tensor
     w_mlp1: torch.Tensor
@@ -118,7 +118,7 @@ class Batch1Graph(nn.Module):
     up_full: torch.Tensor
     w_cell_coarse_t: torch.Tensor
     w_cell_x_t: torch.Tensor
-    b_cell1: torch.Tensor
+    ones_half: torch.Tensor
     w_cell2_t: torch.Tensor
     b_cell2: torch.Tensor
     w_crit0: torch.Tensor
@@ -159,10 +159,10 @@ class Batch1Graph(nn.Module):
         reg("idx2", _im2col_index((c1, *h), q, 2))
         reg("idx3", _im2col_index((c2, *q), q, 1))
         reg("zero1", torch.zeros(1))
+        reg("one", torch.ones(1))
         for k, conv in (("1", m.conv1), ("2", m.conv2), ("3", m.conv3)):
             w, b = _conv_weight(conv)
-            reg("w" + k, w)
-            reg("b" + k, b)
+            reg("w" + k, torch.cat([w, b], 1))  # the bias is the im2col ones row's weight
         # first MLP layer with the proprio normalization folded in
         w0, b0 = _linear(m.mlp[0])
         nflat = w0.shape[1] - m.proprio_dim
@@ -183,10 +183,12 @@ class Batch1Graph(nn.Module):
         reg("up_full", _upsample_index(h, g))
         wc1 = m.cell1.weight.detach().reshape(m.cell1.out_channels, -1)
         nd = self.dec_channels + c1
-        # the per-cell head in the (cells, hidden) layout: its upsampling gathers whole rows
-        reg("w_cell_coarse_t", wc1[:, :nd].t().contiguous())
+        # the per-cell head in the (cells, hidden) layout: its upsampling gathers whole rows; its bias
+        # is the weight of a ones row of the coarse features
+        b_cell1 = m.cell1.bias.detach().reshape(1, -1)  # type: ignore[union-attr]
+        reg("w_cell_coarse_t", torch.cat([wc1[:, :nd].t(), b_cell1]).contiguous())
         reg("w_cell_x_t", wc1[:, nd:].t().contiguous())
-        reg("b_cell1", m.cell1.bias.detach().reshape(1, -1).clone())  # type: ignore[union-attr]
+        reg("ones_half", torch.ones(1, math.prod(self.half_shape)))
         reg("w_cell2_t", m.cell2.weight.detach().reshape(-1, 1).clone())
         reg("b_cell2", m.cell2.bias.detach().reshape(1, 1).clone())  # type: ignore[union-attr]
         w, b = _linear(m.critic[0])
@@ -200,7 +202,15 @@ class Batch1Graph(nn.Module):
             reg("radii", m.proximity_radii.detach().reshape(-1, 1).clone())  # (R, 1) [m]
             reg("neg_logit", torch.tensor(-30.0))
         self.measured = bool(getattr(m, "measured", False))
+        self.m_slice, self.n_measured = -1, 0
         if self.measured:
+            pr_r = [float(r) for r in m.proximity_radii.reshape(-1)] if self.proximity else []
+            me_r = [float(r) for r in m.measured_radii.reshape(-1)]
+            self.n_measured = len(me_r)
+            for i in range(len(pr_r) - len(me_r) + 1):
+                if pr_r[i : i + len(me_r)] == me_r:
+                    self.m_slice = i
+                    break
             reg("m_radii", m.measured_radii.detach().reshape(-1, 1).clone())  # (R', 1) [m]
             reg("m_inner", torch.tensor(float(m.config.measured_inner_m)))
             reg("m_mask", m.measured_mask.detach().reshape(1, 1, -1).clone())
@@ -234,15 +244,21 @@ class Batch1Graph(nn.Module):
                 "cells_h",
                 torch.cat([ct, torch.ones(1, ct.shape[1]), sd.cells_sq.reshape(1, -1)]).contiguous(),
             )
+            # the self channel enters as d clipped to [0, clip]: its 1 / clip scales its weights instead
+            cols = slice(2 * 27, 3 * 27)  # conv1's im2col rows of channel 2
+            self.w1[:, cols] /= self.clip
+            self.w_cell_x_t[2] /= self.clip
             self.flange_frame = int(sd.flange_joint) + 1
             self.size_start = int(sd.size_slice.start)
             self.offset_start = int(sd.offset_slice.start)
             self.n_caps = n_caps
 
     def self_coefficients(self, proprio: torch.Tensor) -> torch.Tensor:
-        """(10 C + 12,) the self distance's kinematics from proprio (P,): per capsule the rows
-        [-2 a, |a|^2, 1] and [w, -a.w, 0] (a = segment start, w = unit axis; all C first rows, then
-        all C second rows), then the tool box's (3, 4) [R^T, -(R^T t + offset)], row-major.
+        """(5 (2 C + 3) + 3,) the self distance's kinematics from proprio (P,): a (2 C + 3, 5) matrix,
+        row-major, whose product with the homogeneous cells [x; y; z; 1; |p|^2] gives every capsule's
+        |p - a|^2 (rows [-2 a, |a|^2, 1], a = segment start), then every capsule's (p - a).w (rows
+        [w, -a.w, 0], w = unit axis), then the cells in the tool box's frame (rows [R^T, -(R^T t +
+        offset), 0]); then the box's half size (3,).
         :class:`~toolaware_core.perception.self_kinematics.SelfKinematics` computes the same in warp."""
         nq = self.nq
         q = proprio[:nq]
@@ -256,14 +272,18 @@ class Batch1Graph(nn.Module):
         a, w = aw[:, :3, 0], aw[:, :3, 1]  # (C, 3)
         a2 = (a * a).sum(-1, keepdim=True)
         aw_dot = (a * w).sum(-1, keepdim=True)
-        rows = torch.cat(
-            [torch.cat([-2 * a, a2, self.col_one], 1), torch.cat([w, -aw_dot, self.col_zero], 1)]
-        )
         Tf = T_all[self.flange_frame] @ self.T_joint_flange
         Rt = Tf[:3, :3].t()
         off = proprio[self.offset_start : self.offset_start + 3]
-        to_tool = torch.cat([Rt, -(Rt @ Tf[:3, 3] + off)[:, None]], dim=1)  # (3, 4): R^T (p - t) - offset
-        return torch.cat([rows.reshape(-1), to_tool.reshape(-1)])
+        rows = torch.cat(
+            [
+                torch.cat([-2 * a, a2, self.col_one], 1),
+                torch.cat([w, -aw_dot, self.col_zero], 1),
+                torch.cat([Rt, -(Rt @ Tf[:3, 3] + off)[:, None], self.col_zero[:3]], 1),
+            ]
+        )
+        half = proprio[self.size_start : self.size_start + 3] / 2
+        return torch.cat([rows.reshape(-1), half])
 
     def self_distance(
         self, proprio: torch.Tensor, coefficients: torch.Tensor | None = None
@@ -271,19 +291,18 @@ class Batch1Graph(nn.Module):
         """(M,), (M,) signed distances [m] of the voxel centres to the capsules and to the tool box;
         proprio (P,); ``coefficients``: :meth:`self_coefficients` computed outside (else here). The
         formulas of ``SelfDistance.parts`` (serial chain), on (C, M) tensors: with a = segment start,
-        w = unit axis, |p - a|^2 = |p|^2 - 2 p.a + |a|^2 and s = (p - a).w both come from one product
-        with the homogeneous cells, t = clip(s, 0, L) and d^2 = |p - a|^2 - t (2 s - t)."""
+        w = unit axis, |p - a|^2 = |p|^2 - 2 p.a + |a|^2 and s = (p - a).w come from one product
+        with the homogeneous cells (the cells in the box frame too), t = clip(s, 0, L) and
+        d^2 = |p - a|^2 - t (2 s - t)."""
         k = self.self_coefficients(proprio) if coefficients is None else coefficients
         nc = self.n_caps
-        rows = k[: 10 * nc].view(2 * nc, 5)
-        to_tool = k[10 * nc :].view(3, 4)
-        ap2_sp = rows @ self.cells_h  # (2C, M): |p - a|^2, then s
-        ap2, sp = ap2_sp[:nc], ap2_sp[nc:]
+        n_rows = 2 * nc + 3
+        prod = k[: 5 * n_rows].view(n_rows, 5) @ self.cells_h  # (2C + 3, M)
+        ap2, sp = prod[:nc], prod[nc : 2 * nc]
         t = torch.minimum(sp.clamp_min(0.0), self.cap_len)
         d2 = torch.addcmul(ap2, t, torch.sub(t, sp, alpha=2))  # |p - a|^2 + t (t - 2 s)
         d_body = (d2.clamp_min(0.0).sqrt() - self.cap_r).amin(dim=0)  # (M,)
-        half = proprio[self.size_start : self.size_start + 3] / 2
-        qd = (to_tool @ self.cells_h[:4]).abs() - half[:, None]  # (3, M)
+        qd = prod[2 * nc :].abs() - k[5 * n_rows :, None]  # (3, M): |box frame| - half size
         out = qd.clamp_min(0)
         d_tool = (out * out).sum(0).sqrt() + qd.amax(dim=0).clamp_max(0)
         return d_body, d_tool
@@ -308,41 +327,48 @@ class Batch1Graph(nn.Module):
         if self.has_self:
             d_body, d_tool = self.self_distance(pr, self_coefficients)
             d_min = torch.minimum(d_body, d_tool)  # the self channel; reused by the measured shell
-            chans.append(d_min.clamp(0.0, self.clip) / self.clip)
-        chans.append(self.zero1)
-        xf = torch.cat(chans)  # (C * M + 1,): channels, then the zero the padding gathers
-        # im2col by index_select on the flat index (4x faster than advanced indexing with a 2-D index)
+            chans.append(d_min.clamp(0.0, self.clip))  # 1 / clip is folded into w1 and w_cell_x_t
+        chans += [self.zero1, self.one]
+        xf = torch.cat(chans)  # (C * M + 2,): channels, then the zero the padding gathers and the one
+        # im2col by index_select on the flat index (4x faster than advanced indexing with a 2-D index);
+        # the last im2col row gathers the one, so each convolution is one mm with the bias in it
         i1, i2, i3 = self.idx1, self.idx2, self.idx3
-        h1 = F.relu(torch.addmm(self.b1, self.w1, xf.index_select(0, i1.reshape(-1)).view(i1.shape)))
-        h2in = torch.cat([h1.reshape(-1), self.zero1]).index_select(0, i2.reshape(-1)).view(i2.shape)
-        h2 = F.relu(torch.addmm(self.b2, self.w2, h2in))
-        h3in = torch.cat([h2.reshape(-1), self.zero1]).index_select(0, i3.reshape(-1)).view(i3.shape)
-        h3 = F.relu(torch.addmm(self.b3, self.w3, h3in))
+        h1 = F.relu(torch.mm(self.w1, xf.index_select(0, i1.reshape(-1)).view(i1.shape)))
+        h2in = (
+            torch.cat([h1.reshape(-1), self.zero1, self.one]).index_select(0, i2.reshape(-1)).view(i2.shape)
+        )
+        h2 = F.relu(torch.mm(self.w2, h2in))
+        h3in = (
+            torch.cat([h2.reshape(-1), self.zero1, self.one]).index_select(0, i3.reshape(-1)).view(i3.shape)
+        )
+        h3 = F.relu(torch.mm(self.w3, h3in))
         z1 = F.elu(torch.addmv(self.b_mlp0, self.w_mlp0, torch.cat([h3.reshape(-1), pr])))
         z = torch.addmv(self.b_mlp1, self.w_mlp1, z1)
         d = F.elu(torch.addmv(self.b_dec, self.w_dec, z)).reshape(self.dec_channels, -1)
-        coarse = torch.cat([d.index_select(1, self.up_half), h1], dim=0)  # (Cd + C1, M / 8)
+        coarse = torch.cat(
+            [d.index_select(1, self.up_half), h1, self.ones_half], dim=0
+        )  # (Cd + C1 + 1, M / 8)
         # the head's first layer on the coarse cells (bias included), then row-gathered to the full grid
-        hc = torch.addmm(self.b_cell1, coarse.t(), self.w_cell_coarse_t).index_select(
-            0, self.up_full
-        )  # (M, H)
+        hc = torch.mm(coarse.t(), self.w_cell_coarse_t).index_select(0, self.up_full)  # (M, H)
         x = xf[: self.in_channels * self.n_cells].reshape(self.in_channels, -1)
         if self.visibility:  # the head's "seen this frame" row
-            x = torch.cat([x, (vf >= 0).to(x.dtype)[None]])
+            x = torch.cat([x, torch.heaviside(vf, self.one)[None]])  # 1 where vf >= 0
         g = torch.addmm(hc, x.t(), self.w_cell_x_t).relu_()  # (M, H)
         occ = torch.addmm(self.b_cell2, g, self.w_cell2_t).reshape(1, -1)  # (1, M)
         c_in = z
         if self.proximity:  # per radius: the largest occupancy probability near the body, the tool
             # sigmoid is monotonic: the max of the masked logits, then 2R sigmoids (not M); an empty
             # mask gives sigmoid(-30) ~ 1e-13 where the eager model gives 0
-            near = torch.stack([d_body, d_tool])[:, None, :] < self.radii  # (2, R, M)
+            d2 = torch.stack([d_body, d_tool])[:, None, :]  # (2, 1, M)
+            near = d2 < self.radii  # (2, R, M)
             f = torch.sigmoid(torch.where(near, occ, self.neg_logit).amax(-1)).reshape(-1)
             c_in = torch.cat([z, f])
             if self.measured:  # per radius: any input voxel (off fixtures) beyond inner and within r
-                d2 = torch.stack([d_body, d_tool])[:, None, :]  # (2, 1, M)
                 beyond = d_min > self.m_inner
-                shell = beyond & (d2 < self.m_radii)  # (2, R', M)
-                fm = (occ_in.reshape(1, 1, -1) * self.m_mask * shell).amax(-1).reshape(-1)
+                i = self.m_slice  # the measured radii are proximity radii i, i + 1, ...: one mask
+                near_m = near[:, i : i + self.n_measured] if i >= 0 else d2 < self.m_radii  # (2, R', M)
+                x_m = torch.where(beyond, occ_in * self.m_mask.view(-1), self.zero1)  # (M,)
+                fm = torch.where(near_m, x_m, self.zero1).amax(-1).reshape(-1)
                 c_in = torch.cat([c_in, fm])
                 if self.motion:  # motion.motion_features in fewer ops: both cell sets in one where
                     now = (occ > 0) & (self.m_mask[0] > 0)  # (1, M)

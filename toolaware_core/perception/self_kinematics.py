@@ -7,8 +7,8 @@ same coefficients in one recorded warp launch (single thread) from the proprio v
 
 - per capsule ``[-2 a, |a|^2, 1]`` and ``[w, -a.w, 0]`` (a = segment start, w = unit axis, base frame):
   a product with the homogeneous cells ``[x; y; z; 1; |p|^2]`` gives ``|p - a|^2`` and ``(p - a).w``;
-- the tool box's ``[R^T, -(R^T t + offset)]`` (3 x 4): a product with ``[x; y; z; 1]`` gives the cells
-  in the box frame.
+- the tool box's ``[R^T, -(R^T t + offset), 0]`` (3 x 5): the same product gives the cells in the box
+  frame; then the box's half size.
 
 These are the values of :meth:`~toolaware_core.perception.batch1.Batch1Graph.self_coefficients`
 (float32, tested against it); the frozen batch-1 graph takes them as an input and does the per-cell
@@ -63,7 +63,7 @@ def _kernel() -> Any:
             size_start: int,
             offset_start: int,
             frames: wp.array(dtype=wp.mat44),  # type: ignore[valid-type]  # (nq + 1,) scratch
-            coef: wp.array(dtype=float),  # type: ignore[valid-type]  # (10 C + 12,) out
+            coef: wp.array(dtype=float),  # type: ignore[valid-type]  # (5 (2 C + 3) + 3,) out
         ) -> None:
             T = wp.identity(n=4, dtype=float)
             frames[0] = T
@@ -102,19 +102,21 @@ def _kernel() -> Any:
                 for k in range(4):
                     J[r, k] = joint_flange[r, k]
             Tf = frames[flange_frame] @ J
-            o = n_caps * 10
-            for r in range(3):  # row r of [R^T, -(R^T t + offset)]
+            for r in range(3):  # row r of [R^T, -(R^T t + offset), 0], then the half size
+                o = (2 * n_caps + r) * 5
                 for k in range(3):
-                    coef[o + r * 4 + k] = Tf[k, r]
+                    coef[o + k] = Tf[k, r]
                 rt = Tf[0, r] * Tf[0, 3] + Tf[1, r] * Tf[1, 3] + Tf[2, r] * Tf[2, 3]
-                coef[o + r * 4 + 3] = -(rt + proprio[offset_start + r])
+                coef[o + 3] = -(rt + proprio[offset_start + r])
+                coef[o + 4] = 0.0
+                coef[(2 * n_caps + 3) * 5 + r] = 0.5 * proprio[size_start + r]
 
         _KERNEL = self_coefficients
         return _KERNEL
 
 
 class SelfKinematics:
-    """``proprio (1, P) -> coef (10 C + 12,)``: the batch-1 graph's self-distance coefficients (module
+    """``proprio (1, P) -> coef (5 (2 C + 3) + 3,)``: the batch-1 graph's self-distance coefficients (module
     docstring) by one warp launch. Built from a :class:`Batch1Graph` with a self distance."""
 
     def __init__(self, graph: Batch1Graph) -> None:
@@ -126,7 +128,7 @@ class SelfKinematics:
         dev = "cpu"
         self.n_caps = int(graph.n_caps)
         self.proprio = torch.zeros(int(graph.proprio_dim))
-        self.coef = torch.zeros(10 * self.n_caps + 12)
+        self.coef = torch.zeros(5 * (2 * self.n_caps + 3) + 3)
         # the arrays the launch reads and writes; torch views of the same memory
         self._keep = [
             graph.fk_basis.detach().contiguous().clone(),
