@@ -145,6 +145,7 @@ def test_warp_kinematics_of_a_moving_arm_and_a_resized_tool(workcell) -> None:  
     m = PerceptionModel.from_workcell(workcell).eval()
     b1 = Batch1Graph(m).eval()
     kin = SelfKinematics(b1)
+    assert kin._forward is not None  # warp 1.19's launch record: the direct call is taken
     chain = load_chain_cached(m)
     rng = np.random.default_rng(4)
     nc = b1.n_caps
@@ -153,6 +154,9 @@ def test_warp_kinematics_of_a_moving_arm_and_a_resized_tool(workcell) -> None:  
         with torch.no_grad():
             got = kin(pr).clone()
             torch.testing.assert_close(got, b1.self_coefficients(pr[0]), atol=2e-6, rtol=1e-5)
+        kin.coef.zero_()
+        kin._launch.launch()  # warp's own replay of the same record writes the same values
+        assert torch.equal(kin.coef, got)
         q = pr[0, : chain.nq].double().numpy()
         rows = got[: 5 * (2 * nc + 3)].view(2 * nc + 3, 5).double().numpy()
         for c, (a, b) in enumerate(chain.capsule_segments(q)):

@@ -153,10 +153,49 @@ class SelfKinematics:
         ]
         # recorded once: a replay skips most of wp.launch's per-call argument packing
         self._launch = wp.launch(kernel, dim=1, inputs=inputs, device=dev, record_cmd=True)
+        self._launch.launch()  # once through warp (which caches the argument struct's type)
+        self._forward = _direct_call(self._launch)
+        """The kernel's compiled entry with its argument struct packed once (every array is fixed), or
+        None where this warp's launch record lacks the fields (then ``Launch.launch`` packs per call)."""
 
     def __call__(self, proprio: torch.Tensor) -> torch.Tensor:
         """The coefficients of ``proprio`` (1, P) or (P,); the returned tensor is overwritten by the
         next call (the caller reads it before that, under one lock with this call)."""
         self.proprio.copy_(proprio.reshape(-1))
-        self._launch.launch()
+        if self._forward is not None:
+            self._forward()
+        else:
+            self._launch.launch()
         return self.coef
+
+
+class _DirectCall:
+    """Runs a recorded CPU launch through its compiled entry point, the argument struct packed once."""
+
+    def __init__(self, forward: Any, bounds: Any, packed: Any, keep: tuple[Any, ...]) -> None:
+        self._forward, self._bounds, self._packed = forward, bounds, packed
+        self._keep = keep  # the struct and the arrays it points to live as long as this object
+
+    def __call__(self) -> None:
+        self._forward(self._bounds, self._packed)
+
+
+def _direct_call(launch: Any) -> _DirectCall | None:
+    """The direct call of a recorded CPU launch that ran once: what ``warp``'s ``invoke`` does on
+    every replay, less packing the argument struct again (about 20 us of Python per call at batch 1,
+    most of the kernel's cost; every array here is fixed); None if the record lacks the fields of warp
+    1.19 (the project's pinned version), and then ``Launch.launch`` serves."""
+    import ctypes
+
+    try:
+        params = launch.params
+        key = (tuple(type(p) for p in params[1:]), False)
+        args_type, fields = launch.kernel._invoke_cache[key]
+        args = args_type()
+        for i, f in enumerate(fields):
+            setattr(args, f[0], params[1 + i])
+        forward = launch.hooks.forward
+        bounds, packed = ctypes.byref(params[0]), ctypes.byref(args)
+    except (AttributeError, KeyError, TypeError, IndexError, ValueError):
+        return None
+    return _DirectCall(forward, bounds, packed, (params, args))
