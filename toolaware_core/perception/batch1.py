@@ -392,7 +392,8 @@ class Batch1Graph(nn.Module):
 class Batch1WithCoefficients(nn.Module):
     """A :class:`Batch1Graph` whose self-distance kinematics come in as an input: ``forward(voxels,
     prev_occ, proprio, lagged_cells, self_coefficients)``, ``lagged_cells`` read only by a model with
-    motion features (the others get any (1, M) tensor), so one traced signature serves both."""
+    motion features (the others get any (1, M) tensor), so one traced signature serves both. Returns the
+    graph's four outputs and V_body, V_tool (their sigmoids: one op in the graph, not two outside)."""
 
     def __init__(self, graph: Batch1Graph) -> None:
         super().__init__()
@@ -405,6 +406,8 @@ class Batch1WithCoefficients(nn.Module):
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor,
         self_coefficients: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, ...]:
         lag = lagged_cells if self.graph.motion else None
-        return self.graph(voxels, prev_occ, proprio, lag, self_coefficients)  # type: ignore[no-any-return]
+        z, occ, vb, vt = self.graph(voxels, prev_occ, proprio, lag, self_coefficients)
+        v = torch.sigmoid(torch.cat([vb, vt]))
+        return z, occ, vb, vt, v[0:1], v[1:2]

@@ -532,8 +532,9 @@ class FrozenPerception:
             if self._kin is not None:
                 with self._lock:
                     lag = lagged_cells if self.motion else self._no_lag
-                    z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio))
-            elif self.motion:
+                    z, occ, vb, vt, sb, st = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio))
+                return PerceptionOutput(z, occ, sb, st, vb, vt)
+            if self.motion:
                 z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lagged_cells)
             else:
                 z, occ, vb, vt = self._fn(voxels, prev_occ, proprio)
