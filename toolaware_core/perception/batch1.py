@@ -359,7 +359,7 @@ class Batch1Graph(nn.Module):
         if self.proximity:  # per radius: the largest occupancy probability near the body, the tool
             # sigmoid is monotonic: the max of the masked logits, then 2R sigmoids (not M); an empty
             # mask gives sigmoid(-30) ~ 1e-13 where the eager model gives 0
-            d2 = torch.stack([d_body, d_tool])[:, None, :]  # (2, 1, M)
+            d2 = torch.stack([d_body, d_tool]).unsqueeze(1)  # (2, 1, M)
             near = d2 < self.radii  # (2, R, M)
             f = torch.sigmoid(torch.where(near, occ, self.neg_logit).amax(-1)).reshape(-1)
             c_in = torch.cat([z, f])
