@@ -148,6 +148,8 @@ class Batch1Graph(nn.Module):
         self.quarter_shape = tuple(int(g) for g in m.quarter_shape)
         self.n_cells = int(math.prod(self.grid_shape))
         self.proprio_dim = int(m.proprio_dim)
+        self.with_values = False
+        """Whether ``forward`` also returns the critics' sigmoids (six outputs instead of four)."""
         self.in_channels = int(m.in_channels)
         self.visibility = bool(getattr(m, "visibility", False))
         self.dec_channels = int(m.config.dec_channels)
@@ -314,8 +316,9 @@ class Batch1Graph(nn.Module):
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
         self_coefficients: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits;
+    ) -> tuple[torch.Tensor, ...]:
+        """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits
+        (then V_body, V_tool with ``with_values``);
         ``lagged_cells`` (1, M) as ``PerceptionModel.forward``; ``self_coefficients`` as
         :meth:`self_coefficients` of this proprio, computed outside (else in the graph)."""
         pr = proprio.reshape(-1)
@@ -386,7 +389,11 @@ class Batch1Graph(nn.Module):
                         ]
                     )
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
-        return z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2]
+        out: tuple[torch.Tensor, ...] = (z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2])
+        if self.with_values:  # V_body, V_tool too: one sigmoid here, not two outside
+            s = torch.sigmoid(v)
+            out = (*out, s[0:1], s[1:2])
+        return out
 
 
 class Batch1WithCoefficients(nn.Module):
@@ -398,6 +405,7 @@ class Batch1WithCoefficients(nn.Module):
     def __init__(self, graph: Batch1Graph) -> None:
         super().__init__()
         self.graph = graph
+        graph.with_values = True
 
     def forward(
         self,
@@ -408,6 +416,4 @@ class Batch1WithCoefficients(nn.Module):
         self_coefficients: torch.Tensor,
     ) -> tuple[torch.Tensor, ...]:
         lag = lagged_cells if self.graph.motion else None
-        z, occ, vb, vt = self.graph(voxels, prev_occ, proprio, lag, self_coefficients)
-        v = torch.sigmoid(torch.cat([vb, vt]))
-        return z, occ, vb, vt, v[0:1], v[1:2]
+        return self.graph(voxels, prev_occ, proprio, lag, self_coefficients)  # type: ignore[no-any-return]
