@@ -127,8 +127,10 @@ def test_with_perception_of_takes_the_heads_and_keeps_the_policy(tiny_workcell, 
         k: v for k, v in base.perception.state_dict().items() if not k.startswith(("dec.", "cell", "critic."))
     }
     heads.perception.load_state_dict(enc, strict=False)
+    heads.metrics, heads.command = {"iou_visible": 0.9}, "train perception --heads-only"
     got = base.with_perception_of(heads)
     assert got.policy == {"marker": [1]} and got.perception is heads.perception
+    assert got.metrics == {"iou_visible": 0.9} and got.extra["perception_from"] == heads.command
     inp = _inputs(base.perception)
     with torch.no_grad():  # the latent the policy reads is the same
         torch.testing.assert_close(got.perception(*inp).latent, base.perception(*inp).latent, rtol=0, atol=0)

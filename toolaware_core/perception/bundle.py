@@ -98,7 +98,8 @@ class ModelBundle:
 
     def with_perception_of(self, other: ModelBundle) -> ModelBundle:
         """A copy of this bundle (its policy) with ``other``'s perception: its occupancy decoder and
-        critics on this bundle's latent. BundleError when the two are for different workcells or their
+        critics on this bundle's latent, its (perception) metrics, and in ``extra`` the command that made
+        it (``perception_from``). BundleError when the two are for different workcells or their
         encoders differ in any tensor (the policy reads the latent; a heads-only or critic-only run keeps
         the encoder), naming the first that differs."""
         from toolaware_core.perception.train import HEAD_PREFIXES
@@ -119,10 +120,13 @@ class ModelBundle:
                     "policy would read another latent; allowed: a perception trained from this bundle with "
                     "--heads-only or --critic-only"
                 )
-        extra = [k for k in theirs if k not in mine and not k.startswith(HEAD_PREFIXES)]
-        if extra:
-            raise BundleError(f"--perception-from: its encoder has tensors this bundle's lacks: {extra[:3]}")
-        return dataclasses.replace(self, perception=other.perception)
+        more = [k for k in theirs if k not in mine and not k.startswith(HEAD_PREFIXES)]
+        if more:
+            raise BundleError(f"--perception-from: its encoder has tensors this bundle's lacks: {more[:3]}")
+        extra = {**self.extra, "perception_from": other.command, "perception_created": other.created}
+        return dataclasses.replace(
+            self, perception=other.perception, metrics=dict(other.metrics), extra=extra
+        )
 
     def check_workcell(self, workcell: Workcell) -> None:
         """Raise BundleError when this bundle was made for another workcell than ``workcell``."""
