@@ -151,6 +151,7 @@ class SelfKinematics:
             wp.zeros(int(graph.nq) + 1, dtype=wp.mat44, device=dev),
             wp.from_torch(self.coef),
         ]
+        self._inputs = inputs  # the launch record holds raw pointers: keep every array alive with it
         # recorded once: a replay skips most of wp.launch's per-call argument packing
         self._launch = wp.launch(kernel, dim=1, inputs=inputs, device=dev, record_cmd=True)
         self._launch.launch()  # once through warp (which caches the argument struct's type)
