@@ -169,3 +169,20 @@ def test_warp_kinematics_of_a_moving_arm_and_a_resized_tool(workcell) -> None:  
         np.testing.assert_allclose(rows[2 * nc :], want, atol=2e-5)
         size = pr[0, b1.size_start : b1.size_start + 3].double().numpy()
         np.testing.assert_allclose(got[5 * (2 * nc + 3) :].double().numpy(), size / 2, atol=1e-7)
+
+
+def test_frozen_call_records_no_graph_with_grad_on_and_matches_inference_mode(tiny_workcell) -> None:  # noqa: ANN001
+    """The no_grad block is skipped where grad is already off: both paths give the same values, and
+    with grad on no output takes part in autograd (inputs that require grad included)."""
+    m = _randomize(PerceptionModel.from_workcell(tiny_workcell), 5)
+    f = FrozenPerception(m)
+    g = torch.Generator().manual_seed(2)
+    vox = (torch.rand(1, *m.grid_shape, generator=g) < 0.2).float()
+    prev = torch.rand(1, *m.grid_shape, generator=g)
+    pr = _proprio(load_chain_cached(m), np.random.default_rng(3)).requires_grad_(True)
+    on = f(vox, prev, pr)
+    assert not any(t.requires_grad for t in (on.latent, on.occ_logits, on.v_body, on.v_tool_logit))
+    with torch.inference_mode():
+        off = f(vox, prev, pr.detach())
+    for a, b in ((on.latent, off.latent), (on.occ_logits, off.occ_logits), (on.v_body, off.v_body)):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)

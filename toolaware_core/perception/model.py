@@ -526,16 +526,27 @@ class FrozenPerception:
     ) -> PerceptionOutput:
         """voxels, prev_occ (N, nx, ny, nz), proprio (N, P) on the CPU -> :class:`PerceptionOutput`;
         ``lagged_cells`` as :meth:`PerceptionModel.forward` (read only with motion features)."""
-        with torch.no_grad():
-            if self.motion and lagged_cells is None:
-                lagged_cells = torch.full((voxels.shape[0], math.prod(self.grid_shape)), NO_FRAME)
-            if self._kin is not None:
-                with self._lock:
-                    lag = lagged_cells if self.motion else self._no_lag
-                    z, occ, vb, vt, sb, st = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio))
-                return PerceptionOutput(z, occ, sb, st, vb, vt)
-            if self.motion:
-                z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lagged_cells)
-            else:
-                z, occ, vb, vt = self._fn(voxels, prev_occ, proprio)
+        if torch.is_grad_enabled():  # (a no_grad block costs ~20 us at batch 1: skipped where grad is off)
+            with torch.no_grad():
+                return self._infer(voxels, prev_occ, proprio, lagged_cells)
+        return self._infer(voxels, prev_occ, proprio, lagged_cells)
+
+    def _infer(
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        lagged_cells: torch.Tensor | None,
+    ) -> PerceptionOutput:
+        if self.motion and lagged_cells is None:
+            lagged_cells = torch.full((voxels.shape[0], math.prod(self.grid_shape)), NO_FRAME)
+        if self._kin is not None:
+            with self._lock:
+                lag = lagged_cells if self.motion else self._no_lag
+                z, occ, vb, vt, sb, st = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio))
+            return PerceptionOutput(z, occ, sb, st, vb, vt)
+        if self.motion:
+            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lagged_cells)
+        else:
+            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio)
         return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt)
