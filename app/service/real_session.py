@@ -213,21 +213,24 @@ class RealLoopSession:
 
     # ------------------------------------------------------------------ loop thread
     def _run(self) -> None:
+        err: BaseException | None = None
         try:
             self.loop.run(self._on_tick)
-            if self.loop.fault is not None:
-                self.error = self.loop.fault
+            err = self.loop.fault
         except Exception as e:  # start() failed, or the controller raised: hold, then report
-            self.error = e
+            err = e
             if not self.options.dry_run:
                 try:
                     self.robot.hold()
                 except DriverError:
                     pass
         finally:
-            self._close()
-            if self.error is not None:
-                self._publish_fault(self.error)
+            try:
+                self._close()
+            finally:
+                if err is not None:  # the hold frame first, then the error: a status that reads
+                    self._publish_fault(err)  # "fault" always comes with the fault frame
+                self.error = err
 
     def _close(self) -> None:
         try:

@@ -157,6 +157,12 @@ def test_warp_kinematics_of_a_moving_arm_and_a_resized_tool(workcell) -> None:  
         kin.coef.zero_()
         kin._launch.launch()  # warp's own replay of the same record writes the same values
         assert torch.equal(kin.coef, got)
+    import copy
+    import pickle
+
+    for dup in (copy.deepcopy, pickle.dumps):  # a copy would read the original's buffers: refused
+        with pytest.raises(TypeError, match="cannot be copied"):
+            dup(kin)
         q = pr[0, : chain.nq].double().numpy()
         rows = got[: 5 * (2 * nc + 3)].view(2 * nc + 3, 5).double().numpy()
         for c, (a, b) in enumerate(chain.capsule_segments(q)):

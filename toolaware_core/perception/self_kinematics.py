@@ -28,6 +28,10 @@ if TYPE_CHECKING:
 
 _KERNEL: Any = None
 _LOCK = threading.Lock()
+_NO_COPY = (
+    "SelfKinematics cannot be copied or pickled: its packed launch points at its own buffers, so a copy "
+    "would read the original's; build a new one (or a new FrozenPerception) from the model"
+)
 
 
 def available() -> bool:
@@ -158,6 +162,12 @@ class SelfKinematics:
         self._forward = _direct_call(self._launch)
         """The kernel's compiled entry with its argument struct packed once (every array is fixed), or
         None where this warp's launch record lacks the fields (then ``Launch.launch`` packs per call)."""
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> SelfKinematics:
+        raise TypeError(_NO_COPY)
+
+    def __reduce__(self) -> Any:
+        raise TypeError(_NO_COPY)
 
     def __call__(self, proprio: torch.Tensor) -> torch.Tensor:
         """The coefficients of ``proprio`` (1, P) or (P,); the returned tensor is overwritten by the
