@@ -106,7 +106,7 @@ class ModelBundle:
 
         if other.workcell_hash != self.workcell_hash:
             raise BundleError(
-                f"--perception-from: that bundle is for workcell hash {other.workcell_hash} "
+                f"perception from another bundle: it is for workcell hash {other.workcell_hash} "
                 f"({other.workcell_name or 'unnamed'}), this one for {self.workcell_hash}"
             )
         mine, theirs = self.perception.state_dict(), other.perception.state_dict()
@@ -116,13 +116,15 @@ class ModelBundle:
             w = theirs.get(k)
             if w is None or w.shape != v.shape or not torch.equal(w.cpu(), v.cpu()):
                 raise BundleError(
-                    f"--perception-from: its encoder differs from this bundle's at {k!r}, so this bundle's "
+                    f"perception from another bundle: its encoder differs from this bundle's at {k!r}, so this bundle's "
                     "policy would read another latent; allowed: a perception trained from this bundle with "
                     "--heads-only or --critic-only"
                 )
         more = [k for k in theirs if k not in mine and not k.startswith(HEAD_PREFIXES)]
         if more:
-            raise BundleError(f"--perception-from: its encoder has tensors this bundle's lacks: {more[:3]}")
+            raise BundleError(
+                f"perception from another bundle: its encoder has tensors this bundle's lacks: {more[:3]}"
+            )
         extra = {**self.extra, "perception_from": other.command, "perception_created": other.created}
         return dataclasses.replace(
             self, perception=other.perception, metrics=dict(other.metrics), extra=extra

@@ -133,14 +133,11 @@ class SelfKinematics:
         self.n_caps = int(graph.n_caps)
         self.proprio = torch.zeros(int(graph.proprio_dim))
         self.coef = torch.zeros(5 * (2 * self.n_caps + 3) + 3)
-        # the arrays the launch reads and writes; torch views of the same memory
-        self._keep = [
-            graph.fk_basis.detach().contiguous().clone(),
-            graph.cap_pts.detach().contiguous().clone(),
-            graph.T_joint_flange.detach().contiguous().clone(),
-            graph.cap_frames.to(torch.int32).contiguous().clone(),
-        ]
-        basis, cap_pts, jf, frames_idx = self._keep
+        # the arrays the launch reads and writes (each warp array holds its torch tensor)
+        basis, cap_pts, jf = (
+            t.detach().contiguous().clone() for t in (graph.fk_basis, graph.cap_pts, graph.T_joint_flange)
+        )
+        frames_idx = graph.cap_frames.to(torch.int32).contiguous().clone()
         inputs = [
             wp.from_torch(self.proprio),
             wp.from_torch(basis),
