@@ -29,6 +29,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also time each bundle with the self distance's kinematics in torch ops instead of one warp launch",
     )
+    p.add_argument(
+        "--jit-runtime",
+        action="store_true",
+        help="also time each bundle's frozen graph in the TorchScript interpreter instead of the Static Runtime",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -54,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         repeats=args.repeats,
         rounds=args.rounds,
         torch_kinematics=args.torch_kinematics,
+        jit_runtime=args.jit_runtime,
     )
     print(json.dumps(res, indent=2))
     return 0

@@ -24,10 +24,13 @@ def test_every_bundle_is_timed_in_every_round(tiny_workcell: Workcell, tmp_path:
         assert all(0 < m <= p for m, p in zip(v["median_ms"], v["p90_ms"]))
         assert v["best_median_ms"] == min(v["median_ms"])
     assert len(res["loadavg_1min"]) == 2
-    both = bench_perception(tiny_workcell, [Path(a)], repeats=2, rounds=1, warmup=0, torch_kinematics=True)
-    assert {k: v["kinematics"] for k, v in both["bundles"].items()} == {
-        str(a): "warp",
-        f"{a} (torch kinematics)": "torch",
+    both = bench_perception(
+        tiny_workcell, [Path(a)], repeats=2, rounds=1, warmup=0, torch_kinematics=True, jit_runtime=True
+    )
+    assert {k: (v["kinematics"], v["runtime"]) for k, v in both["bundles"].items()} == {
+        str(a): ("warp", "static"),
+        f"{a} (torch kinematics)": ("torch", "static"),
+        f"{a} (jit runtime)": ("warp", "jit"),
     }
     with pytest.raises(ValueError, match="repeats"):
         bench_perception(tiny_workcell, [Path(a)], repeats=0)

@@ -51,7 +51,9 @@ def _check(m: PerceptionModel, seed: int, atol: float = 1e-5) -> None:
     b1 = Batch1Graph(m).eval()
     frozen = FrozenPerception(m)  # the self distance's kinematics in warp, where the model has one
     frozen_torch = FrozenPerception(m, warp_kinematics=False)
-    assert frozen.graph == frozen_torch.graph == "batch1"
+    frozen_jit = FrozenPerception(m, static_runtime=False)  # the TorchScript interpreter
+    assert frozen.graph == frozen_torch.graph == frozen_jit.graph == "batch1"
+    assert frozen.runtime == frozen_torch.runtime == "static" and frozen_jit.runtime == "jit"
     assert frozen.kinematics == ("warp" if m.self_distance is not None else "torch")
     assert frozen_torch.kinematics == "torch"
     kin = SelfKinematics(b1) if m.self_distance is not None else None
@@ -69,8 +71,9 @@ def _check(m: PerceptionModel, seed: int, atol: float = 1e-5) -> None:
             z, occ, vb, vt = b1(vox, prev, pr, lag)
             fo = frozen(vox, prev, pr, lag)
             ft = frozen_torch(vox, prev, pr, lag)
+            fj = frozen_jit(vox, prev, pr, lag)
         outs = [(z, occ, vb, vt)] + [
-            (f.latent, f.occ_logits, f.v_body_logit, f.v_tool_logit) for f in (fo, ft)
+            (f.latent, f.occ_logits, f.v_body_logit, f.v_tool_logit) for f in (fo, ft, fj)
         ]
         for got in outs:
             torch.testing.assert_close(got[0], ref.latent, atol=atol, rtol=1e-5)

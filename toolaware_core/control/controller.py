@@ -158,13 +158,12 @@ def _frozen_policy(policy: Any, latent_dim: int, proprio_dim: int) -> Any:
     if not isinstance(policy, Policy):
         return None
     import copy
-    import warnings
+
+    from toolaware_core.perception.frozen_graph import freeze
 
     m = _PolicyMean(copy.deepcopy(policy).cpu().eval()).eval()
     ex = (torch.zeros(1, latent_dim), torch.zeros(1, proprio_dim), torch.zeros(1, policy.inputs_dim))
-    with warnings.catch_warnings(), torch.no_grad():
-        warnings.simplefilter("ignore")
-        return torch.jit.freeze(torch.jit.trace(m, ex, check_trace=False))
+    return freeze(m, ex)
 
 
 class _FusedStep(torch.nn.Module):
@@ -193,8 +192,10 @@ class _FusedStep(torch.nn.Module):
 
 
 class _FusedCall:
-    """``(voxels, prev_occ, proprio) -> (occupancy, [V_body, V_tool], a)``: the frozen :class:`_FusedStep`,
-    with the self distance's kinematics in one warp launch first where warp loads (one lock around both)."""
+    """``(voxels, prev_occ, proprio) -> (occupancy, [V_body, V_tool], a)``: the frozen :class:`_FusedStep`
+    (a :class:`~toolaware_core.perception.frozen_graph.FrozenGraph`, in the Static Runtime where it
+    builds), with the self distance's kinematics in one warp launch first where warp loads (one lock
+    around both)."""
 
     def __init__(self, fn: Any, kinematics: Any) -> None:
         import threading
@@ -229,7 +230,8 @@ def _fused_step(perception: Any, policy: Any) -> Any:
     if policy.inputs or perception.motion:  # inputs / the motion features' history come between calls
         return None
     import copy
-    import warnings
+
+    from toolaware_core.perception.frozen_graph import freeze
 
     pm = _PolicyMean(copy.deepcopy(policy).cpu().eval()).eval()
     graph = Batch1Graph(copy.deepcopy(perception).cpu().eval())
@@ -239,9 +241,7 @@ def _fused_step(perception: Any, policy: Any) -> Any:
     pr = torch.zeros(1, perception.proprio_dim)
     coef = kin(pr).clone() if kin is not None else torch.zeros(0)
     ex = (torch.zeros(1, *g), torch.zeros(1, *g), pr, coef)
-    with warnings.catch_warnings(), torch.no_grad():
-        warnings.simplefilter("ignore")
-        return _FusedCall(torch.jit.freeze(torch.jit.trace(m, ex, check_trace=False)), kin)
+    return _FusedCall(freeze(m, ex), kin)
 
 
 def _untrained(workcell: Workcell) -> object:

@@ -5,7 +5,9 @@ frozen graph the controller runs), the number ``eval perception`` stores as ``in
 without the rest of the evaluation. Several bundles are timed in turns, round after round, so that on a
 shared machine a slow minute costs each of them alike; the load average before and after says how
 quiet the machine was. ``torch_kinematics`` also times each bundle with the self distance's kinematics
-in the graph's torch ops instead of the warp launch (an entry ``<path> (torch kinematics)``).
+in the graph's torch ops instead of the warp launch (an entry ``<path> (torch kinematics)``);
+``jit_runtime`` also times each bundle's graph in the TorchScript interpreter instead of torch's Static
+Runtime (an entry ``<path> (jit runtime)``).
 """
 
 from __future__ import annotations
@@ -24,10 +26,11 @@ def bench_perception(
     rounds: int = 3,
     warmup: int = 50,
     torch_kinematics: bool = False,
+    jit_runtime: bool = False,
 ) -> dict[str, Any]:
     """Median and p90 [ms] per round of each bundle's frozen batch-1 perception, timed in turns.
 
-    Returns ``{"bundles": {name: {"graph", "kinematics", "median_ms": [...], "p90_ms": [...],
+    Returns ``{"bundles": {name: {"graph", "kinematics", "runtime", "median_ms": [...], "p90_ms": [...],
     "best_median_ms"}}, "repeats", "rounds", "loadavg_1min": [before, after]}``.
     """
     from toolaware_core.perception.bundle import ModelBundle
@@ -38,20 +41,30 @@ def bench_perception(
         raise ValueError(
             f"repeats, rounds, warmup: got {repeats}, {rounds}, {warmup}; allowed: >= 1, >= 1, >= 0"
         )
-    runs: dict[str, tuple[Any, bool | None]] = {}
+    runs: dict[str, tuple[Any, bool | None, bool | None]] = {}  # model, warp kinematics, static runtime
     for p in bundles:
         m = ModelBundle.load(p, workcell).perception
-        runs[str(p)] = (m, None)
+        runs[str(p)] = (m, None, None)
         if torch_kinematics:
-            runs[f"{p} (torch kinematics)"] = (m, False)
+            runs[f"{p} (torch kinematics)"] = (m, False, None)
+        if jit_runtime:
+            runs[f"{p} (jit runtime)"] = (m, None, False)
     out: dict[str, Any] = {}
-    for name, (m, warp) in runs.items():
-        f = FrozenPerception(m, warp_kinematics=warp)
-        out[name] = {"graph": f.graph, "kinematics": f.kinematics, "median_ms": [], "p90_ms": []}
+    for name, (m, warp, static) in runs.items():
+        f = FrozenPerception(m, warp_kinematics=warp, static_runtime=static)
+        out[name] = {
+            "graph": f.graph,
+            "kinematics": f.kinematics,
+            "runtime": f.runtime,
+            "median_ms": [],
+            "p90_ms": [],
+        }
     load0 = os.getloadavg()[0]
     for _ in range(rounds):
-        for name, (m, warp) in runs.items():
-            r = inference_ms_cpu_batch1(m, repeats=repeats, warmup=warmup, frozen=True, warp_kinematics=warp)
+        for name, (m, warp, static) in runs.items():
+            r = inference_ms_cpu_batch1(
+                m, repeats=repeats, warmup=warmup, frozen=True, warp_kinematics=warp, static_runtime=static
+            )
             out[name]["median_ms"].append(r["median"])
             out[name]["p90_ms"].append(r["p90"])
     for v in out.values():

@@ -119,7 +119,7 @@ class Batch1Graph(nn.Module):
     w_cell_coarse_t: torch.Tensor
     w_cell_x_t: torch.Tensor
     ones_half: torch.Tensor
-    w_cell2_t: torch.Tensor
+    w_cell2: torch.Tensor
     b_cell2: torch.Tensor
     w_crit0: torch.Tensor
     b_crit0: torch.Tensor
@@ -191,8 +191,8 @@ class Batch1Graph(nn.Module):
         reg("w_cell_coarse_t", torch.cat([wc1[:, :nd].t(), b_cell1]).contiguous())
         reg("w_cell_x_t", wc1[:, nd:].t().contiguous())
         reg("ones_half", torch.ones(1, math.prod(self.half_shape)))
-        reg("w_cell2_t", m.cell2.weight.detach().reshape(-1, 1).clone())
-        reg("b_cell2", m.cell2.bias.detach().reshape(1, 1).clone())  # type: ignore[union-attr]
+        reg("w_cell2", m.cell2.weight.detach().reshape(-1).clone())
+        reg("b_cell2", m.cell2.bias.detach().reshape(1).clone())  # type: ignore[union-attr]
         w, b = _linear(m.critic[0])
         reg("w_crit0", w)
         reg("b_crit0", b)
@@ -299,7 +299,7 @@ class Batch1Graph(nn.Module):
         k = self.self_coefficients(proprio) if coefficients is None else coefficients
         nc = self.n_caps
         n_rows = 2 * nc + 3
-        prod = k[: 5 * n_rows].view(n_rows, 5) @ self.cells_h  # (2C + 3, M)
+        prod = torch.mm(k[: 5 * n_rows].view(n_rows, 5), self.cells_h)  # (2C + 3, M)
         ap2, sp = prod[:nc], prod[nc : 2 * nc]
         t = torch.minimum(sp.clamp_min(0.0), self.cap_len)
         d2 = torch.addcmul(ap2, t, torch.sub(t, sp, alpha=2))  # |p - a|^2 + t (t - 2 s)
@@ -357,7 +357,7 @@ class Batch1Graph(nn.Module):
         if self.visibility:  # the head's "seen this frame" row
             x = torch.cat([x, torch.heaviside(vf, self.one)[None]])  # 1 where vf >= 0
         g = torch.addmm(hc, x.t(), self.w_cell_x_t).relu_()  # (M, H)
-        occ = torch.addmm(self.b_cell2, g, self.w_cell2_t).reshape(1, -1)  # (1, M)
+        occ = torch.addmv(self.b_cell2, g, self.w_cell2).reshape(1, -1)  # (1, M)
         c_in = z
         if self.proximity:  # per radius: the largest occupancy probability near the body, the tool
             # sigmoid is monotonic: the max of the masked logits, then 2R sigmoids (not M); an empty

@@ -83,18 +83,19 @@ def inference_ms_cpu_batch1(
     warmup: int = 50,
     frozen: bool = False,
     warp_kinematics: bool | None = None,
+    static_runtime: bool | None = None,
 ) -> dict[str, float]:
     """Latency of one forward pass (batch 1, one CPU thread): median and p90 [ms].
 
-    ``frozen``: time the TorchScript copy (:class:`FrozenPerception`, with ``warp_kinematics``) instead
-    of the eager module.
+    ``frozen``: time the frozen copy (:class:`FrozenPerception`, with ``warp_kinematics`` and
+    ``static_runtime``) instead of the eager module.
     """
     from toolaware_core.perception.model import FrozenPerception
 
     m: Any = _cpu_copy(model)
     g = model.grid_shape
     if frozen:
-        m = FrozenPerception(m, warp_kinematics=warp_kinematics)
+        m = FrozenPerception(m, warp_kinematics=warp_kinematics, static_runtime=static_runtime)
     vox = (torch.rand(1, *g) < 0.1).float()
     mem = torch.rand(1, *g)
     pro = torch.zeros(1, model.proprio_dim)

@@ -463,17 +463,23 @@ class FrozenPerception:
     ``fast=False``, the traced forward (``graph`` says which). With the batch-1 graph the self
     distance's kinematics run in one warp launch
     (:class:`~toolaware_core.perception.self_kinematics.SelfKinematics`) when warp loads, unless
-    ``warp_kinematics=False`` (``kinematics`` says which); calls are then serialized by a lock.
+    ``warp_kinematics=False`` (``kinematics`` says which). The frozen graph runs in torch's Static
+    Runtime where it builds (:mod:`~toolaware_core.perception.frozen_graph`; ``static_runtime=False``
+    keeps the TorchScript interpreter; ``runtime`` says which). Calls are serialized by a lock.
     """
 
     def __init__(
-        self, model: PerceptionModel, batch: int = 1, fast: bool = True, warp_kinematics: bool | None = None
+        self,
+        model: PerceptionModel,
+        batch: int = 1,
+        fast: bool = True,
+        warp_kinematics: bool | None = None,
+        static_runtime: bool | None = None,
     ) -> None:
         import copy
         import threading
-        import warnings
 
-        from toolaware_core.perception import self_kinematics
+        from toolaware_core.perception import frozen_graph, self_kinematics
         from toolaware_core.perception.batch1 import Batch1Graph, Batch1WithCoefficients, supports
 
         m = copy.deepcopy(model).cpu().eval()
@@ -503,9 +509,9 @@ class FrozenPerception:
         """Where the batch-1 self distance's kinematics run: ``warp`` (one launch) or ``torch``."""
         self._lock = threading.Lock()
         self._no_lag = torch.zeros(1, math.prod(g))
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")
-            self._fn = torch.jit.freeze(torch.jit.trace(module.eval(), ex, check_trace=False))
+        self._fn = frozen_graph.freeze(module, ex, static_runtime)
+        self.runtime = self._fn.runtime
+        """Which runtime runs the frozen graph: ``static`` (torch's Static Runtime) or ``jit``."""
         self.grid_shape = m.grid_shape
         self.proprio_dim = m.proprio_dim
         self.latent_dim = m.latent_dim
@@ -538,15 +544,19 @@ class FrozenPerception:
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None,
     ) -> PerceptionOutput:
-        if self.motion and lagged_cells is None:
-            lagged_cells = torch.full((voxels.shape[0], math.prod(self.grid_shape)), NO_FRAME)
+        lag = self._no_lag
+        if self.motion:
+            lag = (
+                torch.full((voxels.shape[0], math.prod(self.grid_shape)), NO_FRAME)
+                if lagged_cells is None
+                else lagged_cells
+            )
         if self._kin is not None:
             with self._lock:
-                lag = lagged_cells if self.motion else self._no_lag
                 z, occ, vb, vt, sb, st = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio))
             return PerceptionOutput(z, occ, sb, st, vb, vt)
         if self.motion:
-            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lagged_cells)
+            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag)
         else:
             z, occ, vb, vt = self._fn(voxels, prev_occ, proprio)
         return PerceptionOutput(z, occ, torch.sigmoid(vb), torch.sigmoid(vt), vb, vt)
