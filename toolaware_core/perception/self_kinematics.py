@@ -49,10 +49,9 @@ def _kernel() -> Any:
     with _LOCK:
         if _KERNEL is not None:
             return _KERNEL
-        import warp as wp
+        from toolaware_core.warp_setup import load_warp
 
-        wp.config.log_level = wp.LOG_WARNING  # no greeting or module-load lines on stdout
-        wp.init()
+        wp = load_warp()
 
         @wp.kernel
         def self_coefficients(
