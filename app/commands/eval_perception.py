@@ -24,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--update-bundle", action="store_true", help="store the metrics (and this command) in the bundle file"
     )
     p.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: torch's default)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (stderr)")
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -55,7 +56,13 @@ def run(args: argparse.Namespace) -> int:
         src = str(shipped_bundle_path(args.workcell))
     dev = resolve_device(args.device)
     res = evaluate_model(
-        bundle.perception, wc, num_envs=args.envs, steps=args.steps, seed=args.seed, device=dev
+        bundle.perception,
+        wc,
+        num_envs=args.envs,
+        steps=args.steps,
+        seed=args.seed,
+        device=dev,
+        show_progress=not args.quiet,
     )
     stem = Path(args.workcell).stem
     plot = Path(args.plot) if args.plot else Path("runs") / "eval" / f"perception_{stem}.png"

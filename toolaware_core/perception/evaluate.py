@@ -139,8 +139,14 @@ def evaluate_model(
     device: str = "cpu",
     world_factory: Any = None,
     measure_speed: bool = True,
+    show_progress: bool = False,
 ) -> EvalResult:
-    """Run ``num_envs`` x ``steps`` held-out ticks and compute the metrics (see module docstring)."""
+    """Run ``num_envs`` x ``steps`` held-out ticks and compute the metrics (see module docstring);
+    ``show_progress``: a tqdm bar of the ticks on stderr."""
+    import sys
+
+    from tqdm import tqdm
+
     from toolaware_core.perception.train import default_world_factory
 
     make_world = world_factory or default_world_factory
@@ -177,7 +183,8 @@ def evaluate_model(
     md = np.zeros((T, n))
     episodes = n
     hold = memory_holds(model)
-    for t in range(T):
+    ticks = tqdm(range(T), desc="eval perception", file=sys.stderr, disable=not show_progress, leave=False)
+    for t in ticks:
         res = perceive(model, hist, obs.voxels, mem, obs.proprio)
         prob = res.occupancy()
         pred = prob > 0.5
