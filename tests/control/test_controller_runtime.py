@@ -268,8 +268,9 @@ def test_critic_motion_features_run_frozen_and_eager_alike(workcell: Workcell) -
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
 def test_critic_path_look_ahead_runs_frozen_and_eager_alike(workcell: Workcell) -> None:
-    """A perception model with the critic's path look-ahead: no fused graph (the model's traced
-    forward at batch 1), and frozen and eager paths give the same critics and commands."""
+    """A perception model with the critic's path look-ahead: frozen, the batch-1 graph with the path's
+    IK in the warp launch, fused with the policy; frozen and eager paths give the same critics and
+    commands."""
     from toolaware_core.control.bench import bench_frames
     from toolaware_core.perception.bundle import ModelBundle
     from toolaware_core.perception.model import PerceptionModel
@@ -286,7 +287,7 @@ def test_critic_path_look_ahead_runs_frozen_and_eager_alike(workcell: Workcell) 
     runs = []
     for freeze in (False, True):
         c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=freeze, critic_threshold=0.0))
-        assert c._fused is None
+        assert (c._fused is not None) == freeze
         cmds, _, _ = _drive(c, depth, 4)
         runs.append([(k.diag.v_body, k.diag.v_tool, *k.q_des) for k in cmds])
     np.testing.assert_allclose(np.array(runs[1]), np.array(runs[0]), atol=1e-5)

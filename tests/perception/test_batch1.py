@@ -85,8 +85,10 @@ def _check(m: PerceptionModel, seed: int, atol: float = 1e-5) -> None:
             with torch.no_grad():
                 db, dt = m.self_distance.parts(pr)
                 gb, gt = b1.self_distance(pr[0])
-                # warp's kinematics against the graph's torch ones (float32 both, other order)
-                torch.testing.assert_close(kin(pr), b1.self_coefficients(pr[0]), atol=2e-6, rtol=1e-5)
+                # warp's kinematics against the graph's torch ones (float32 both, other order; the
+                # path's IK steps round more)
+                kin_atol = 2e-6 if not b1.path_steps else 2e-5
+                torch.testing.assert_close(kin(pr), b1.self_coefficients(pr[0]), atol=kin_atol, rtol=1e-5)
             # |p|^2 - 2 p.a + |a|^2 in float32 (both) rounds to ~1e-6 m (|p| ~ 1 m), more near the capsules; the matmul order differs
             torch.testing.assert_close(gb, db[0], atol=2e-5, rtol=0)
             torch.testing.assert_close(gt, dt[0], atol=2e-5, rtol=0)
@@ -114,8 +116,9 @@ def load_chain_cached(m: PerceptionModel):  # noqa: ANN201
         PerceptionConfig(enc_channels=(4, 8, 8), dec_channels=4, proximity_radii_m=(0.1,)),
         PerceptionConfig(critic_motion=True),
         PerceptionConfig(visibility_input=True),
+        PerceptionConfig(critic_path=True, path_steps=3),
     ],
-    ids=["default", "no_proximity", "no_self_distance", "narrow", "motion", "visibility"],
+    ids=["default", "no_proximity", "no_self_distance", "narrow", "motion", "visibility", "path"],
 )
 @pytest.mark.parametrize("cell", ["tiny_workcell", "workcell"])
 def test_batch1_graph_equals_eager_model(config: PerceptionConfig, cell: str, request) -> None:  # noqa: ANN001
@@ -130,7 +133,9 @@ def test_batch1_graph_equals_shipped_model(workcell) -> None:  # noqa: ANN001
     from toolaware_core.perception.bundle import ModelBundle
 
     m = ModelBundle.load(SHIPPED, workcell).perception.eval()
-    _check(m, seed=11)
+    # the trained weights amplify float32 rounding of the self channel: warp's kinematics differ from
+    # torch's by an ulp (1.2e-7), which moved one cell's distance by 5.5e-7 m and a logit by 2.7e-5
+    _check(m, seed=11, atol=5e-5)
 
 
 def test_other_batch_sizes_use_the_traced_forward(tiny_workcell) -> None:  # noqa: ANN001
@@ -178,6 +183,74 @@ def test_warp_kinematics_of_a_moving_arm_and_a_resized_tool(workcell) -> None:  
         np.testing.assert_allclose(rows[2 * nc :], want, atol=2e-5)
         size = pr[0, b1.size_start : b1.size_start + 3].double().numpy()
         np.testing.assert_allclose(got[5 * (2 * nc + 3) :].double().numpy(), size / 2, atol=1e-7)
+
+
+def _rotated_target(pr: torch.Tensor, nq: int, R: np.ndarray, dp: np.ndarray) -> torch.Tensor:
+    """``pr`` with its target pose (build_proprio layout) set to the current flange pose times (R, dp)."""
+    i = JOINT_HISTORY * nq
+    p = pr[0, i : i + 3].double().numpy()
+    c0, c1 = pr[0, i + 3 : i + 6].double().numpy(), pr[0, i + 6 : i + 9].double().numpy()
+    Rf = np.stack([c0, c1, np.cross(c0, c1)], axis=1)
+    Rt = Rf @ R
+    out = pr.clone()
+    out[0, i + 9 : i + 12] = torch.as_tensor(p + Rf @ dp)
+    out[0, i + 12 : i + 18] = torch.as_tensor(np.concatenate([Rt[:, 0], Rt[:, 1]]))
+    return out
+
+
+def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    a = axis / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def test_warp_kinematics_of_the_nominal_path(workcell) -> None:  # noqa: ANN001
+    """The path look-ahead's IK in the warp launch: its poses' rows against the graph's torch path
+    (``NominalPath``, the world's nominal IK) and against their definition from the chain's numpy FK at
+    the torch path's joints; random targets, targets half a turn away (log3's branch near pi) and a
+    wrist roll that must unwind past the last joint's limit."""
+    m = PerceptionModel.from_workcell(workcell, PerceptionConfig(critic_path=True)).eval()
+    b1 = Batch1Graph(m).eval()
+    kin = SelfKinematics(b1)
+    chain = load_chain_cached(m)
+    nq, nc, k_steps = chain.nq, b1.n_caps, b1.path_steps
+    n_rows = 2 * nc + 3
+    rng = np.random.default_rng(9)
+    cases = [_proprio(chain, rng) for _ in range(12)]
+    for _ in range(4):  # a target half a turn about a random axis (and a little away)
+        pr = _proprio(chain, rng)
+        cases.append(_rotated_target(pr, nq, _rot(rng.normal(size=3), np.pi - 1e-3), rng.normal(0, 0.05, 3)))
+    pr = _proprio(chain, rng)  # the last joint near its upper limit, the target rolled past it
+    pr[0, nq - 1] = float(chain.q_upper[-1]) - 0.1
+    from toolaware_core.perception.features import build_proprio
+
+    q = pr[0, :nq].double().numpy()
+    T = torch.as_tensor(chain.link_pose(q, chain.ee_frame), dtype=torch.float32)[None]
+    hist = torch.as_tensor(np.tile(q, (JOINT_HISTORY, 1)), dtype=torch.float32)[None]
+    pr = build_proprio(hist, T, T, pr[:, -7:-4], pr[:, -4:-1], pr[:, -1])
+    cases.append(_rotated_target(pr, nq, _rot(np.array([0.0, 0.0, 1.0]), 0.6), np.zeros(3)))
+    moved = 0.0
+    for pr in cases:
+        with torch.no_grad():
+            got = kin(pr).clone()
+            want = b1.self_coefficients(pr[0])
+            path_q = m.nominal_path(pr, m.self_distance)[0].double().numpy()  # (K, nq)
+        torch.testing.assert_close(got, want, atol=2e-5, rtol=1e-5)
+        moved = max(moved, float(np.abs(path_q[-1] - pr[0, :nq].double().numpy()).max()))
+        off = pr[0, b1.offset_start : b1.offset_start + 3].double().numpy()
+        for k in range(k_steps):
+            o = 5 * n_rows + 3 + 5 * n_rows * k
+            rows = got[o : o + 5 * n_rows].view(n_rows, 5).double().numpy()
+            for c, (a, b) in enumerate(chain.capsule_segments(path_q[k])):
+                w = (b - a) / np.linalg.norm(b - a)
+                np.testing.assert_allclose(rows[c], [*(-2 * a), a @ a, 1.0], atol=5e-5)
+                np.testing.assert_allclose(rows[nc + c], [*w, -(a @ w), 0.0], atol=5e-5)
+            Tk = chain.link_pose(path_q[k], chain.ee_frame)
+            box = np.concatenate(
+                [Tk[:3, :3].T, -(Tk[:3, :3].T @ Tk[:3, 3] + off)[:, None], np.zeros((3, 1))], 1
+            )
+            np.testing.assert_allclose(rows[2 * nc :], box, atol=5e-5)
+    assert moved > 0.05  # the paths go somewhere
 
 
 def test_frozen_call_records_no_graph_with_grad_on_and_matches_inference_mode(tiny_workcell) -> None:  # noqa: ANN001

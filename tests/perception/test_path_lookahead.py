@@ -152,7 +152,7 @@ def test_a_path_model_warm_started_from_one_without_computes_the_same_values(tin
     torch.testing.assert_close(b.v_tool_logit, a.v_tool_logit)
     assert not torch.allclose(c.v_body_logit, a.v_body_logit)
     frozen = FrozenPerception(m)
-    assert frozen.graph != "batch1"  # the batch-1 graph has no path look-ahead: the eager forward runs
+    assert frozen.graph == "batch1" and frozen.kinematics == "warp"  # the path's IK in the warp launch
     with torch.no_grad():
         f = frozen(x[:1], x[:1] * 0.5, pr[:1])
     np.testing.assert_allclose(float(f.v_body_logit.reshape(-1)[0]), float(c.v_body_logit[0]), atol=1e-4)

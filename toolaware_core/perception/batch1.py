@@ -29,8 +29,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from toolaware_core.perception.features import JOINT_HISTORY
+
 if TYPE_CHECKING:
     from toolaware_core.perception.model import PerceptionModel
+    from toolaware_core.perception.path_lookahead import NominalPath
 
 
 def supports(model: PerceptionModel) -> bool:
@@ -43,7 +46,7 @@ def supports(model: PerceptionModel) -> bool:
         return False
     if getattr(model, "measured", False) and not hasattr(model, "measured_radii"):
         return False
-    if getattr(model, "path", False):  # the path look-ahead: the model's own forward is traced
+    if getattr(model, "path", False) and getattr(model, "motion", False):  # both: the model's forward
         return False
     if len(model.mlp) != 3 or not isinstance(model.mlp[1], nn.ELU) or len(model.critic) != 3:
         return False
@@ -137,6 +140,9 @@ class Batch1Graph(nn.Module):
     col_zero: torch.Tensor
     T_joint_flange: torch.Tensor
     cells_h: torch.Tensor
+    path_axes: torch.Tensor
+    path_limits: torch.Tensor
+    cell_zero: torch.Tensor
 
     def __init__(self, model: PerceptionModel) -> None:
         super().__init__()
@@ -254,16 +260,56 @@ class Batch1Graph(nn.Module):
             self.size_start = int(sd.size_slice.start)
             self.offset_start = int(sd.offset_slice.start)
             self.n_caps = n_caps
+        self.path_steps = 0
+        """Poses of the critic's nominal path look-ahead (0: none)."""
+        self.target_start = 0
+        n_rows = 2 * getattr(self, "n_caps", 0) + 3
+        self.nominal_path: NominalPath | None = None
+        if getattr(m, "path", False):
+            path = m.nominal_path
+            assert path is not None and sd is not None
+            ik = path.ik
+            self.path_steps = int(path.steps)
+            self.path_clip = float(m.config.path_clip_m)
+            self.target_start = JOINT_HISTORY * self.nq + 9  # build_proprio: p_target, then its 6D rotation
+            self.path_ik = (
+                ik.gain,
+                ik.damping,
+                ik.ee_speed,
+                ik.ee_ang_speed,
+                ik.joint_speed_fraction,
+                ik.limit_margin,
+                path.step_s,
+            )
+            """The nominal path's IK: gain, damping, EE speed, angular speed, joint-speed fraction,
+            limit margin, step [s] (:class:`SelfKinematics` reads them)."""
+            reg("path_axes", path.axes.clone())
+            reg("path_limits", torch.stack([path.q_lower, path.q_upper, path.dq_max]).clone())
+            reg("cell_zero", torch.zeros(1, dtype=torch.long))
+            self.nominal_path = path  # the torch kinematics of the path (traced where warp is not used)
+            self.geometry = sd
+        self.coefficients_len = (5 * n_rows + 3 + 5 * n_rows * self.path_steps) if self.has_self else 0
+        """Length of :meth:`self_coefficients`'s vector: the self distance's, then the path poses'."""
 
     def self_coefficients(self, proprio: torch.Tensor) -> torch.Tensor:
-        """(5 (2 C + 3) + 3,) the self distance's kinematics from proprio (P,): a (2 C + 3, 5) matrix,
-        row-major, whose product with the homogeneous cells [x; y; z; 1; |p|^2] gives every capsule's
-        |p - a|^2 (rows [-2 a, |a|^2, 1], a = segment start), then every capsule's (p - a).w (rows
-        [w, -a.w, 0], w = unit axis), then the cells in the tool box's frame (rows [R^T, -(R^T t +
-        offset), 0]); then the box's half size (3,).
+        """(:attr:`coefficients_len`,) the self distance's kinematics from proprio (P,): a (2 C + 3, 5)
+        matrix, row-major, whose product with the homogeneous cells [x; y; z; 1; |p|^2] gives every
+        capsule's |p - a|^2 (rows [-2 a, |a|^2, 1], a = segment start), then every capsule's (p - a).w
+        (rows [w, -a.w, 0], w = unit axis), then the cells in the tool box's frame (rows [R^T, -(R^T t
+        + offset), 0]); then the box's half size (3,); then, with the path look-ahead, the same matrix
+        at each pose of the nominal path.
         :class:`~toolaware_core.perception.self_kinematics.SelfKinematics` computes the same in warp."""
+        off = proprio[self.offset_start : self.offset_start + 3]
+        half = proprio[self.size_start : self.size_start + 3] / 2
+        out = [self._rows(proprio[: self.nq], off).reshape(-1), half]
+        if self.nominal_path is not None:
+            path_q = self.nominal_path(proprio[None], self.geometry)[0]  # (K, nq)
+            out += [self._rows(path_q[i], off).reshape(-1) for i in range(self.path_steps)]
+        return torch.cat(out)
+
+    def _rows(self, q: torch.Tensor, off: torch.Tensor) -> torch.Tensor:
+        """The (2 C + 3, 5) matrix of :meth:`self_coefficients` at joints q (nq,), tool offset (3,)."""
         nq = self.nq
-        q = proprio[:nq]
         coef = torch.stack([self.ones_q, torch.sin(q), 1 - torch.cos(q)], dim=1)  # (nq, 3)
         A = torch.bmm(coef[:, None, :], self.fk_basis).view(nq, 4, 4)
         Ts = [self.eye4]
@@ -276,16 +322,13 @@ class Batch1Graph(nn.Module):
         aw_dot = (a * w).sum(-1, keepdim=True)
         Tf = T_all[self.flange_frame] @ self.T_joint_flange
         Rt = Tf[:3, :3].t()
-        off = proprio[self.offset_start : self.offset_start + 3]
-        rows = torch.cat(
+        return torch.cat(
             [
                 torch.cat([-2 * a, a2, self.col_one], 1),
                 torch.cat([w, -aw_dot, self.col_zero], 1),
                 torch.cat([Rt, -(Rt @ Tf[:3, 3] + off)[:, None], self.col_zero[:3]], 1),
             ]
         )
-        half = proprio[self.size_start : self.size_start + 3] / 2
-        return torch.cat([rows.reshape(-1), half])
 
     def self_distance(
         self, proprio: torch.Tensor, coefficients: torch.Tensor | None = None
@@ -297,17 +340,53 @@ class Batch1Graph(nn.Module):
         with the homogeneous cells (the cells in the box frame too), t = clip(s, 0, L) and
         d^2 = |p - a|^2 - t (2 s - t)."""
         k = self.self_coefficients(proprio) if coefficients is None else coefficients
+        return self._distances(
+            k[: 5 * (2 * self.n_caps + 3)], k[5 * (2 * self.n_caps + 3) :][:3], self.cells_h
+        )
+
+    def _distances(
+        self, rows: torch.Tensor, half: torch.Tensor, cells_h: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(..., L), (..., L): body and tool box distances of the cells ``cells_h`` (5, L) for the flat
+        (K (2 C + 3) x 5,) rows of K poses (leading dimension K, none for K = 1) and half size (3,)."""
         nc = self.n_caps
         n_rows = 2 * nc + 3
-        prod = torch.mm(k[: 5 * n_rows].view(n_rows, 5), self.cells_h)  # (2C + 3, M)
-        ap2, sp = prod[:nc], prod[nc : 2 * nc]
+        prod = torch.mm(rows.view(-1, 5), cells_h)
+        if rows.numel() == 5 * n_rows:  # one pose: (2C + 3, L)
+            ap2, sp, box = prod[:nc], prod[nc : 2 * nc], prod[2 * nc :]
+            dim = 0
+        else:  # (K, 2C + 3, L)
+            prod = prod.view(-1, n_rows, cells_h.shape[1])
+            ap2, sp, box = prod[:, :nc], prod[:, nc : 2 * nc], prod[:, 2 * nc :]
+            dim = 1
         t = torch.minimum(sp.clamp_min(0.0), self.cap_len)
         d2 = torch.addcmul(ap2, t, torch.sub(t, sp, alpha=2))  # |p - a|^2 + t (t - 2 s)
-        d_body = (d2.clamp_min(0.0).sqrt() - self.cap_r).amin(dim=0)  # (M,)
-        qd = prod[2 * nc :].abs() - k[5 * n_rows :, None]  # (3, M): |box frame| - half size
+        d_body = (d2.clamp_min(0.0).sqrt() - self.cap_r).amin(dim=dim)
+        qd = box.abs() - half[:, None]  # |box frame| - half size
         out = qd.clamp_min(0)
-        d_tool = (out * out).sum(0).sqrt() + qd.amax(dim=0).clamp_max(0)
+        d_tool = (out * out).sum(dim).sqrt() + qd.amax(dim=dim).clamp_max(0)
         return d_body, d_tool
+
+    def _path_features(
+        self, k: torch.Tensor, occ: torch.Tensor, prev: torch.Tensor, keep: torch.Tensor
+    ) -> torch.Tensor:
+        """(4 K,) ``path_lookahead.path_clearances`` at batch 1: for this tick's predicted cells (logit
+        > 0), then the memory's (> 0.5), both ``keep`` (M,) only, the body's and then the tool box's
+        distance at each path pose to the nearest of them, clipped to [0, clip] and over clip. Only
+        those cells (and cell 0, as the eager model) are measured."""
+        now = (occ > 0) & keep
+        mem = (prev > 0.5) & keep
+        idx = torch.cat([torch.nonzero(now | mem).reshape(-1), self.cell_zero])  # (L,)
+        n_self = 5 * (2 * self.n_caps + 3)
+        half = k[n_self : n_self + 3]
+        d_body, d_tool = self._distances(k[n_self + 3 :], half, self.cells_h.index_select(1, idx))  # (K, L)
+        clip = self.path_clip
+        out = []
+        for cells in (now, mem):
+            ok = cells.index_select(0, idx)
+            for d in (d_body, d_tool):
+                out.append(torch.where(ok, d, clip).amin(-1).clamp(0.0, clip) / clip)
+        return torch.cat(out)
 
     def forward(
         self,
@@ -373,6 +452,12 @@ class Batch1Graph(nn.Module):
                 x_m = torch.where(beyond, occ_in * self.m_mask.view(-1), self.zero1)  # (M,)
                 fm = torch.where(near_m, x_m, self.zero1).amax(-1).reshape(-1)
                 c_in = torch.cat([c_in, fm])
+                if self.path_steps:  # the nominal path's clearances (PerceptionModel.path_features)
+                    k = self.self_coefficients(pr) if self_coefficients is None else self_coefficients
+                    keep = beyond & (self.m_mask.view(-1) > 0)
+                    c_in = torch.cat(
+                        [c_in, self._path_features(k, occ.reshape(-1), prev_occ.reshape(-1), keep)]
+                    )
                 if self.motion:  # motion.motion_features in fewer ops: both cell sets in one where
                     now = (occ > 0) & (self.m_mask[0] > 0)  # (1, M)
                     lag = now

@@ -98,9 +98,11 @@ def _warp_kernel():  # noqa: ANN202 - a warp kernel object
     global _WARP_KERNEL
     if _WARP_KERNEL is not None:
         return _WARP_KERNEL
+    import warp as wp
+
     from toolaware_core.warp_setup import load_warp
 
-    wp = load_warp()
+    load_warp()  # quiet, initialized once
 
     @wp.kernel
     def voxel_count(
@@ -277,9 +279,11 @@ def _depth_kernel() -> Any:
     global _DEPTH_KERNEL, _RAY_REC
     if _DEPTH_KERNEL is not None:
         return _DEPTH_KERNEL
+    import warp as wp
+
     from toolaware_core.warp_setup import load_warp
 
-    wp = load_warp()
+    load_warp()  # quiet, initialized once
     # per-pixel record: z_in, z_out [m], ray (3) [voxels per m of depth], padding
     _RAY_REC = wp.types.vector(length=6, dtype=wp.float32)
 

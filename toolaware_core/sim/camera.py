@@ -76,9 +76,11 @@ def _warp_kernel() -> Any:
     global _KERNEL
     if _KERNEL is not None:
         return _KERNEL
+    import warp as wp
+
     from toolaware_core.warp_setup import load_warp
 
-    wp = load_warp()
+    load_warp()  # quiet, initialized once
 
     @wp.kernel
     def cast(
