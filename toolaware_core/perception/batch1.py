@@ -13,7 +13,11 @@ thread the model's cost is per-op overhead, not arithmetic:
 - the nearest upsamplings are one ``index_select`` each;
 - the self-distance channel uses the same point-segment formula as
   :class:`~toolaware_core.perception.self_geometry.SelfDistance` on (C, M) tensors;
-- the critic's proximity features (``config.critic_proximity``) as ``PerceptionModel.proximity_features``.
+- the critic's proximity features (``config.critic_proximity``) as ``PerceptionModel.proximity_features``;
+- the critic's path look-ahead (``config.critic_path``): the path poses' capsule and box rows come with
+  the self distance's (:meth:`Batch1Graph.self_coefficients`, or the warp launch of
+  :class:`~toolaware_core.perception.self_kinematics.SelfKinematics`), and only the cells of the two
+  measured sets are measured, as ``path_lookahead.path_clearances`` does at batch 1.
 
 :class:`~toolaware_core.perception.model.FrozenPerception` traces and freezes this graph when the
 model is one it supports (:func:`supports`), else the model's own forward.
@@ -405,9 +409,11 @@ class Batch1Graph(nn.Module):
         occ_in = vf.clamp_min(0.0)  # the observation grid's occupancy (UNSEEN -> 0)
         chans = [occ_in, prev_occ.reshape(-1)]
         d_body, d_tool = self.zero1, self.zero1
+        k = self.zero1  # the kinematics' coefficients (a model with the path look-ahead has a self distance)
         d_min = self.zero1
         if self.has_self:
-            d_body, d_tool = self.self_distance(pr, self_coefficients)
+            k = self.self_coefficients(pr) if self_coefficients is None else self_coefficients
+            d_body, d_tool = self.self_distance(pr, k)
             d_min = torch.minimum(d_body, d_tool)  # the self channel; reused by the measured shell
             chans.append(d_min.clamp(0.0, self.clip))  # 1 / clip is folded into w1 and w_cell_x_t
         chans += [self.zero1, self.one]
@@ -453,7 +459,6 @@ class Batch1Graph(nn.Module):
                 fm = torch.where(near_m, x_m, self.zero1).amax(-1).reshape(-1)
                 c_in = torch.cat([c_in, fm])
                 if self.path_steps:  # the nominal path's clearances (PerceptionModel.path_features)
-                    k = self.self_coefficients(pr) if self_coefficients is None else self_coefficients
                     keep = beyond & (self.m_mask.view(-1) > 0)
                     c_in = torch.cat(
                         [c_in, self._path_features(k, occ.reshape(-1), prev_occ.reshape(-1), keep)]
