@@ -88,3 +88,30 @@ def test_refuses_copies() -> None:
         copy.deepcopy(g)
     with pytest.raises(TypeError, match="cannot be pickled"):
         pickle.dumps(g)
+
+
+def test_calls_from_several_threads_get_their_own_results() -> None:
+    """Threads calling one frozen graph at once (the studio's control loop beside a request) each get
+    their own inputs' outputs, although the Static Runtime's planned buffers are shared."""
+    import threading
+
+    net = _Net().eval()
+    g = freeze(net, _inputs(0))
+    with torch.no_grad():
+        want = {s: net(*_inputs(s)) for s in range(8)}
+    bad: list[int] = []
+
+    def work(seed: int) -> None:
+        for _ in range(50):
+            got = g(*_inputs(seed))
+            if not all(
+                torch.allclose(a, b, atol=1e-6, rtol=1e-5) for a, b in zip(got, want[seed], strict=True)
+            ):
+                bad.append(seed)
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert g.runtime == "static" and not bad
