@@ -4,14 +4,15 @@ At batch 1 on one CPU thread the perception graph's cost is per-op overhead: the
 interpreter allocates every intermediate tensor and dispatches every op through the full dispatcher.
 torch's Static Runtime (``torch._C._jit_to_static_module``, the runtime torch ships for server-side
 CPU inference) runs the same frozen graph with out-variant kernels into memory it plans once and
-reuses, and with cheaper dispatch; on the default bundle's batch-1 graph it takes about 15 % less time
+reuses, and with cheaper dispatch; on the default bundle's batch-1 graph it takes about 14 % less time
 than the interpreter (``toolaware bench perception --jit-runtime`` times both), with the same outputs.
 
 :func:`freeze` returns a :class:`FrozenGraph`: the Static Runtime module when it builds and reproduces
 the interpreter's outputs on the example inputs (to float32 rounding), else the frozen TorchScript
-function; ``runtime`` says which. Neither is reentrant in the static case (its planned buffers are
-shared between calls), so :class:`FrozenGraph` holds a lock around every call; a returned tensor is the
-caller's (it is not overwritten by the next call; tested).
+function; ``runtime`` says which. The entry point is private to torch (``torch._C``; present in the
+pinned torch 2.13): where a torch lacks it, or it fails, the interpreter serves. The static module is
+not reentrant (its planned buffers are shared between calls), so :class:`FrozenGraph` holds a lock
+around every call; a returned tensor is the caller's (the next call does not overwrite it; tested).
 """
 
 from __future__ import annotations
