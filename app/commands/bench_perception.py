@@ -34,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also time each bundle's frozen graph in the TorchScript interpreter instead of the Static Runtime",
     )
+    p.add_argument(
+        "--held-out-scene",
+        action="store_true",
+        help="also time each bundle on a tick of a busy held-out scene instead of the metric's random input",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
 
 
@@ -60,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
         rounds=args.rounds,
         torch_kinematics=args.torch_kinematics,
         jit_runtime=args.jit_runtime,
+        held_out_scene=args.held_out_scene,
     )
     print(json.dumps(res, indent=2))
     return 0

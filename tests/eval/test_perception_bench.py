@@ -25,13 +25,22 @@ def test_every_bundle_is_timed_in_every_round(tiny_workcell: Workcell, tmp_path:
         assert v["best_median_ms"] == min(v["median_ms"])
     assert len(res["loadavg_1min"]) == 2
     both = bench_perception(
-        tiny_workcell, [Path(a)], repeats=2, rounds=1, warmup=0, torch_kinematics=True, jit_runtime=True
+        tiny_workcell,
+        [Path(a)],
+        repeats=2,
+        rounds=1,
+        warmup=0,
+        torch_kinematics=True,
+        jit_runtime=True,
+        held_out_scene=True,
     )
     assert {k: (v["kinematics"], v["runtime"]) for k, v in both["bundles"].items()} == {
         str(a): ("warp", "static"),
         f"{a} (torch kinematics)": ("torch", "static"),
         f"{a} (jit runtime)": ("warp", "jit"),
+        f"{a} (held-out scene)": ("warp", "static"),
     }
+    assert all(v["median_ms"][0] > 0 for v in both["bundles"].values())
     with pytest.raises(ValueError, match="repeats"):
         bench_perception(tiny_workcell, [Path(a)], repeats=0)
 
@@ -49,3 +58,33 @@ def test_command_prints_json_and_refuses_bad_input(
     for bad in (["--repeats", "0"], ["--rounds", "0"], ["--bundle", str(tmp_path / "missing.pt")]):
         assert main([*base, *bad]) == 2
         assert bad[0] in capsys.readouterr().err
+
+
+def test_held_out_input_is_the_busiest_scene_of_its_closed_loop(tiny_workcell: Workcell) -> None:
+    """held_out_input against its definition: the same closed loop run here, the env with the most
+    occupied or remembered cells off the fixtures, its observation grid, memory and proprio vector."""
+    import torch
+
+    from toolaware_core.perception.evaluate import held_out_input
+    from toolaware_core.perception.memory import memory_holds, next_memory
+    from toolaware_core.world import BatchedWorld
+
+    m = ModelBundle.untrained(tiny_workcell, seed=3).perception.eval()
+    vox, mem, pro = held_out_input(m, tiny_workcell, envs=4, ticks=5, seed=11)
+    assert vox.shape == (1, *m.grid_shape) and mem.shape == vox.shape and pro.shape == (1, m.proprio_dim)
+    world = BatchedWorld(tiny_workcell, num_envs=4, device="cpu", seed=11)
+    obs = world.reset()
+    prev = torch.zeros_like(obs.voxels)
+    with torch.no_grad():
+        for _ in range(5):
+            out = m(obs.voxels, prev, obs.proprio)
+            step = world.step(world.nominal_action())
+            d = step.dones.view(4, 1, 1, 1)
+            prev = torch.where(d, 0.0, next_memory(memory_holds(m), out.occupancy(), obs.voxels, prev))
+            obs = step.obs
+        out = m(obs.voxels, prev, obs.proprio)
+    busy = ((out.occupancy() > 0.5) | (prev > 0.5)).reshape(4, -1) & (m.measured_mask.reshape(1, -1) > 0)
+    i = int(busy.sum(-1).argmax())
+    assert torch.equal(vox, obs.voxels[i : i + 1]) and torch.equal(pro, obs.proprio[i : i + 1])
+    torch.testing.assert_close(mem, prev[i : i + 1])
+    assert set(vox.unique().tolist()) <= {-1.0, 0.0, 1.0} and 0 <= float(mem.min()) <= float(mem.max()) <= 1

@@ -84,11 +84,15 @@ def inference_ms_cpu_batch1(
     frozen: bool = False,
     warp_kinematics: bool | None = None,
     static_runtime: bool | None = None,
+    inputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
 ) -> dict[str, float]:
     """Latency of one forward pass (batch 1, one CPU thread): median and p90 [ms].
 
     ``frozen``: time the frozen copy (:class:`FrozenPerception`, with ``warp_kinematics`` and
-    ``static_runtime``) instead of the eager module.
+    ``static_runtime``) instead of the eager module. ``inputs``: (voxels, prev_occ, proprio) of one
+    tick (e.g. :func:`held_out_input`); default 10 % random voxels, a uniform random memory and a zero
+    proprio vector (the metric's input: a model whose cost depends on the scene, such as the path
+    look-ahead's, measures more cells on it than in a held-out scene).
     """
     from toolaware_core.perception.model import FrozenPerception
 
@@ -96,9 +100,12 @@ def inference_ms_cpu_batch1(
     g = model.grid_shape
     if frozen:
         m = FrozenPerception(m, warp_kinematics=warp_kinematics, static_runtime=static_runtime)
-    vox = (torch.rand(1, *g) < 0.1).float()
-    mem = torch.rand(1, *g)
-    pro = torch.zeros(1, model.proprio_dim)
+    if inputs is None:
+        vox = (torch.rand(1, *g) < 0.1).float()
+        mem = torch.rand(1, *g)
+        pro = torch.zeros(1, model.proprio_dim)
+    else:
+        vox, mem, pro = (t.detach().cpu().reshape(1, *t.shape[1:]).contiguous() for t in inputs)
     lag = (torch.rand(1, vox.numel()) < 0.1).float()  # read only by a model with motion features
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -115,6 +122,39 @@ def inference_ms_cpu_batch1(
         torch.set_num_threads(threads)
     a = np.sort(np.asarray(ts)) * 1e3
     return {"median": float(np.median(a)), "p90": float(a[int(0.9 * (len(a) - 1))])}
+
+
+@torch.no_grad()
+def held_out_input(
+    model: PerceptionModel, workcell: Workcell, envs: int = 16, ticks: int = 60, seed: int = 100_003
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(voxels, prev_occ, proprio), each with batch 1, of a held-out tick: ``envs`` held-out scenes
+    (the evaluation's seed) run ``ticks`` ticks in closed loop with ``model`` under the nominal
+    controller; the scene whose occupancy (predicted or remembered, off the fixtures) has the most cells
+    at the end (a busy scene)."""
+    from toolaware_core.perception.train import default_world_factory
+
+    m = _cpu_copy(model)
+    world = default_world_factory(workcell, envs, "cpu", seed)
+    obs = world.reset()
+    mem = torch.zeros_like(obs.voxels)
+    hist = CellHistory.for_model(m, envs, obs.voxels.device)
+    hold = memory_holds(m)
+    out = None
+    for _ in range(ticks):
+        out = perceive(m, hist, obs.voxels, mem, obs.proprio)
+        step = world.step(world.nominal_action())
+        d = step.dones
+        mem = torch.where(d.view(envs, 1, 1, 1), 0.0, next_memory(hold, out.occupancy(), obs.voxels, mem))
+        if hist is not None:
+            hist.reset(d)
+        obs = step.obs
+    out = perceive(m, hist, obs.voxels, mem, obs.proprio)
+    busy = ((out.occupancy() > 0.5) | (mem > 0.5)).reshape(envs, -1)
+    if getattr(m, "measured", False):  # off the fixtures
+        busy = busy & (m.measured_mask.reshape(1, -1) > 0)
+    i = int(busy.sum(-1).argmax())
+    return obs.voxels[i : i + 1].clone(), mem[i : i + 1].clone(), obs.proprio[i : i + 1].clone()
 
 
 def _radius_name(r: float) -> str:
