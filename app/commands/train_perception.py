@@ -59,6 +59,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "predicted cells (docs/perception.md, session 21; new inputs start at zero with --init-from)",
     )
     p.add_argument(
+        "--path-target-motion",
+        action="store_true",
+        help="with --critic-path: the look-ahead steers toward the target moved along its velocity (a "
+        "sweeping waypoint; docs/perception.md, session 25); the model then reads the target velocity",
+    )
+    p.add_argument(
         "--visibility-input",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -201,6 +207,8 @@ def _model_config(args: argparse.Namespace, wc: Workcell) -> PerceptionConfig | 
     over: dict[str, Any] = {"critic_motion": True} if args.critic_motion else {}
     if args.critic_path:
         over["critic_path"] = True
+    if args.path_target_motion:
+        over["path_target_motion"] = True
     for name in ("visibility_input", "memory_hold"):
         if getattr(args, name) is not None:
             over[name] = bool(getattr(args, name))

@@ -294,6 +294,58 @@ def test_critic_path_look_ahead_runs_frozen_and_eager_alike(workcell: Workcell) 
 
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_a_path_that_moves_the_target_reads_the_targets_velocity(workcell: Workcell) -> None:
+    """``path_target_motion``: the controller hands the model its target's velocity (the difference of
+    consecutive targets over the control period, 0 after a reset and after a jump), frozen (fused with
+    the policy, the velocity in the warp launch) and eager alike; under a sweeping target the critics
+    differ from those of the same weights with a fixed-target path, from the second tick on."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.perception.model import PerceptionModel
+    from toolaware_core.perception.train import warm_start
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    depth = bench_frames(workcell, 1)[0][0]
+    dt = workcell.dt
+    runs = {}
+    for moves in (False, True):
+        cfg = dataclasses.replace(b.perception.config, critic_path=True, path_target_motion=moves)
+        m = PerceptionModel.from_workcell(workcell, cfg)
+        warm_start(m, b.perception)
+        with torch.no_grad():
+            g = torch.Generator().manual_seed(0)
+            m.critic[0].weight[:, -4 * cfg.path_steps :].normal_(0, 1.0, generator=g)  # the path inputs count
+        b2 = dataclasses.replace(b, perception=m.eval())
+        for freeze in (False, True):
+            c = ToolAwareController(
+                workcell, b2, config=ControllerConfig(freeze=freeze, critic_threshold=0.0)
+            )
+            assert (c._fused is not None) == freeze
+            q = c.kin.chain.q_home.copy()
+            c.reset(q)
+            T = c.kin.fk(q)
+            out = []
+            for k in range(4):
+                T[1, 3] += 0.3 * dt  # the target sweeps at 0.3 m/s
+                cmd = c.step(None, q, np.zeros(6), T, stamp=dt * k, now=dt * k, depth=depth)
+                q = cmd.q_des
+                out.append((cmd.diag.v_body, cmd.diag.v_tool, *cmd.q_des))
+            runs[moves, freeze] = np.array(out)
+            if moves:
+                c.reset()
+                T = c.kin.fk(c.kin.chain.q_home)
+                assert float(c._target_velocity(T).abs().max()) == 0.0  # the first tick after a reset
+                T[1, 3] += 0.1 * dt
+                np.testing.assert_allclose(c._target_velocity(T).numpy(), [[0.0, 0.1, 0.0]], atol=1e-4)
+                T[1, 3] += 0.1  # a jump to a new waypoint, not a motion
+                assert float(c._target_velocity(T).abs().max()) == 0.0
+    for moves in (False, True):
+        np.testing.assert_allclose(runs[moves, True], runs[moves, False], atol=1e-5)
+    np.testing.assert_allclose(runs[True, False][0], runs[False, False][0], atol=1e-6)  # tick 0: v = 0
+    assert np.abs(runs[True, False][1:, :2] - runs[False, False][1:, :2]).max() > 1e-4
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
 def test_visibility_model_reads_the_observation_grid(workcell: Workcell) -> None:
     """A model with ``visibility_input``: the controller hands it the observation grid (the depth
     image's cells, UNSEEN where the camera saw no centre), from a depth image and from its cloud alike,

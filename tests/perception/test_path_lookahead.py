@@ -66,6 +66,28 @@ def test_the_path_chains_coarse_ik_steps_toward_the_target(tiny_workcell) -> Non
     assert np.all(err(got[:, -1]) <= err(world.q) + 1e-6)
 
 
+def test_with_a_target_velocity_each_step_steers_toward_the_moved_target(tiny_workcell) -> None:  # noqa: ANN001
+    """``path_target_motion``: step k steers toward the target moved on by k step lengths at the given
+    velocity (the world's own IK toward those targets); a zero velocity is the fixed target's path."""
+    world, proprio = _world(tiny_workcell)
+    chain = load_chain_cached(PerceptionModel.from_workcell(tiny_workcell))
+    path = NominalPath.from_workcell(tiny_workcell, chain, steps=4, stride_ticks=5)
+    sd = SelfDistance.from_workcell(tiny_workcell, chain)
+    v = torch.tensor([[0.25, 0.0, 0.0], [0.0, -0.3, 0.1], [0.0, 0.0, 0.0], [-0.1, 0.2, -0.2]])
+    got = path(proprio, sd, v)
+    q = world.q.clone()
+    for k in range(4):
+        T = world.T_base_target.clone()
+        T[:, :3, 3] += v * (5 * world.dt * (k + 1))
+        q = diff_ik_step_batched(
+            world.kin, q, T, 5 * world.dt, world.q_lower, world.q_upper, world.dq_max, world.ik_cfg
+        )
+        torch.testing.assert_close(got[:, k], q.to(got.dtype), atol=1e-4, rtol=0)
+    fixed = path(proprio, sd)
+    torch.testing.assert_close(got[2], fixed[2])  # the env with zero velocity
+    assert float((got[[0, 1, 3]] - fixed[[0, 1, 3]]).abs().max()) > 1e-3
+
+
 def test_path_clearances_match_a_loop_over_envs_poses_and_cells(workcell) -> None:  # noqa: ANN001
     m = PerceptionModel.from_workcell(workcell, PerceptionConfig(critic_path=True)).eval()
     assert m.self_distance is not None
@@ -168,14 +190,17 @@ def test_the_cli_flag_turns_the_path_look_ahead_on(tiny_workcell) -> None:  # no
     p = argparse.ArgumentParser()
     cmd.add_arguments(p)
     cfg = cmd._model_config(p.parse_args(["--critic-path"]), tiny_workcell)
-    assert cfg is not None and cfg.critic_path
+    assert cfg is not None and cfg.critic_path and not cfg.path_target_motion
     assert not PerceptionConfig().critic_path
+    cfg = cmd._model_config(p.parse_args(["--critic-path", "--path-target-motion"]), tiny_workcell)
+    assert cfg is not None and cfg.critic_path and cfg.path_target_motion
 
 
 @pytest.mark.parametrize(
     ("kw", "field"),
     [
         ({"critic_path": True, "critic_measured": False}, "critic_path"),
+        ({"path_target_motion": True}, "path_target_motion"),
         ({"path_steps": 0}, "path_steps"),
         ({"path_stride_ticks": 1.5}, "path_stride_ticks"),
         ({"path_clip_m": 0.01}, "path_clip_m"),

@@ -357,6 +357,48 @@ def test_critic_only_losses_from_stored_critic_inputs_equal_the_full_forward(tin
     assert "loss_occ" not in fast and "iou_visible_batch" not in fast  # nothing trains the decoder
 
 
+def test_rollouts_keep_the_target_velocity_for_a_path_that_moves_the_target(tiny_workcell):
+    """A model with ``path_target_motion`` in a world of sweeping targets: the rollout keeps each tick's
+    ``WorldObs.target_velocity``, and the full forward of the losses hands it to the path (the stored
+    critic inputs give the same losses)."""
+    import copy
+
+    torch.manual_seed(4)
+    cfg_m = PerceptionConfig(critic_path=True, path_target_motion=True, path_steps=2)
+    model = PerceptionModel.from_workcell(tiny_workcell, cfg_m)
+    with torch.no_grad():
+        for p in model.critic.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+    target = copy.deepcopy(model)
+    world = BatchedWorld(
+        tiny_workcell, 4, "cpu", seed=6, config=WorldConfig(target_pool=16, sweep_fraction=1.0)
+    )
+    rollouts = NominalRollouts(world)
+    first = rollouts.obs.target_velocity.clone()
+    batch = rollouts.collect(model, 4, critic_inputs=True)
+    assert batch.target_velocity is not None and batch.target_velocity.shape == (5, 4, 3)
+    torch.testing.assert_close(batch.target_velocity[0], first)
+    torch.testing.assert_close(batch.target_velocity[4], rollouts.obs.target_velocity)
+    assert float(batch.target_velocity[1:].norm(dim=-1).min()) > 0.05  # every target sweeps
+    cfg = PerceptionTrainConfig.smoke(critic_only=True)
+    idx = torch.arange(4 * 4)
+    fast = losses(model, target, batch, idx, cfg, 1.0)
+    slow = losses(model, target, dataclasses.replace(batch, critic_input=None), idx, cfg, 1.0)
+    torch.testing.assert_close(fast["loss_body"], slow["loss_body"], atol=2e-3, rtol=0)
+    torch.testing.assert_close(fast["loss_tool"], slow["loss_tool"], atol=2e-3, rtol=0)
+    seen = []  # the path's velocity input in the full forward (the model's and the target network's)
+    for m in (model, target):
+        forward = m.nominal_path.forward
+        m.nominal_path.forward = lambda pr, sd, tv=None, f=forward: (seen.append(tv), f(pr, sd, tv))[1]
+    losses(model, target, dataclasses.replace(batch, critic_input=None), idx, cfg, 1.0)
+    t, n = idx // 4, idx % 4
+    assert len(seen) == 2
+    torch.testing.assert_close(seen[0], batch.target_velocity[t, n])
+    torch.testing.assert_close(seen[1], batch.target_velocity[t + 1, n])
+    plain = NominalRollouts(world).collect(PerceptionModel.from_workcell(tiny_workcell), 2)
+    assert plain.target_velocity is None  # other models keep none
+
+
 def test_rollouts_stagger_the_first_episodes(tiny_workcell):
     """PerceptionTrainConfig.stagger_episodes: the first episodes get random lengths from the rollouts'
     generator and end there as time-outs; without it every env keeps the full limit."""

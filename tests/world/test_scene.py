@@ -161,6 +161,31 @@ def test_sweeping_targets_move_at_their_speed_to_the_final_target(workcell: Work
 def test_targets_stay_put_without_sweeps(tiny_world: BatchedWorld) -> None:
     T0 = tiny_world.T_base_target.clone()
     for _ in range(5):
-        tiny_world.step(tiny_world.q.clone())
+        obs = tiny_world.step(tiny_world.q.clone()).obs
+        assert bool((obs.target_velocity == 0).all())
     assert bool((tiny_world.sweep_v == 0).all())
     torch.testing.assert_close(tiny_world.T_base_target, T0)
+
+
+def test_the_observed_target_velocity_is_the_sweeps(workcell: Workcell) -> None:
+    """``WorldObs.target_velocity``: 0 on the first tick, then the sweep's speed along its line
+    (hand-computed), 0 again once the target has arrived, and 0 on a new episode's first tick."""
+    cfg = replace(SMALL, sweep_fraction=1.0, terminate_on_collision=False, labels=False)
+    w = BatchedWorld(workcell, 8, seed=4, config=cfg)
+    obs = w.reset(seed=4)
+    assert bool((obs.target_velocity == 0).all())
+    p0, p1, v = w.sweep_p0.clone(), w.sweep_p1.clone(), w.sweep_v.clone()
+    L = (p1 - p0).norm(dim=-1)
+    moving = v * 3 * w.dt < L  # still on the line after 3 ticks (all of them: sweeps are 0.1 m or more)
+    assert bool(moving.all())
+    for _ in range(3):
+        obs = w.step(w.q.clone()).obs
+    expect = (v / L)[:, None] * (p1 - p0)
+    torch.testing.assert_close(obs.target_velocity, expect, atol=2e-4, rtol=0)
+    far = int(torch.ceil((L / v).max() / w.dt)) + 2
+    for _ in range(far):
+        obs = w.step(w.q.clone()).obs
+    assert bool((obs.target_velocity.abs() < 1e-4).all())  # arrived: the target stays
+    w.time_limit.fill_(int(w.steps.max()) + 1)  # every episode ends at the next step
+    obs = w.step(w.q.clone()).obs
+    assert bool((obs.target_velocity == 0).all())

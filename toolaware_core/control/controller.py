@@ -38,7 +38,13 @@ from toolaware_core.control.kin_backend import RuntimeKinematics, runtime_kinema
 from toolaware_core.control.limits import StepLimiter
 from toolaware_core.errors import BundleError, ControllerFault, ToolawareError
 from toolaware_core.perception.clearance import ClosingSpeed, clearance_inputs
-from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, proprio_dim
+from toolaware_core.perception.features import (
+    JOINT_HISTORY,
+    MODE_ENGAGE,
+    MODE_PROTECTIVE,
+    proprio_dim,
+    target_velocity,
+)
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
 from toolaware_core.perception.visibility import DepthVisibility, PointsVisibility, observation_grid
@@ -206,12 +212,19 @@ class _FusedCall:
         self._lock = threading.Lock()
 
     def __call__(
-        self, voxels: torch.Tensor, prev_occ: torch.Tensor, proprio: torch.Tensor
+        self,
+        voxels: torch.Tensor,
+        prev_occ: torch.Tensor,
+        proprio: torch.Tensor,
+        target_velocity: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``target_velocity`` (1, 3): for a path look-ahead that moves the target (warp kinematics)."""
         if self._kin is None:
             return self._fn(voxels, prev_occ, proprio, self._none)  # type: ignore[no-any-return]
         with self._lock:
-            return self._fn(voxels, prev_occ, proprio, self._kin(proprio))  # type: ignore[no-any-return]
+            return self._fn(  # type: ignore[no-any-return]
+                voxels, prev_occ, proprio, self._kin(proprio, target_velocity)
+            )
 
 
 def _fused_step(perception: Any, policy: Any) -> Any:
@@ -236,6 +249,8 @@ def _fused_step(perception: Any, policy: Any) -> Any:
     pm = _PolicyMean(copy.deepcopy(policy).cpu().eval()).eval()
     graph = Batch1Graph(copy.deepcopy(perception).cpu().eval())
     kin = self_kinematics.SelfKinematics(graph) if graph.has_self and self_kinematics.available() else None
+    if graph.target_motion and kin is None:  # the target velocity enters through the warp kernel only
+        return None
     m = _FusedStep(graph, pm, kin is not None).eval()
     g = perception.grid_shape
     pr = torch.zeros(1, perception.proprio_dim)
@@ -383,12 +398,14 @@ class ToolAwareController:
         self._last_cmd: np.ndarray | None = None
         self._occ_np = np.zeros(self.grid_shape, np.float32)
         self._proprio_buf = np.zeros(proprio_dim(self.nq), np.float32)
+        self._target_prev: torch.Tensor | None = None  # last tick's target position (1, 3)
 
     # ------------------------------------------------------------------ state
     def reset(self, q: np.ndarray | None = None) -> None:
         """Clear the occupancy memory, the joint history and the last command; start from q (nq,) [rad]."""
         q0 = self.kin.chain.q_home if q is None else np.asarray(q, float)
         self._q_hist = np.tile(q0, (JOINT_HISTORY, 1))
+        self._target_prev = None
         self._prev_occ = torch.zeros((1, *self.grid_shape), device=self.device)
         self._occ_np = np.zeros(self.grid_shape, np.float32)
         self._last_cmd = q0.copy() if np.all(np.isfinite(q0)) else None
@@ -494,13 +511,14 @@ class ToolAwareController:
         self._q_hist = np.concatenate([q[None], self._q_hist[:-1]], axis=0)
         T_base_ee = self.kin.fk(q)
         proprio = self._proprio(T_base_ee, inp.T_base_target)
+        tv = self._target_velocity(inp.T_base_target)
         with torch.inference_mode():
             if self._fused is not None:  # one frozen graph: perception, sigmoids, policy
-                occ, v2, a_t = self._fused(vox, self._prev_occ, proprio)
+                occ, v2, a_t = self._fused(vox, self._prev_occ, proprio, tv)
                 v_body, v_tool = v2.tolist()
                 a = a_t.reshape(-1).numpy().astype(np.float64)
             else:
-                occ, v_body, v_tool, a = self._infer(vox, proprio, q, inp.T_base_target)
+                occ, v_body, v_tool, a = self._infer(vox, proprio, q, inp.T_base_target, tv)
             self._prev_occ = next_memory(self._memory_hold, occ, vox, self._prev_occ)
             self._occ_np = occ[0].float().cpu().numpy()
         timings["inference_ms"] = (time.perf_counter() - t) * 1e3
@@ -560,10 +578,17 @@ class ToolAwareController:
 
     # ------------------------------------------------------------------ internals
     def _infer(
-        self, vox: torch.Tensor, proprio: torch.Tensor, q: np.ndarray, T_base_target: np.ndarray
+        self,
+        vox: torch.Tensor,
+        proprio: torch.Tensor,
+        q: np.ndarray,
+        T_base_target: np.ndarray,
+        target_velocity: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, float, float, np.ndarray]:
         """Perception and policy as separate calls: occupancy (1, nx, ny, nz), V_body, V_tool, a (nq,)."""
-        out = perceive(self.perception, self._history, vox, self._prev_occ, proprio)
+        out = perceive(
+            self.perception, self._history, vox, self._prev_occ, proprio, target_velocity=target_velocity
+        )
         occ = torch.sigmoid(out.occ_logits)
         extra = self._policy_extra(vox, occ, proprio, q, T_base_target)
         if self._policy_fn is not None:
@@ -669,6 +694,19 @@ class ToolAwareController:
         t_now = time.monotonic() if now is None else now
         back = int(round(max(0.0, t_now - stamp) / self.workcell.dt))
         return self._q_hist[min(back, len(self._q_hist) - 1)]
+
+    def _target_velocity(self, T_base_target: np.ndarray) -> torch.Tensor | None:
+        """(1, 3) the target position's velocity [m/s] (``features.target_velocity``: the difference to the
+        last tick's target over the control period; 0 on the first tick after a reset and after a jump to
+        a new waypoint), on the device, for a path look-ahead that moves the target; None for other
+        perception models (they do not read it)."""
+        if not getattr(self.perception, "target_motion", False):
+            return None
+        p = torch.as_tensor(np.asarray(T_base_target, np.float32)[:3, 3])[None]
+        prev = p if self._target_prev is None else self._target_prev
+        self._target_prev = p
+        v = target_velocity(p, prev, self.workcell.dt)
+        return v.to(self.device) if self._cuda else v
 
     def _proprio(self, T_base_ee: np.ndarray, T_base_target: np.ndarray) -> torch.Tensor:
         """(1, P) float32 proprio on the device: ``build_proprio``'s layout, filled in numpy (each value

@@ -266,6 +266,8 @@ class Batch1Graph(nn.Module):
             self.n_caps = n_caps
         self.path_steps = 0
         """Poses of the critic's nominal path look-ahead (0: none)."""
+        self.target_motion = False
+        """Whether the path steers toward the target moved on along its velocity (an input then)."""
         self.target_start = 0
         n_rows = 2 * getattr(self, "n_caps", 0) + 3
         self.nominal_path: NominalPath | None = None
@@ -291,23 +293,28 @@ class Batch1Graph(nn.Module):
             reg("path_limits", torch.stack([path.q_lower, path.q_upper, path.dq_max]).clone())
             reg("cell_zero", torch.zeros(1, dtype=torch.long))
             self.nominal_path = path  # the torch kinematics of the path (traced where warp is not used)
+            self.target_motion = bool(getattr(m, "target_motion", False))
             self.geometry = sd
         self.coefficients_len = (5 * n_rows + 3 + 5 * n_rows * self.path_steps) if self.has_self else 0
         """Length of :meth:`self_coefficients`'s vector: the self distance's, then the path poses'."""
 
-    def self_coefficients(self, proprio: torch.Tensor) -> torch.Tensor:
+    def self_coefficients(
+        self, proprio: torch.Tensor, target_velocity: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """(:attr:`coefficients_len`,) the self distance's kinematics from proprio (P,): a (2 C + 3, 5)
         matrix, row-major, whose product with the homogeneous cells [x; y; z; 1; |p|^2] gives every
         capsule's |p - a|^2 (rows [-2 a, |a|^2, 1], a = segment start), then every capsule's (p - a).w
         (rows [w, -a.w, 0], w = unit axis), then the cells in the tool box's frame (rows [R^T, -(R^T t
         + offset), 0]); then the box's half size (3,); then, with the path look-ahead, the same matrix
-        at each pose of the nominal path.
+        at each pose of the nominal path (toward the target moved on along ``target_velocity`` (3,) or
+        (1, 3) [m/s] where the model has ``path_target_motion``; None: a fixed target).
         :class:`~toolaware_core.perception.self_kinematics.SelfKinematics` computes the same in warp."""
         off = proprio[self.offset_start : self.offset_start + 3]
         half = proprio[self.size_start : self.size_start + 3] / 2
         out = [self._rows(proprio[: self.nq], off).reshape(-1), half]
         if self.nominal_path is not None:
-            path_q = self.nominal_path(proprio[None], self.geometry)[0]  # (K, nq)
+            tv = target_velocity.reshape(1, 3) if target_velocity is not None and self.target_motion else None
+            path_q = self.nominal_path(proprio[None], self.geometry, tv)[0]  # (K, nq)
             out += [self._rows(path_q[i], off).reshape(-1) for i in range(self.path_steps)]
         return torch.cat(out)
 
@@ -399,11 +406,13 @@ class Batch1Graph(nn.Module):
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
         self_coefficients: torch.Tensor | None = None,
+        target_velocity: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
         """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits
         (then V_body, V_tool with ``with_values``);
-        ``lagged_cells`` (1, M) as ``PerceptionModel.forward``; ``self_coefficients`` as
-        :meth:`self_coefficients` of this proprio, computed outside (else in the graph)."""
+        ``lagged_cells`` (1, M) and ``target_velocity`` (1, 3) as ``PerceptionModel.forward``;
+        ``self_coefficients`` as :meth:`self_coefficients` of this proprio (and target velocity),
+        computed outside (else in the graph, from ``target_velocity``)."""
         pr = proprio.reshape(-1)
         vf = voxels.reshape(-1)
         occ_in = vf.clamp_min(0.0)  # the observation grid's occupancy (UNSEEN -> 0)
@@ -412,7 +421,11 @@ class Batch1Graph(nn.Module):
         k = self.zero1  # the kinematics' coefficients (a model with the path look-ahead has a self distance)
         d_min = self.zero1
         if self.has_self:
-            k = self.self_coefficients(pr) if self_coefficients is None else self_coefficients
+            k = (
+                self.self_coefficients(pr, target_velocity)
+                if self_coefficients is None
+                else self_coefficients
+            )
             d_body, d_tool = self.self_distance(pr, k)
             d_min = torch.minimum(d_body, d_tool)  # the self channel; reused by the measured shell
             chans.append(d_min.clamp(0.0, self.clip))  # 1 / clip is folded into w1 and w_cell_x_t

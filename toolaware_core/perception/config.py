@@ -97,6 +97,15 @@ class PerceptionConfig:
     """Control ticks per path step (5 x 5 ticks = 0.5 s at 50 Hz, the critic label's horizon)."""
     path_clip_m: float = 0.3
     """Path look-ahead distances are clipped at this and divided by it [m]."""
+    path_target_motion: bool = False
+    """Move the path look-ahead's target along the target's velocity: path step k steers toward where a
+    target moving at its present velocity will be at the end of that step, not toward where it is now.
+    A streamed waypoint that sweeps (the paper's dynamic test: 0.25 m/s, 12.5 cm in the label's 0.5 s)
+    then shows the arm's path into an obstacle ahead of it, which a path toward the present waypoint
+    (1-2 cm ahead of the flange) cannot. The model then takes the target velocity as an input
+    (``PerceptionModel.forward``'s ``target_velocity``; the world's ``WorldObs.target_velocity``, the
+    runtime's finite difference of its targets, both ``features.target_velocity``). Needs
+    ``critic_path``."""
     visibility_input: bool = False
     """Let the decoder's per-cell head read which cells the cameras saw this frame: the input grid is
     then an observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen; the batched
@@ -159,6 +168,8 @@ class PerceptionConfig:
             )
         if self.critic_path and not (self.critic_measured and self.critic_proximity):
             raise PerceptionConfigError("critic_path", True, "with critic_measured and critic_proximity on")
+        if self.path_target_motion and not self.critic_path:
+            raise PerceptionConfigError("path_target_motion", True, "with critic_path on")
         if self.critic_motion and not (self.critic_measured and self.critic_proximity):
             raise PerceptionConfigError("critic_motion", True, "with critic_measured and critic_proximity on")
 

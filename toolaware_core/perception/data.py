@@ -63,9 +63,17 @@ class RolloutBatch:
     """(T + 1, N, M) int8 lagged cells fed to the model (:meth:`~toolaware_core.perception.motion.
     CellHistory.lagged`: 1 / 0, -1 = no frame that old) when it has motion features, else None."""
 
+    target_velocity: torch.Tensor | None = None
+    """(T + 1, N, 3) float32 target velocity fed to the model (``WorldObs.target_velocity``) when its path
+    look-ahead moves the target (``PerceptionConfig.path_target_motion``), else None."""
+
     def lagged_at(self, t: torch.Tensor, n: torch.Tensor) -> torch.Tensor | None:
         """(B, M) float lagged cells of samples (t, n), or None."""
         return None if self.lagged is None else self.lagged[t, n].float()
+
+    def target_velocity_at(self, t: torch.Tensor, n: torch.Tensor) -> torch.Tensor | None:
+        """(B, 3) target velocity of samples (t, n), or None."""
+        return None if self.target_velocity is None else self.target_velocity[t, n]
 
     @property
     def num_ticks(self) -> int:
@@ -134,6 +142,8 @@ class NominalRollouts:
         dn = torch.empty((T, n), dtype=torch.bool, device=dev)
         md = torch.empty((T, n), dtype=torch.float32, device=dev)
         osn = torch.empty((T, n, *g), dtype=torch.bool, device=dev)
+        uses_tv = bool(getattr(model, "target_motion", False))
+        tvel = torch.empty((T + 1, n, 3), dtype=torch.float32, device=dev) if uses_tv else None
         if self.history is None:
             self.history = CellHistory.for_model(model, n, dev)
         hist = self.history
@@ -157,7 +167,9 @@ class NominalRollouts:
             if hist is not None and lag is not None:
                 lag_t = hist.lagged()
                 lag[t] = lag_t.to(torch.int8)
-            res = perceive(model, hist, o.voxels, m_in, o.proprio, lag_t)
+            if tvel is not None:
+                tvel[t] = o.target_velocity
+            res = perceive(model, hist, o.voxels, m_in, o.proprio, lag_t, o.target_velocity)
             pred = res.occupancy()
             if critic_inputs:
                 c_in.append(res.critic_input)
@@ -173,13 +185,16 @@ class NominalRollouts:
             self.obs, self.labels = out.obs, out.labels
             self.episodes_started += int(out.dones.sum())
         vox[T], mem[T], pro[T] = self.obs.voxels, self.memory, self.obs.proprio
+        if tvel is not None:
+            tvel[T] = self.obs.target_velocity
         if hist is not None and lag is not None:
             lag[T] = hist.lagged().to(torch.int8)
         crit = None
         if critic_inputs:
             o = self.obs  # the bootstrap tick; its cells are not pushed (the next collect runs it again)
             lag_T = None if lag is None else lag[T].float()
-            c_in.append(model(o.voxels, self.memory, o.proprio, lag_T).critic_input)
+            tv_T = o.target_velocity if uses_tv else None
+            c_in.append(model(o.voxels, self.memory, o.proprio, lag_T, tv_T).critic_input)
             crit = torch.stack(c_in)
         model.train(was_training)
-        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md, osn, crit, lag)
+        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md, osn, crit, lag, tvel)

@@ -142,14 +142,14 @@ def held_out_input(
     hold = memory_holds(m)
     out = None
     for _ in range(ticks):
-        out = perceive(m, hist, obs.voxels, mem, obs.proprio)
+        out = perceive(m, hist, obs.voxels, mem, obs.proprio, target_velocity=obs.target_velocity)
         step = world.step(world.nominal_action())
         d = step.dones
         mem = torch.where(d.view(envs, 1, 1, 1), 0.0, next_memory(hold, out.occupancy(), obs.voxels, mem))
         if hist is not None:
             hist.reset(d)
         obs = step.obs
-    out = perceive(m, hist, obs.voxels, mem, obs.proprio)
+    out = perceive(m, hist, obs.voxels, mem, obs.proprio, target_velocity=obs.target_velocity)
     busy = ((out.occupancy() > 0.5) | (mem > 0.5)).reshape(envs, -1)
     if getattr(m, "measured", False):  # off the fixtures
         busy = busy & (m.measured_mask.reshape(1, -1) > 0)
@@ -225,7 +225,7 @@ def evaluate_model(
     hold = memory_holds(model)
     ticks = tqdm(range(T), desc="eval perception", file=sys.stderr, disable=not show_progress, leave=False)
     for t in ticks:
-        res = perceive(model, hist, obs.voxels, mem, obs.proprio)
+        res = perceive(model, hist, obs.voxels, mem, obs.proprio, target_velocity=obs.target_velocity)
         prob = res.occupancy()
         pred = prob > 0.5
         y = lab.occupancy.bool()

@@ -17,6 +17,23 @@ MODE_PROTECTIVE = 1.0
 """Mode feature value of Protective mode (the tool box counts as body)."""
 
 
+TARGET_JUMP_MPS = 1.0
+"""A target that moved faster than this since the last tick jumped to a new waypoint rather than
+moving along a path: :func:`target_velocity` reads 0 for it [m/s] (2 cm in one 50 Hz tick)."""
+
+
+def target_velocity(
+    p_target: torch.Tensor, p_target_prev: torch.Tensor, dt: float, jump_mps: float = TARGET_JUMP_MPS
+) -> torch.Tensor:
+    """(N, 3) target flange velocity [m/s] (base frame) from its position this tick and last tick, (N, 3)
+    each [m]: the finite difference over the control period ``dt`` [s], 0 where it exceeds ``jump_mps``
+    (a new waypoint, not a moving one). The batched world and the runtime controller both call it, so
+    the critic's path look-ahead (``PerceptionConfig.path_target_motion``) reads the same input in
+    training and at run time."""
+    v = (p_target - p_target_prev) / dt
+    return torch.where(v.norm(dim=-1, keepdim=True) > jump_mps, torch.zeros_like(v), v)
+
+
 def rotation_6d(R: torch.Tensor) -> torch.Tensor:
     """Continuous 6D rotation code (first two columns of R): (..., 3, 3) -> (..., 6)."""
     return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)

@@ -167,6 +167,8 @@ class PerceptionModel(nn.Module):
                 "critic_path", True, "a model built with its nominal path (PerceptionModel.from_workcell)"
             )
         self.nominal_path = nominal_path if self.path else None
+        self.target_motion = self.path and cfg.path_target_motion
+        """Whether :meth:`forward` reads ``target_velocity`` (``config.path_target_motion``)."""
         n_prox += 4 * cfg.path_steps if self.path else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
         self.critic = nn.Sequential(
@@ -224,6 +226,7 @@ class PerceptionModel(nn.Module):
         prev_occ: torch.Tensor,
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
+        target_velocity: torch.Tensor | None = None,
     ) -> PerceptionOutput:
         """One tick: voxels, prev_occ (N, nx, ny, nz), proprio (N, P) -> :class:`PerceptionOutput`.
 
@@ -236,6 +239,10 @@ class PerceptionModel(nn.Module):
         (:class:`~toolaware_core.perception.motion.CellHistory`), read only by the motion features
         (``config.critic_motion``); None: no older frame (the lagged features copy the current ones).
 
+        ``target_velocity`` (N, 3): the target flange position's velocity [m/s] (base frame;
+        ``features.target_velocity``), read only by the path look-ahead with ``config.path_target_motion``;
+        None: a fixed target.
+
         On the CPU a batch of more than ``CPU_BLOCK_ENVS`` envs runs in blocks of that many (the same
         function): the model's (N, C, M) passes are memory-bound, and a block's tensors stay in the
         cache (``perception/blocks.py``)."""
@@ -243,14 +250,18 @@ class PerceptionModel(nn.Module):
         if blocks is not None:
             outs = [
                 self._forward_block(
-                    voxels[b], prev_occ[b], proprio[b], None if lagged_cells is None else lagged_cells[b]
+                    voxels[b],
+                    prev_occ[b],
+                    proprio[b],
+                    None if lagged_cells is None else lagged_cells[b],
+                    None if target_velocity is None else target_velocity[b],
                 )
                 for b in blocks
             ]
             return PerceptionOutput(
                 *(_cat_field([getattr(o, f.name) for o in outs]) for f in fields(outs[0]))
             )
-        return self._forward_block(voxels, prev_occ, proprio, lagged_cells)
+        return self._forward_block(voxels, prev_occ, proprio, lagged_cells, target_velocity)
 
     def _forward_block(
         self,
@@ -258,6 +269,7 @@ class PerceptionModel(nn.Module):
         prev_occ: torch.Tensor,
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None,
+        target_velocity: torch.Tensor | None = None,
     ) -> PerceptionOutput:
         """:meth:`forward` on one block of envs."""
         n = voxels.shape[0]
@@ -296,7 +308,8 @@ class PerceptionModel(nn.Module):
             if self.motion:
                 feats.append(self.motion_features(occ, lagged_cells, proprio, parts[0], parts[1]))
             if self.path:
-                feats.append(self.path_features(occ, prev_occ, proprio, parts[0], parts[1]))
+                tv = target_velocity if self.target_motion else None
+                feats.append(self.path_features(occ, prev_occ, proprio, parts[0], parts[1], tv))
             c_in = torch.cat(feats, dim=-1)
         else:
             c_in = z
@@ -347,6 +360,7 @@ class PerceptionModel(nn.Module):
         proprio: torch.Tensor,
         d_body: torch.Tensor,
         d_tool: torch.Tensor,
+        target_velocity: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """(N, 4 K) critic features of the path look-ahead (:mod:`~toolaware_core.perception.path_lookahead`):
         the body's and the tool box's distance at each of the nominal IK's K path poses to the nearest
@@ -359,6 +373,8 @@ class PerceptionModel(nn.Module):
             prev_occ: (N, nx, ny, nz) the memory input.
             proprio: (N, P).
             d_body, d_tool: (N, M) cell distances to the body capsules and to the tool box now [m].
+            target_velocity: (N, 3) the target's velocity [m/s] (the path's target moves along it), or
+                None (a fixed target).
         """
         assert self.nominal_path is not None and self.self_distance is not None
         n = occ_logits.shape[0]
@@ -366,7 +382,7 @@ class PerceptionModel(nn.Module):
             keep = (torch.minimum(d_body, d_tool) > self.config.measured_inner_m) & (self.measured_mask > 0)
             now = (occ_logits.reshape(n, -1) > 0) & keep
             mem = (prev_occ.reshape(n, -1) > 0.5) & keep
-            path_q = self.nominal_path(proprio, self.self_distance)
+            path_q = self.nominal_path(proprio, self.self_distance, target_velocity)
             return path_clearances(self.self_distance, proprio, path_q, [now, mem], self.config.path_clip_m)
 
     def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:
@@ -448,8 +464,9 @@ class _TupleForward(nn.Module):
         prev_occ: torch.Tensor,
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
+        target_velocity: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        o = self.model(voxels, prev_occ, proprio, lagged_cells)
+        o = self.model(voxels, prev_occ, proprio, lagged_cells, target_velocity)
         return o.latent, o.occ_logits, o.v_body_logit, o.v_tool_logit
 
 
@@ -486,22 +503,31 @@ class FrozenPerception:
         g = m.grid_shape
         self.motion = bool(getattr(m, "motion", False))
         """Whether the model has motion features (then calls take ``lagged_cells``)."""
+        self.target_motion = bool(getattr(m, "target_motion", False))
+        """Whether the model's path look-ahead moves the target (then calls take ``target_velocity``)."""
         ex: tuple[torch.Tensor, ...] = (
             torch.zeros(batch, *g),
             torch.zeros(batch, *g),
             torch.zeros(batch, m.proprio_dim),
         )
-        if self.motion:
+        if self.motion or self.target_motion:
             ex = (*ex, torch.full((batch, math.prod(g)), NO_FRAME))
         use_b1 = fast and batch == 1 and supports(m)
+        warp_kin = (
+            use_b1 and warp_kinematics is not False and (bool(warp_kinematics) or self_kinematics.available())
+        )
+        if self.target_motion and not warp_kin:  # the batch-1 graph takes the target velocity in warp only
+            use_b1 = False
+        if self.target_motion and not use_b1:
+            ex = (*ex, torch.zeros(batch, 3))
         module: nn.Module = Batch1Graph(m) if use_b1 else _TupleForward(m)
         self.graph = "batch1" if use_b1 else "traced_forward"
         """Which graph was frozen: ``batch1`` or ``traced_forward``."""
         self._kin: self_kinematics.SelfKinematics | None = None
         if isinstance(module, Batch1Graph) and module.has_self and warp_kinematics is not False:
-            if warp_kinematics or self_kinematics.available():
+            if warp_kin:
                 self._kin = self_kinematics.SelfKinematics(module)
-                if not self.motion:
+                if len(ex) == 3:
                     ex = (*ex, torch.zeros(1, math.prod(g)))  # an unused lagged-cells input
                 ex = (*ex, self._kin(ex[2]).clone())
                 module = Batch1WithCoefficients(module)
@@ -529,13 +555,15 @@ class FrozenPerception:
         prev_occ: torch.Tensor,
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
+        target_velocity: torch.Tensor | None = None,
     ) -> PerceptionOutput:
         """voxels, prev_occ (N, nx, ny, nz), proprio (N, P) on the CPU -> :class:`PerceptionOutput`;
-        ``lagged_cells`` as :meth:`PerceptionModel.forward` (read only with motion features)."""
+        ``lagged_cells`` and ``target_velocity`` as :meth:`PerceptionModel.forward` (read only with
+        motion features and with ``path_target_motion``)."""
         if torch.is_grad_enabled():  # (a no_grad block costs ~20 us at batch 1: skipped where grad is off)
             with torch.no_grad():
-                return self._infer(voxels, prev_occ, proprio, lagged_cells)
-        return self._infer(voxels, prev_occ, proprio, lagged_cells)
+                return self._infer(voxels, prev_occ, proprio, lagged_cells, target_velocity)
+        return self._infer(voxels, prev_occ, proprio, lagged_cells, target_velocity)
 
     def _infer(
         self,
@@ -543,19 +571,28 @@ class FrozenPerception:
         prev_occ: torch.Tensor,
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None,
+        target_velocity: torch.Tensor | None = None,
     ) -> PerceptionOutput:
         lag = self._no_lag
+        n = voxels.shape[0]
         if self.motion:
             lag = (
-                torch.full((voxels.shape[0], math.prod(self.grid_shape)), NO_FRAME)
+                torch.full((n, math.prod(self.grid_shape)), NO_FRAME)
                 if lagged_cells is None
                 else lagged_cells
             )
+        tv = None
+        if self.target_motion:
+            tv = torch.zeros(n, 3) if target_velocity is None else target_velocity
         if self._kin is not None:
             with self._lock:
-                z, occ, vb, vt, sb, st = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio))
+                z, occ, vb, vt, sb, st = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio, tv))
             return PerceptionOutput(z, occ, sb, st, vb, vt)
-        if self.motion:
+        if tv is not None:
+            if not self.motion:
+                lag = torch.zeros(n, math.prod(self.grid_shape))  # unused by the model
+            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag, tv)
+        elif self.motion:
             z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag)
         else:
             z, occ, vb, vt = self._fn(voxels, prev_occ, proprio)

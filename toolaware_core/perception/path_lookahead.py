@@ -110,14 +110,22 @@ class NominalPath(nn.Module):
         w = WorldConfig()
         return cls(chain, nominal_ik_config(wc, w.ik_gain, w.ik_speed_margin), wc.dt, steps, stride_ticks)
 
-    def forward(self, proprio: torch.Tensor, geometry: SelfDistance) -> torch.Tensor:
+    def forward(
+        self, proprio: torch.Tensor, geometry: SelfDistance, target_velocity: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """(N, steps, nq) joint positions after 1 .. ``steps`` coarse IK steps [rad]; ``geometry`` is the
-        model's self distance of the same chain (its joint frames give the kinematics)."""
+        model's self distance of the same chain (its joint frames give the kinematics).
+        ``target_velocity`` (N, 3) [m/s]: step k (1 .. ``steps``) steers toward the target moved on by
+        k step lengths at that velocity (its orientation kept); None: toward the target as it is."""
         kin = _GeometryJacobian(geometry, self.axes)
         q = proprio[:, : self.nq]
-        T_target = target_pose_from_proprio(proprio, self.nq)
+        T_now = target_pose_from_proprio(proprio, self.nq)
         out = []
-        for _ in range(self.steps):
+        for k in range(self.steps):
+            T_target = T_now
+            if target_velocity is not None:
+                T_target = T_now.clone()
+                T_target[:, :3, 3] = T_now[:, :3, 3] + target_velocity * (self.step_s * (k + 1))
             q = diff_ik_step_batched(
                 kin,  # type: ignore[arg-type]
                 q,

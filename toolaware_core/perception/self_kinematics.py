@@ -14,7 +14,9 @@ same coefficients in one recorded warp launch (single thread) from the proprio v
   IK (``world.nominal_ik.diff_ik_step_batched``: the local log6 pose error, the wrist-roll unwinding,
   the speed caps, a Cholesky solve of ``J J^T + damping^2 I``, the joint-speed scale and the limits)
   stepped ``path_steps`` times from the current joints toward the target pose in the proprio vector
-  (:class:`~toolaware_core.perception.path_lookahead.NominalPath`), in the same launch.
+  (:class:`~toolaware_core.perception.path_lookahead.NominalPath`), in the same launch; with
+  ``PerceptionConfig.path_target_motion`` step k steers toward the target moved on along the target
+  velocity the call passes (zeros otherwise: the same path).
 
 These are the values of :meth:`~toolaware_core.perception.batch1.Batch1Graph.self_coefficients`
 (float32, tested against it); the frozen batch-1 graph takes them as an input and does the per-cell
@@ -181,6 +183,7 @@ def _kernel() -> Any:
             chol: wp.array(dtype=float, ndim=2),  # type: ignore[valid-type]  # (6, 6) scratch
             vec: wp.array(dtype=float, ndim=2),  # type: ignore[valid-type]  # (2, 6) scratch
             dq: wp.array(dtype=float),  # type: ignore[valid-type]  # (nq,) scratch
+            target_vel: wp.array(dtype=float),  # type: ignore[valid-type]  # (3,) target velocity [m/s]
             coef: wp.array(dtype=float),  # type: ignore[valid-type]  # out (module docstring)
         ) -> None:
             for j in range(nq):
@@ -208,7 +211,9 @@ def _kernel() -> Any:
                 Rt = wp.mat33(x[0], y[0], z[0], x[1], y[1], z[1], x[2], y[2], z[2])
                 gain, damping, ee_speed, ang_speed = ik[0], ik[1], ik[2], ik[3]
                 fraction, margin, step_s = ik[4], ik[5], ik[6]
+                tv = wp.vec3(target_vel[0], target_vel[1], target_vel[2])
                 for step in range(path_steps):
+                    ptk = pt + tv * (step_s * float(step + 1))  # the target moved on (0 for a fixed one)
                     Tf = frames[flange_frame] @ J  # frames of q (the previous path pose)
                     pf = wp.vec3(Tf[0, 3], Tf[1, 3], Tf[2, 3])
                     R = wp.mat33(
@@ -242,7 +247,7 @@ def _kernel() -> Any:
                             jac[3 + r, j] = zj[r]
                     # the local pose error log6(T^-1 T_target)
                     Rrel = wp.transpose(R) @ Rt
-                    prel = wp.transpose(R) @ (pt - pf)
+                    prel = wp.transpose(R) @ (ptk - pf)
                     wv = log3(Rrel)
                     theta = wp.length(wv)
                     half = theta / 2.0
@@ -336,6 +341,8 @@ class SelfKinematics:
         nq = int(graph.nq)
         self.proprio = torch.zeros(int(graph.proprio_dim))
         self.coef = torch.zeros(graph.coefficients_len)
+        self.target_velocity = torch.zeros(3)
+        """The kernel's target velocity input (zeros unless a call passes one)."""
         # the arrays the launch reads and writes (each warp array holds its torch tensor)
         basis, cap_pts, jf = (
             t.detach().contiguous().clone() for t in (graph.fk_basis, graph.cap_pts, graph.T_joint_flange)
@@ -370,6 +377,7 @@ class SelfKinematics:
             wp.zeros((6, 6), dtype=float, device=dev),
             wp.zeros((2, 6), dtype=float, device=dev),
             wp.zeros(nq, dtype=float, device=dev),
+            wp.from_torch(self.target_velocity),
             wp.from_torch(self.coef),
         ]
         self._inputs = inputs  # the launch record holds raw pointers: keep every array alive with it
@@ -386,10 +394,16 @@ class SelfKinematics:
     def __reduce__(self) -> Any:
         raise TypeError(_NO_COPY)
 
-    def __call__(self, proprio: torch.Tensor) -> torch.Tensor:
+    def __call__(self, proprio: torch.Tensor, target_velocity: torch.Tensor | None = None) -> torch.Tensor:
         """The coefficients of ``proprio`` (1, P) or (P,); the returned tensor is overwritten by the
-        next call (the caller reads it before that, under one lock with this call)."""
+        next call (the caller reads it before that, under one lock with this call). ``target_velocity``
+        (1, 3) or (3,) [m/s]: the nominal path steers toward the target moved on along it
+        (``NominalPath``); None: a fixed target."""
         self.proprio.copy_(proprio.reshape(-1))
+        if target_velocity is None:
+            self.target_velocity.zero_()
+        else:
+            self.target_velocity.copy_(target_velocity.reshape(-1))
         if self._forward is not None:
             self._forward()
         else:

@@ -121,7 +121,7 @@ def losses(
     vox = batch.voxels[t, n].float()
     mem = batch.memory[t, n].float()
     pro = batch.proprio[t, n]
-    out = model(vox, mem, pro, batch.lagged_at(t, n))
+    out = model(vox, mem, pro, batch.lagged_at(t, n), batch.target_velocity_at(t, n))
     lab_occ = batch.occupancy[t, n]
     cell_weight = None
     self_near = cfg.occ_self_weight != 1.0 and self_near_m > 0
@@ -149,6 +149,7 @@ def losses(
             batch.memory[t + 1, n].float(),
             batch.proprio[t + 1, n],
             batch.lagged_at(t + 1, n),
+            batch.target_velocity_at(t + 1, n),
         )
     l_body, l_tool = _critic_bce(out.v_body_logit, out.v_tool_logit, nxt.v_body, nxt.v_tool, batch, t, n, cfg)
     with torch.no_grad():

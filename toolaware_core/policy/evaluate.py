@@ -165,7 +165,9 @@ def run_episodes(
         perception.reset()
         if needs_policy and policy is not None and "closing" in policy.inputs:
             perception.track_closing(workcell.workspace.resolution, dt, CLOSING_TAU_S)
-        feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
+        feat = perception.observe(
+            obs.voxels, obs.proprio, clearance=need_clearance, target_velocity=obs.target_velocity
+        )
     alive = torch.ones(N, dtype=torch.bool, device=device)
     collided = torch.zeros(N, dtype=torch.bool, device=device)
     tool = torch.zeros(N, dtype=torch.bool, device=device)
@@ -264,7 +266,9 @@ def run_episodes(
             tool_p = torch.where(reset, tool_c, tool_p)
         if perception is not None and needs_perception:
             perception.reset(out.dones.bool())
-            feat = perception.observe(obs.voxels, obs.proprio, clearance=need_clearance)
+            feat = perception.observe(
+                obs.voxels, obs.proprio, clearance=need_clearance, target_velocity=obs.target_velocity
+            )
     success = (~collided) & (within_run >= min(hold, steps)) & alive
     reach_t = first_reach.float() * dt
     return {

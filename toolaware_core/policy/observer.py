@@ -113,11 +113,18 @@ class PerceptionMemory:
             self.history.reset(mask)
 
     @torch.no_grad()
-    def observe(self, voxels: torch.Tensor, proprio: torch.Tensor, clearance: bool = False) -> Perceived:
+    def observe(
+        self,
+        voxels: torch.Tensor,
+        proprio: torch.Tensor,
+        clearance: bool = False,
+        target_velocity: torch.Tensor | None = None,
+    ) -> Perceived:
         """One tick: run the model on (voxels (N, nx, ny, nz), memory, proprio (N, P)) and update the memory;
-        ``clearance``: also the perceived clearances (the model needs its ``self_distance``)."""
+        ``clearance``: also the perceived clearances (the model needs its ``self_distance``);
+        ``target_velocity`` (N, 3) [m/s]: for a model whose path look-ahead moves the target."""
         prev = self.memory
-        out = perceive(self.model, self.history, voxels, prev, proprio)
+        out = perceive(self.model, self.history, voxels, prev, proprio, target_velocity=target_velocity)
         occ = torch.sigmoid(out.occ_logits)
         self.memory = next_memory(self._hold, occ, voxels, prev)
         clr = closing = None

@@ -21,7 +21,13 @@ import torch
 
 from toolaware_core.errors import ToolawareError
 from toolaware_core.geometry.sdf_torch import prism_sdf, segment_prism_distance
-from toolaware_core.perception.features import JOINT_HISTORY, MODE_ENGAGE, MODE_PROTECTIVE, build_proprio
+from toolaware_core.perception.features import (
+    JOINT_HISTORY,
+    MODE_ENGAGE,
+    MODE_PROTECTIVE,
+    build_proprio,
+    target_velocity,
+)
 from toolaware_core.perception.near_points import near_obstacle_points
 from toolaware_core.perception.voxelizer import UNSEEN
 from toolaware_core.robot.chain import KinematicChain, load_chain
@@ -60,6 +66,8 @@ class WorldObs:
         tool_size, tool_offset: (N, 3) tool box edge lengths and centre in the flange frame [m].
         mode: (N,) float, MODE_ENGAGE (0) or MODE_PROTECTIVE (1).
         proprio: (N, P) from ``build_proprio``.
+        target_velocity: (N, 3) the target flange position's velocity [m/s] (``features.target_velocity``:
+            a sweeping target's; 0 for a fixed one and on an episode's first tick).
         near_points: (N, K, 3) world-frame obstacle returns next to the robot in the latest frame
             (``WorldConfig.near_points``; rows of inf: none; K = 0 when off).
     """
@@ -76,6 +84,7 @@ class WorldObs:
     mode: torch.Tensor
     proprio: torch.Tensor
     near_points: torch.Tensor
+    target_velocity: torch.Tensor
 
 
 @dataclass
@@ -268,6 +277,7 @@ class BatchedWorld:
         self.time_limit = torch.full((n,), self.episode_steps, dtype=torch.long, device=dev)
         self.sweep_p0, self.sweep_p1, self.sweep_v = z(n, 3), z(n, 3), z(n)
         self.p_ee_prev = z(n, 3)
+        self.p_target_prev, self.target_vel = z(n, 3), z(n, 3)
         self.obst = z(n, self.K, 9)
         self.obst_cyl = torch.zeros(n, self.K, dtype=torch.bool, device=dev)
         self.obst_on = torch.zeros(n, self.K, dtype=torch.bool, device=dev)
@@ -336,6 +346,8 @@ class BatchedWorld:
         self.q_des_prev = self.q_des_prev.index_put((idx,), q0)
         self.q_des_prev2 = self.q_des_prev2.index_put((idx,), q0)
         self.T_base_target = self.T_base_target.index_put((idx,), ep["T_t"])
+        self.p_target_prev = self.p_target_prev.index_put((idx,), ep["T_t"][:, :3, 3])
+        self.target_vel = self.target_vel.index_fill(0, idx, 0.0)
         for name in ("sweep_p0", "sweep_p1", "sweep_v"):
             setattr(self, name, getattr(self, name).index_put((idx,), ep[name]))
         self.steps = self.steps.index_put((idx,), torch.zeros(n, dtype=torch.long, device=self.device))
@@ -578,6 +590,7 @@ class BatchedWorld:
             mode=self.mode,
             proprio=proprio,
             near_points=self.near_points,
+            target_velocity=self.target_vel,
         )
 
     def capsules_at(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -715,6 +728,9 @@ class BatchedWorld:
         self.steps = self.steps + 1
         if self.cfg.sweep_fraction > 0:
             self._advance_sweeps()
+        p_target = self.T_base_target[:, :3, 3]
+        self.target_vel = target_velocity(p_target, self.p_target_prev, self.dt)
+        self.p_target_prev = p_target.clone()
         timeouts = self.steps >= self.time_limit
         dones = timeouts | (collision if self.cfg.terminate_on_collision else torch.zeros_like(collision))
         info = {
