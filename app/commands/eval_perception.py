@@ -18,6 +18,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--steps", type=int, default=300, help="control ticks per environment (50 Hz)")
     p.add_argument("--seed", type=int, default=100_003, help="world seed (training never uses it)")
+    p.add_argument(
+        "--sweep-fraction",
+        type=float,
+        default=0.0,
+        help="share of held-out episodes whose target sweeps to its final pose at 0.1-0.35 m/s, as a streamed "
+        "waypoint does (default 0: the issue's metric set; docs/perception.md, session 25)",
+    )
     p.add_argument("--device", default="cpu", choices=("auto", "cpu", "cuda"), help="device of the rollouts")
     p.add_argument("--plot", default=None, help="calibration PNG (default: runs/eval/perception_<stem>.png)")
     p.add_argument(
@@ -45,6 +52,20 @@ def run(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
+    factory = None
+    if args.sweep_fraction != 0.0:
+        if args.update_bundle:
+            raise ToolawareError(
+                f"--update-bundle with --sweep-fraction {args.sweep_fraction}: a bundle stores the metrics "
+                "of the default held-out set only; allowed: one of the two"
+            )
+        from toolaware_core.world import BatchedWorld, WorldConfig
+
+        world_cfg = WorldConfig(sweep_fraction=args.sweep_fraction)  # refuses a fraction outside [0, 1]
+
+        def factory(wc_: object, n: int, device: str, seed: int) -> BatchedWorld:
+            return BatchedWorld(wc_, num_envs=n, device=device, seed=seed, config=world_cfg)  # type: ignore[arg-type]
+
     wc = load_workcell(args.workcell)
     if args.bundle:
         bundle = ModelBundle.load(args.bundle, wc)
@@ -62,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         steps=args.steps,
         seed=args.seed,
         device=dev,
+        world_factory=factory,
         show_progress=not args.quiet,
     )
     stem = Path(args.workcell).stem
@@ -73,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         for k, v in res.metrics.items()
     }
     out["episodes"] = int(res.metrics["episodes"])
+    out["sweep_fraction"] = args.sweep_fraction
     out.update({"bundle": src, "trained": bundle.trained, "calibration_png": str(plot), "device": dev})
     if args.update_bundle:
         import shlex
