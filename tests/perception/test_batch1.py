@@ -253,19 +253,22 @@ def test_warp_kinematics_of_the_nominal_path(workcell) -> None:  # noqa: ANN001
     assert moved > 0.05  # the paths go somewhere
 
 
-def test_a_path_that_moves_the_target_matches_the_eager_model_at_batch_1(workcell) -> None:  # noqa: ANN001
+@pytest.mark.parametrize("motion", [False, True], ids=["path", "path_and_motion"])
+def test_a_path_that_moves_the_target_matches_the_eager_model_at_batch_1(workcell, motion: bool) -> None:  # noqa: ANN001
     """``path_target_motion``: the target velocity reaches the path in the warp launch (the batch-1
-    graph) and in the traced forward (torch kinematics), both equal to the eager model; it changes the
-    critic's path features, and a call without it is a fixed target."""
-    cfg = PerceptionConfig(critic_path=True, path_target_motion=True, path_steps=3)
+    graph) and in the traced forward (torch kinematics; with motion features too: lagged cells and
+    velocity both), equal to the eager model; it changes the critic's path features, and a call
+    without it is a fixed target."""
+    cfg = PerceptionConfig(critic_path=True, path_target_motion=True, path_steps=3, critic_motion=motion)
     m = _randomize(PerceptionModel.from_workcell(workcell, cfg), 5)
-    assert m.target_motion and supports(m)
+    assert m.target_motion and supports(m) != motion
     frozen = FrozenPerception(m)
     frozen_torch = FrozenPerception(m, warp_kinematics=False)
-    assert (frozen.graph, frozen.kinematics) == ("batch1", "warp")
+    want = ("traced_forward", "torch") if motion else ("batch1", "warp")
+    assert (frozen.graph, frozen.kinematics) == want
     assert (frozen_torch.graph, frozen_torch.kinematics) == ("traced_forward", "torch")
-    b1 = Batch1Graph(m).eval()
-    kin = SelfKinematics(b1)
+    b1 = None if motion else Batch1Graph(m).eval()
+    kin = None if b1 is None else SelfKinematics(b1)
     chain = load_chain_cached(m)
     rng = np.random.default_rng(11)
     changed = 0.0
@@ -274,16 +277,17 @@ def test_a_path_that_moves_the_target_matches_the_eager_model_at_batch_1(workcel
         prev = torch.as_tensor(rng.random((1, *m.grid_shape)), dtype=torch.float32)
         pr = _proprio(chain, rng)
         tv = torch.as_tensor(rng.normal(0, 0.2, (1, 3)), dtype=torch.float32)
+        lag = torch.as_tensor(rng.random((1, vox.numel())) < 0.2, dtype=torch.float32) if motion else None
         with torch.no_grad():
-            ref = m(vox, prev, pr, None, tv)
-            still = m(vox, prev, pr)
-            torch.testing.assert_close(kin(pr, tv), b1.self_coefficients(pr[0], tv), atol=2e-5, rtol=1e-5)
-            z, occ, vb, vt = b1(vox, prev, pr, None, None, tv)
-            fo, ft = frozen(vox, prev, pr, None, tv), frozen_torch(vox, prev, pr, None, tv)
-            f0 = frozen(vox, prev, pr)
-        for got in [(z, occ, vb, vt)] + [
-            (f.latent, f.occ_logits, f.v_body_logit, f.v_tool_logit) for f in (fo, ft)
-        ]:
+            ref = m(vox, prev, pr, lag, tv)
+            still = m(vox, prev, pr, lag)
+            outs = []
+            if b1 is not None and kin is not None:
+                torch.testing.assert_close(kin(pr, tv), b1.self_coefficients(pr[0], tv), atol=2e-5, rtol=1e-5)
+                outs.append(b1(vox, prev, pr, lag, None, tv))
+            fo, ft = frozen(vox, prev, pr, lag, tv), frozen_torch(vox, prev, pr, lag, tv)
+            f0 = frozen(vox, prev, pr, lag)
+        for got in outs + [(f.latent, f.occ_logits, f.v_body_logit, f.v_tool_logit) for f in (fo, ft)]:
             torch.testing.assert_close(got[0], ref.latent, atol=1e-5, rtol=1e-5)
             torch.testing.assert_close(got[1], ref.occ_logits, atol=1e-5, rtol=1e-5)
             torch.testing.assert_close(got[2], ref.v_body_logit, atol=1e-5, rtol=1e-5)
