@@ -52,20 +52,11 @@ def run(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    factory = None
-    if args.sweep_fraction != 0.0:
-        if args.update_bundle:
-            raise ToolawareError(
-                f"--update-bundle with --sweep-fraction {args.sweep_fraction}: a bundle stores the metrics "
-                "of the default held-out set only; allowed: one of the two"
-            )
-        from toolaware_core.world import BatchedWorld, WorldConfig
-
-        world_cfg = WorldConfig(sweep_fraction=args.sweep_fraction)  # refuses a fraction outside [0, 1]
-
-        def factory(wc_: object, n: int, device: str, seed: int) -> BatchedWorld:
-            return BatchedWorld(wc_, num_envs=n, device=device, seed=seed, config=world_cfg)  # type: ignore[arg-type]
-
+    if args.sweep_fraction != 0.0 and args.update_bundle:
+        raise ToolawareError(
+            f"--update-bundle with --sweep-fraction {args.sweep_fraction}: a bundle stores the metrics "
+            "of the default held-out set only; allowed: one of the two"
+        )
     wc = load_workcell(args.workcell)
     if args.bundle:
         bundle = ModelBundle.load(args.bundle, wc)
@@ -75,6 +66,19 @@ def run(args: argparse.Namespace) -> int:
         from toolaware_core.perception.bundle import shipped_bundle_path
 
         src = str(shipped_bundle_path(args.workcell))
+    factory = None
+    if args.sweep_fraction != 0.0:
+        from toolaware_core.perception.near_points import NearPointsConfig
+        from toolaware_core.world import BatchedWorld, WorldConfig
+
+        near = NearPointsConfig() if getattr(bundle.perception, "near", False) else None
+        world_cfg = WorldConfig(
+            sweep_fraction=args.sweep_fraction, near_points=near
+        )  # refuses a bad fraction
+
+        def factory(wc_: object, n: int, device: str, seed: int) -> BatchedWorld:
+            return BatchedWorld(wc_, num_envs=n, device=device, seed=seed, config=world_cfg)  # type: ignore[arg-type]
+
     dev = resolve_device(args.device)
     res = evaluate_model(
         bundle.perception,

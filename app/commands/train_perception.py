@@ -65,6 +65,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "sweeping waypoint; docs/perception.md, session 25); the model then reads the target velocity",
     )
     p.add_argument(
+        "--critic-near-points",
+        action="store_true",
+        help="give the critic the near points' clearance (the cloud's obstacle returns inside the arm's shell, "
+        "at the current and, with --critic-path, the path poses; docs/perception.md, session 25; the "
+        "training world then keeps them)",
+    )
+    p.add_argument(
         "--visibility-input",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -209,6 +216,8 @@ def _model_config(args: argparse.Namespace, wc: Workcell) -> PerceptionConfig | 
         over["critic_path"] = True
     if args.path_target_motion:
         over["path_target_motion"] = True
+    if args.critic_near_points:
+        over["critic_near_points"] = True
     for name in ("visibility_input", "memory_hold"):
         if getattr(args, name) is not None:
             over[name] = bool(getattr(args, name))

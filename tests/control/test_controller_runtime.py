@@ -346,6 +346,59 @@ def test_a_path_that_moves_the_target_reads_the_targets_velocity(workcell: Workc
 
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
+def test_a_near_point_critic_reads_the_clouds_near_points(workcell: Workcell, monkeypatch) -> None:  # noqa: ANN001
+    """``critic_near_points``: the controller hands the model the near points of each cloud (those of
+    ``CloudNearPoints`` at the capture joints), frozen (the traced forward) and eager alike; a depth image
+    alone holds the robot with ``no_cloud``."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.perception.bundle import ModelBundle
+    from toolaware_core.perception.cloud_near_points import CloudNearPoints
+    from toolaware_core.perception.model import PerceptionModel
+    from toolaware_core.perception.train import warm_start
+
+    b = ModelBundle.load(SHIPPED, workcell)
+    cfg = dataclasses.replace(b.perception.config, critic_path=True, critic_near_points=True)
+    m = PerceptionModel.from_workcell(workcell, cfg)
+    warm_start(m, b.perception)
+    k = 2 * (1 + cfg.path_steps)
+    with torch.no_grad():
+        m.critic[0].weight[:, -k:].normal_(0, 2.0, generator=torch.Generator().manual_seed(1))
+    m.eval()
+    b2 = dataclasses.replace(b, perception=m)
+    depth, points = bench_frames(workcell, 1)[0]
+    runs = []
+    for freeze in (False, True):
+        c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=freeze, critic_threshold=0.0))
+        q = c.kin.chain.q_home.copy()
+        c.reset(q)
+        T = c.kin.fk(q)
+        cmd = c.step(points, q, np.zeros(6), T, stamp=0.0, now=0.0)
+        assert not cmd.hold
+        runs.append((cmd.diag.v_body, cmd.diag.v_tool))
+        held = c.step(None, q, np.zeros(6), T, stamp=0.0, now=0.0, depth=depth)
+        assert held.hold and held.diag.fault == "no_cloud" and "near points" in held.diag.fault_message
+    np.testing.assert_allclose(runs[1], runs[0], atol=1e-5)
+    # what the eager controller hands the model: the near points of CloudNearPoints
+    import toolaware_core.control.controller as controller_module
+
+    seen: dict = {}
+    real = controller_module.perceive
+
+    def spy(*args, **kw):  # noqa: ANN002, ANN003, ANN202
+        seen.update(args=args, kw=kw)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(controller_module, "perceive", spy)
+    c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=False, critic_threshold=0.0))
+    q = c.kin.chain.q_home.copy()
+    c.reset(q)
+    c.step(points, q, np.zeros(6), c.kin.fk(q), stamp=0.0, now=0.0)
+    near = CloudNearPoints(workcell)(points, q, c.tool_box)
+    assert int(torch.isfinite(near).all(-1).sum()) > 0  # the cloud has returns next to the arm
+    torch.testing.assert_close(seen["kw"]["near_points"], near)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
 def test_visibility_model_reads_the_observation_grid(workcell: Workcell) -> None:
     """A model with ``visibility_input``: the controller hands it the observation grid (the depth
     image's cells, UNSEEN where the camera saw no centre), from a depth image and from its cloud alike,

@@ -340,6 +340,11 @@ class ToolAwareController:
                 near_points=NearPointsConfig() if self.cfg.switch_guard_near_points else None,
             )  # fmt: skip
         self._history = CellHistory.for_model(self.perception, 1, self.device)  # the critic's motion features
+        self._near: Any = None  # the near points of each cloud, for a critic that reads them
+        if getattr(self.perception, "near", False):
+            from toolaware_core.perception.cloud_near_points import CloudNearPoints
+
+            self._near = CloudNearPoints(workcell, device=self.device)
         # a model that reads "seen this frame" gets the observation grid (perception/visibility.py)
         self._visibility = bool(getattr(self.perception, "visibility", False))
         self._memory_hold = memory_holds(self.perception)
@@ -512,13 +517,24 @@ class ToolAwareController:
         T_base_ee = self.kin.fk(q)
         proprio = self._proprio(T_base_ee, inp.T_base_target)
         tv = self._target_velocity(inp.T_base_target)
+        near = None
+        if self._near is not None:
+            if inp.points is None:
+                return self._hold(
+                    "no_cloud",
+                    "the perception model reads the near points (critic_near_points): it needs the point "
+                    "cloud, not a depth image alone",
+                    timings,
+                    t0,
+                )
+            near = self._near(inp.points, self._q_at(inp.stamp, inp.now), self.tool_box).cpu()
         with torch.inference_mode():
             if self._fused is not None:  # one frozen graph: perception, sigmoids, policy
                 occ, v2, a_t = self._fused(vox, self._prev_occ, proprio, tv)
                 v_body, v_tool = v2.tolist()
                 a = a_t.reshape(-1).numpy().astype(np.float64)
             else:
-                occ, v_body, v_tool, a = self._infer(vox, proprio, q, inp.T_base_target, tv)
+                occ, v_body, v_tool, a = self._infer(vox, proprio, q, inp.T_base_target, tv, near)
             self._prev_occ = next_memory(self._memory_hold, occ, vox, self._prev_occ)
             self._occ_np = occ[0].float().cpu().numpy()
         timings["inference_ms"] = (time.perf_counter() - t) * 1e3
@@ -584,10 +600,17 @@ class ToolAwareController:
         q: np.ndarray,
         T_base_target: np.ndarray,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, float, float, np.ndarray]:
         """Perception and policy as separate calls: occupancy (1, nx, ny, nz), V_body, V_tool, a (nq,)."""
         out = perceive(
-            self.perception, self._history, vox, self._prev_occ, proprio, target_velocity=target_velocity
+            self.perception,
+            self._history,
+            vox,
+            self._prev_occ,
+            proprio,
+            target_velocity=target_velocity,
+            near_points=near_points,
         )
         occ = torch.sigmoid(out.occ_logits)
         extra = self._policy_extra(vox, occ, proprio, q, T_base_target)

@@ -52,6 +52,8 @@ def supports(model: PerceptionModel) -> bool:
         return False
     if getattr(model, "path", False) and getattr(model, "motion", False):  # both: the model's forward
         return False
+    if getattr(model, "near", False):  # the near points: the model's forward
+        return False
     if len(model.mlp) != 3 or not isinstance(model.mlp[1], nn.ELU) or len(model.critic) != 3:
         return False
     sd = model.self_distance

@@ -106,6 +106,17 @@ class PerceptionConfig:
     (``PerceptionModel.forward``'s ``target_velocity``; the world's ``WorldObs.target_velocity``, the
     runtime's finite difference of its targets, both ``features.target_velocity``). Needs
     ``critic_path``."""
+    critic_near_points: bool = False
+    """Also give the critic the *near points*' clearance: the distance of the body and of the tool box to
+    the nearest of the cloud's obstacle returns next to the robot (robot, tool and fixture points removed
+    at point level with the robot model, speckle filtered: :mod:`~toolaware_core.perception.near_points`)
+    at the current pose and, with ``critic_path``, at each path pose, clipped at ``path_clip_m`` and
+    divided by it (2 (1 + ``path_steps``) features, or 2). The cells within 5.5 cm of the arm, where its
+    own returns fall, are left out of every cell feature and the decoder clears obstacle cells there
+    with the robot's; these points are measured to about a centimetre inside that shell. The model then
+    takes them as an input (``forward``'s ``near_points``, (N, P, 3) world frame, rows of inf = none; the
+    world's ``WorldObs.near_points`` with ``WorldConfig.near_points`` on, the controller's from the
+    cloud). Needs ``critic_measured``. Bundles written before this field existed load with it off."""
     visibility_input: bool = False
     """Let the decoder's per-cell head read which cells the cameras saw this frame: the input grid is
     then an observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen; the batched
@@ -168,6 +179,10 @@ class PerceptionConfig:
             )
         if self.critic_path and not (self.critic_measured and self.critic_proximity):
             raise PerceptionConfigError("critic_path", True, "with critic_measured and critic_proximity on")
+        if self.critic_near_points and not (self.critic_measured and self.critic_proximity):
+            raise PerceptionConfigError(
+                "critic_near_points", True, "with critic_measured and critic_proximity on"
+            )
         if self.path_target_motion and not self.critic_path:
             raise PerceptionConfigError("path_target_motion", True, "with critic_path on")
         if self.critic_motion and not (self.critic_measured and self.critic_proximity):

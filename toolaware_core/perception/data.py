@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
 
@@ -70,6 +71,14 @@ class RolloutBatch:
     def lagged_at(self, t: torch.Tensor, n: torch.Tensor) -> torch.Tensor | None:
         """(B, M) float lagged cells of samples (t, n), or None."""
         return None if self.lagged is None else self.lagged[t, n].float()
+
+    near_points: torch.Tensor | None = None
+    """(T + 1, N, K, 3) float32 near points fed to the model (``WorldObs.near_points``, world frame, rows of
+    inf = none) when it reads them (``PerceptionConfig.critic_near_points``), else None."""
+
+    def near_points_at(self, t: torch.Tensor, n: torch.Tensor) -> torch.Tensor | None:
+        """(B, K, 3) near points of samples (t, n), or None."""
+        return None if self.near_points is None else self.near_points[t, n]
 
     def target_velocity_at(self, t: torch.Tensor, n: torch.Tensor) -> torch.Tensor | None:
         """(B, 3) target velocity of samples (t, n), or None."""
@@ -144,6 +153,17 @@ class NominalRollouts:
         osn = torch.empty((T, n, *g), dtype=torch.bool, device=dev)
         uses_tv = bool(getattr(model, "target_motion", False))
         tvel = torch.empty((T + 1, n, 3), dtype=torch.float32, device=dev) if uses_tv else None
+        uses_near = bool(getattr(model, "near", False))
+        if uses_near and obs0.near_points.shape[1] == 0:
+            raise ToolawareError(
+                "the perception model reads the near points (critic_near_points); the world computes none: "
+                "build it with WorldConfig(near_points=NearPointsConfig())"
+            )
+        near = (
+            torch.empty((T + 1, n, *obs0.near_points.shape[1:]), dtype=torch.float32, device=dev)
+            if uses_near
+            else None
+        )
         if self.history is None:
             self.history = CellHistory.for_model(model, n, dev)
         hist = self.history
@@ -169,7 +189,9 @@ class NominalRollouts:
                 lag[t] = lag_t.to(torch.int8)
             if tvel is not None:
                 tvel[t] = o.target_velocity
-            res = perceive(model, hist, o.voxels, m_in, o.proprio, lag_t, o.target_velocity)
+            if near is not None:
+                near[t] = o.near_points
+            res = perceive(model, hist, o.voxels, m_in, o.proprio, lag_t, o.target_velocity, o.near_points)
             pred = res.occupancy()
             if critic_inputs:
                 c_in.append(res.critic_input)
@@ -187,6 +209,8 @@ class NominalRollouts:
         vox[T], mem[T], pro[T] = self.obs.voxels, self.memory, self.obs.proprio
         if tvel is not None:
             tvel[T] = self.obs.target_velocity
+        if near is not None:
+            near[T] = self.obs.near_points
         if hist is not None and lag is not None:
             lag[T] = hist.lagged().to(torch.int8)
         crit = None
@@ -194,7 +218,8 @@ class NominalRollouts:
             o = self.obs  # the bootstrap tick; its cells are not pushed (the next collect runs it again)
             lag_T = None if lag is None else lag[T].float()
             tv_T = o.target_velocity if uses_tv else None
-            c_in.append(model(o.voxels, self.memory, o.proprio, lag_T, tv_T).critic_input)
+            near_T = o.near_points if uses_near else None
+            c_in.append(model(o.voxels, self.memory, o.proprio, lag_T, tv_T, near_T).critic_input)
             crit = torch.stack(c_in)
         model.train(was_training)
-        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md, osn, crit, lag, tvel)
+        return RolloutBatch(vox, mem, pro, occ, vis, k, c, dn, md, osn, crit, lag, tvel, near)

@@ -132,24 +132,40 @@ def held_out_input(
     (the evaluation's seed) run ``ticks`` ticks in closed loop with ``model`` under the nominal
     controller; the scene whose occupancy (predicted or remembered, off the fixtures) has the most cells
     at the end (a busy scene)."""
-    from toolaware_core.perception.train import default_world_factory
+    from toolaware_core.perception.train import default_world_factory, world_factory_for
 
     m = _cpu_copy(model)
-    world = default_world_factory(workcell, envs, "cpu", seed)
+    world = world_factory_for(m, default_world_factory)(workcell, envs, "cpu", seed)
     obs = world.reset()
     mem = torch.zeros_like(obs.voxels)
     hist = CellHistory.for_model(m, envs, obs.voxels.device)
     hold = memory_holds(m)
     out = None
     for _ in range(ticks):
-        out = perceive(m, hist, obs.voxels, mem, obs.proprio, target_velocity=obs.target_velocity)
+        out = perceive(
+            m,
+            hist,
+            obs.voxels,
+            mem,
+            obs.proprio,
+            target_velocity=obs.target_velocity,
+            near_points=obs.near_points,
+        )
         step = world.step(world.nominal_action())
         d = step.dones
         mem = torch.where(d.view(envs, 1, 1, 1), 0.0, next_memory(hold, out.occupancy(), obs.voxels, mem))
         if hist is not None:
             hist.reset(d)
         obs = step.obs
-    out = perceive(m, hist, obs.voxels, mem, obs.proprio, target_velocity=obs.target_velocity)
+    out = perceive(
+        m,
+        hist,
+        obs.voxels,
+        mem,
+        obs.proprio,
+        target_velocity=obs.target_velocity,
+        near_points=obs.near_points,
+    )
     busy = ((out.occupancy() > 0.5) | (mem > 0.5)).reshape(envs, -1)
     if getattr(m, "measured", False):  # off the fixtures
         busy = busy & (m.measured_mask.reshape(1, -1) > 0)
@@ -187,9 +203,9 @@ def evaluate_model(
 
     from tqdm import tqdm
 
-    from toolaware_core.perception.train import default_world_factory
+    from toolaware_core.perception.train import default_world_factory, world_factory_for
 
-    make_world = world_factory or default_world_factory
+    make_world = world_factory_for(model, world_factory or default_world_factory)
     model = model.to(device).eval()
     world = make_world(workcell, num_envs, device, seed)
     sd = model.self_distance
@@ -225,7 +241,15 @@ def evaluate_model(
     hold = memory_holds(model)
     ticks = tqdm(range(T), desc="eval perception", file=sys.stderr, disable=not show_progress, leave=False)
     for t in ticks:
-        res = perceive(model, hist, obs.voxels, mem, obs.proprio, target_velocity=obs.target_velocity)
+        res = perceive(
+            model,
+            hist,
+            obs.voxels,
+            mem,
+            obs.proprio,
+            target_velocity=obs.target_velocity,
+            near_points=obs.near_points,
+        )
         prob = res.occupancy()
         pred = prob > 0.5
         y = lab.occupancy.bool()

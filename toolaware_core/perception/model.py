@@ -170,6 +170,9 @@ class PerceptionModel(nn.Module):
         self.target_motion = self.path and cfg.path_target_motion
         """Whether :meth:`forward` reads ``target_velocity`` (``config.path_target_motion``)."""
         n_prox += 4 * cfg.path_steps if self.path else 0
+        self.near = self.measured and cfg.critic_near_points
+        """Whether :meth:`forward` reads ``near_points`` (``config.critic_near_points``)."""
+        n_prox += 2 * (1 + (cfg.path_steps if self.path else 0)) if self.near else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
         self.critic = nn.Sequential(
             nn.Linear(cfg.latent_dim + n_prox, cfg.critic_hidden), nn.ELU(), nn.Linear(cfg.critic_hidden, 2)
@@ -227,6 +230,7 @@ class PerceptionModel(nn.Module):
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> PerceptionOutput:
         """One tick: voxels, prev_occ (N, nx, ny, nz), proprio (N, P) -> :class:`PerceptionOutput`.
 
@@ -243,6 +247,10 @@ class PerceptionModel(nn.Module):
         ``features.target_velocity``), read only by the path look-ahead with ``config.path_target_motion``;
         None: a fixed target.
 
+        ``near_points`` (N, K, 3): the cloud's obstacle returns next to the robot, world frame [m] (rows
+        of inf: no point; ``WorldObs.near_points``), read only with ``config.critic_near_points``; None:
+        none.
+
         On the CPU a batch of more than ``CPU_BLOCK_ENVS`` envs runs in blocks of that many (the same
         function): the model's (N, C, M) passes are memory-bound, and a block's tensors stay in the
         cache (``perception/blocks.py``)."""
@@ -255,13 +263,14 @@ class PerceptionModel(nn.Module):
                     proprio[b],
                     None if lagged_cells is None else lagged_cells[b],
                     None if target_velocity is None else target_velocity[b],
+                    None if near_points is None else near_points[b],
                 )
                 for b in blocks
             ]
             return PerceptionOutput(
                 *(_cat_field([getattr(o, f.name) for o in outs]) for f in fields(outs[0]))
             )
-        return self._forward_block(voxels, prev_occ, proprio, lagged_cells, target_velocity)
+        return self._forward_block(voxels, prev_occ, proprio, lagged_cells, target_velocity, near_points)
 
     def _forward_block(
         self,
@@ -270,6 +279,7 @@ class PerceptionModel(nn.Module):
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> PerceptionOutput:
         """:meth:`forward` on one block of envs."""
         n = voxels.shape[0]
@@ -307,9 +317,13 @@ class PerceptionModel(nn.Module):
                 feats.append(self.measured_features(occ_in, parts[0], parts[1]))
             if self.motion:
                 feats.append(self.motion_features(occ, lagged_cells, proprio, parts[0], parts[1]))
+            path_q = None
             if self.path:
                 tv = target_velocity if self.target_motion else None
-                feats.append(self.path_features(occ, prev_occ, proprio, parts[0], parts[1], tv))
+                path_q = self.path_poses(proprio, tv)
+                feats.append(self.path_features(occ, prev_occ, proprio, parts[0], parts[1], tv, path_q))
+            if self.near:
+                feats.append(self.near_point_features(proprio, near_points, path_q))
             c_in = torch.cat(feats, dim=-1)
         else:
             c_in = z
@@ -361,6 +375,7 @@ class PerceptionModel(nn.Module):
         d_body: torch.Tensor,
         d_tool: torch.Tensor,
         target_velocity: torch.Tensor | None = None,
+        path_q: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """(N, 4 K) critic features of the path look-ahead (:mod:`~toolaware_core.perception.path_lookahead`):
         the body's and the tool box's distance at each of the nominal IK's K path poses to the nearest
@@ -375,6 +390,7 @@ class PerceptionModel(nn.Module):
             d_body, d_tool: (N, M) cell distances to the body capsules and to the tool box now [m].
             target_velocity: (N, 3) the target's velocity [m/s] (the path's target moves along it), or
                 None (a fixed target).
+            path_q: (N, K, nq) the path (:meth:`path_poses`), when computed already.
         """
         assert self.nominal_path is not None and self.self_distance is not None
         n = occ_logits.shape[0]
@@ -382,8 +398,47 @@ class PerceptionModel(nn.Module):
             keep = (torch.minimum(d_body, d_tool) > self.config.measured_inner_m) & (self.measured_mask > 0)
             now = (occ_logits.reshape(n, -1) > 0) & keep
             mem = (prev_occ.reshape(n, -1) > 0.5) & keep
-            path_q = self.nominal_path(proprio, self.self_distance, target_velocity)
+            if path_q is None:
+                path_q = self.path_poses(proprio, target_velocity)
             return path_clearances(self.self_distance, proprio, path_q, [now, mem], self.config.path_clip_m)
+
+    def path_poses(self, proprio: torch.Tensor, target_velocity: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, K, nq) the nominal path's joint positions (:class:`~toolaware_core.perception.path_lookahead.
+        NominalPath`), without gradient."""
+        assert self.nominal_path is not None and self.self_distance is not None
+        with torch.no_grad():
+            return self.nominal_path(proprio, self.self_distance, target_velocity)  # type: ignore[no-any-return]
+
+    def near_point_features(
+        self, proprio: torch.Tensor, near_points: torch.Tensor | None, path_q: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(N, 2 (1 + K)) critic features of the near points (``config.critic_near_points``): the body's
+        distance to the nearest point at the current pose and at each of the K path poses (``path_q``,
+        (N, K, nq); none: the current pose only), then the tool box's, clipped at ``path_clip_m`` and
+        divided by it (1 = no point that near). Without gradient.
+
+        Args:
+            proprio: (N, P).
+            near_points: (N, P', 3) world frame [m], rows of inf = no point; None or P' = 0: none.
+            path_q: the path's joints, or None.
+        """
+        sd = self.self_distance
+        assert sd is not None
+        n = proprio.shape[0]
+        k = 1 + (0 if path_q is None else path_q.shape[1])
+        clip = self.config.path_clip_m
+        if near_points is None or near_points.shape[1] == 0:
+            return torch.ones(n, 2 * k, dtype=proprio.dtype, device=proprio.device)
+        with torch.no_grad():
+            q = proprio[:, None, : sd.nq]
+            if path_q is not None:
+                q = torch.cat([q, path_q.to(q.dtype)], dim=1)  # (N, k, nq)
+            pk = torch.cat([q, proprio[:, None, sd.nq :].expand(n, k, proprio.shape[1] - sd.nq)], -1)
+            pts = near_points.to(proprio.dtype).repeat_interleave(k, dim=0)  # (N k, P', 3)
+            d_body, d_tool = sd.point_parts(pk.reshape(n * k, -1), pts)
+            body = d_body.amin(-1).reshape(n, k)
+            tool = d_tool.amin(-1).reshape(n, k)
+            return torch.cat([body, tool], dim=-1).clamp(0.0, clip) / clip
 
     def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:
         """(N, M) bool: this tick's cells for :class:`~toolaware_core.perception.motion.CellHistory`
@@ -465,8 +520,9 @@ class _TupleForward(nn.Module):
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        o = self.model(voxels, prev_occ, proprio, lagged_cells, target_velocity)
+        o = self.model(voxels, prev_occ, proprio, lagged_cells, target_velocity, near_points)
         return o.latent, o.occ_logits, o.v_body_logit, o.v_tool_logit
 
 
@@ -484,6 +540,10 @@ class FrozenPerception:
     Runtime where it builds (:mod:`~toolaware_core.perception.frozen_graph`; ``static_runtime=False``
     keeps the TorchScript interpreter; ``runtime`` says which). Calls are serialized by a lock.
     """
+
+    NEAR_POINTS = 64
+    """Rows of the near points a frozen model takes (``NearPointsConfig.count``'s default); a call's are
+    padded with rows of inf or cut to it (the nearest come first)."""
 
     def __init__(
         self,
@@ -505,12 +565,14 @@ class FrozenPerception:
         """Whether the model has motion features (then calls take ``lagged_cells``)."""
         self.target_motion = bool(getattr(m, "target_motion", False))
         """Whether the model's path look-ahead moves the target (then calls take ``target_velocity``)."""
+        self.near = bool(getattr(m, "near", False))
+        """Whether the model reads the near points (then calls take ``near_points``)."""
         ex: tuple[torch.Tensor, ...] = (
             torch.zeros(batch, *g),
             torch.zeros(batch, *g),
             torch.zeros(batch, m.proprio_dim),
         )
-        if self.motion or self.target_motion:
+        if self.motion or self.target_motion or self.near:
             ex = (*ex, torch.full((batch, math.prod(g)), NO_FRAME))
         use_b1 = fast and batch == 1 and supports(m)
         warp_kin = (
@@ -518,8 +580,10 @@ class FrozenPerception:
         )
         if self.target_motion and not warp_kin:  # the batch-1 graph takes the target velocity in warp only
             use_b1 = False
-        if self.target_motion and not use_b1:
-            ex = (*ex, torch.zeros(batch, 3))
+        self._extras = (self.target_motion or self.near) and not use_b1
+        """The traced forward takes (lagged cells, target velocity, near points) after the proprio."""
+        if self._extras:
+            ex = (*ex, torch.zeros(batch, 3), torch.rand(batch, self.NEAR_POINTS, 3))
         module: nn.Module = Batch1Graph(m) if use_b1 else _TupleForward(m)
         self.graph = "batch1" if use_b1 else "traced_forward"
         """Which graph was frozen: ``batch1`` or ``traced_forward``."""
@@ -544,6 +608,15 @@ class FrozenPerception:
         self.config = m.config
         self.measured_mask = m.measured_mask.clone() if m.measured else None
 
+    def _near_rows(self, near_points: torch.Tensor | None, n: int) -> torch.Tensor:
+        """(n, NEAR_POINTS, 3) near points: the given rows (the nearest first), padded with rows of inf."""
+        k = self.NEAR_POINTS
+        out = torch.full((n, k, 3), float("inf"))
+        if near_points is not None and near_points.shape[1] > 0:
+            m = min(k, int(near_points.shape[1]))
+            out[:, :m] = near_points[:, :m]
+        return out
+
     def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:
         """As :meth:`PerceptionModel.motion_cells`."""
         assert self.measured_mask is not None
@@ -556,14 +629,15 @@ class FrozenPerception:
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None = None,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> PerceptionOutput:
         """voxels, prev_occ (N, nx, ny, nz), proprio (N, P) on the CPU -> :class:`PerceptionOutput`;
-        ``lagged_cells`` and ``target_velocity`` as :meth:`PerceptionModel.forward` (read only with
-        motion features and with ``path_target_motion``)."""
+        ``lagged_cells``, ``target_velocity`` and ``near_points`` as :meth:`PerceptionModel.forward` (read
+        only with motion features, ``path_target_motion`` and ``critic_near_points``)."""
         if torch.is_grad_enabled():  # (a no_grad block costs ~20 us at batch 1: skipped where grad is off)
             with torch.no_grad():
-                return self._infer(voxels, prev_occ, proprio, lagged_cells, target_velocity)
-        return self._infer(voxels, prev_occ, proprio, lagged_cells, target_velocity)
+                return self._infer(voxels, prev_occ, proprio, lagged_cells, target_velocity, near_points)
+        return self._infer(voxels, prev_occ, proprio, lagged_cells, target_velocity, near_points)
 
     def _infer(
         self,
@@ -572,6 +646,7 @@ class FrozenPerception:
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor | None,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> PerceptionOutput:
         lag = self._no_lag
         n = voxels.shape[0]
@@ -588,10 +663,11 @@ class FrozenPerception:
             with self._lock:
                 z, occ, vb, vt, sb, st = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio, tv))
             return PerceptionOutput(z, occ, sb, st, vb, vt)
-        if tv is not None:
+        if self._extras:
             if not self.motion:
                 lag = torch.zeros(n, math.prod(self.grid_shape))  # unused by the model
-            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag, tv)
+            tv = torch.zeros(n, 3) if tv is None else tv
+            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag, tv, self._near_rows(near_points, n))
         elif self.motion:
             z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag)
         else:

@@ -136,19 +136,28 @@ def perceive(
     proprio: torch.Tensor,
     lagged: torch.Tensor | None = None,
     target_velocity: torch.Tensor | None = None,
+    near_points: torch.Tensor | None = None,
 ) -> Any:
     """One tick of ``model`` (a ``PerceptionModel``, a ``FrozenPerception`` or any callable of
     (voxels, prev_occ, proprio)) with its cell history: without one (None) the plain call; with one the
     model also gets the lagged cells (``lagged`` when given, else ``history.lagged()``), and this tick's
     cells are pushed. A model whose path look-ahead moves the target (``target_motion``) also gets
-    ``target_velocity`` (N, 3) [m/s] (None: a fixed target); other models never see it. The caller still
+    ``target_velocity`` (N, 3) [m/s] (None: a fixed target), one that reads the near points (``near``)
+    ``near_points`` (N, K, 3) world frame (None: none); other models never see them. The caller still
     resets the history where episodes end."""
-    tv = target_velocity if getattr(model, "target_motion", False) else None
-    if history is None:
-        return model(voxels, prev_occ, proprio) if tv is None else model(voxels, prev_occ, proprio, None, tv)
-    lag = history.lagged() if lagged is None else lagged
-    out = model(voxels, prev_occ, proprio, lag) if tv is None else model(voxels, prev_occ, proprio, lag, tv)
-    history.push(model.motion_cells(out.occ_logits))
+    extra: dict[str, torch.Tensor | None] = {}
+    if getattr(model, "target_motion", False):
+        extra["target_velocity"] = target_velocity
+    if getattr(model, "near", False):
+        extra["near_points"] = near_points
+    lag = None
+    if history is not None:
+        lag = history.lagged() if lagged is None else lagged
+    if lag is None and not extra:
+        return model(voxels, prev_occ, proprio)
+    out = model(voxels, prev_occ, proprio, lag, **extra)
+    if history is not None:
+        history.push(model.motion_cells(out.occ_logits))
     return out
 
 

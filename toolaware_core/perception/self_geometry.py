@@ -27,6 +27,10 @@ if TYPE_CHECKING:
     from toolaware_core.workcell.schema import Workcell
 
 
+FAR_M = 1000.0
+"""Where :meth:`SelfDistance.point_parts` puts a missing point (base frame, on every axis) [m]."""
+
+
 def voxel_centres_world(wc: Workcell) -> np.ndarray:
     """(nx, ny, nz, 3) voxel centres in the world frame [m] (docs/interfaces.md rule)."""
     ws = wc.workspace
@@ -64,7 +68,9 @@ class SelfDistance(nn.Module):
     cells_t: torch.Tensor
     cells_h: torch.Tensor
 
-    def __init__(self, chain: KinematicChain, cells_base: np.ndarray) -> None:
+    def __init__(
+        self, chain: KinematicChain, cells_base: np.ndarray, T_base_world: np.ndarray | None = None
+    ) -> None:
         super().__init__()
         self.nq = chain.nq
         self.grid_shape = tuple(int(s) for s in cells_base.shape[:3])
@@ -112,6 +118,9 @@ class SelfDistance(nn.Module):
         cells_h = torch.cat([cells.t(), torch.ones(1, cells.shape[0]), self.cells_sq.t()]).contiguous()
         self.register_buffer("cells_h", cells_h, persistent=False)
         self.size_slice, self.offset_slice = proprio_tool_slices(self.nq)
+        Tbw = np.eye(4) if T_base_world is None else np.asarray(T_base_world, dtype=np.float64)
+        # world -> base for points given in the world frame (:meth:`point_parts`); not persistent
+        self.register_buffer("T_base_world", torch.as_tensor(Tbw, dtype=f32), persistent=False)
 
     @classmethod
     def from_workcell(cls, wc: Workcell, chain: KinematicChain | None = None) -> SelfDistance:
@@ -123,7 +132,7 @@ class SelfDistance(nn.Module):
         cw = voxel_centres_world(wc)
         Tinv = np.linalg.inv(T_world_base)
         cb = cw @ Tinv[:3, :3].T + Tinv[:3, 3]
-        return cls(chain, cb)
+        return cls(chain, cb, Tinv)
 
     def joint_frames(self, q: torch.Tensor) -> torch.Tensor:
         """T_base_joint (N, nq + 1, 4, 4) of every joint frame (after its rotation); index 0 is the base."""
@@ -165,6 +174,18 @@ class SelfDistance(nn.Module):
         distances (N, K) [m] of those cells to the body capsules and to the tool box."""
         cells_h = self.cells_h[:, idx].permute(1, 0, 2)  # (N, 5, K)
         d_caps, d_tool = self._capsule_parts_block(proprio, cells_h, cells_h[:, :3])
+        return d_caps.amin(dim=1), d_tool
+
+    def point_parts(self, proprio: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Signed distances (N, P) [m] of each env's points (N, P, 3), *world* frame, to the body capsules
+        and to the tool box (as :meth:`parts` for the cells). A non-finite point (a row of ``inf``: no
+        point, ``near_points``' convention) reads ``FAR_M`` or more from both."""
+        R, t = self.T_base_world[:3, :3], self.T_base_world[:3, 3]
+        ok = torch.isfinite(points).all(-1, keepdim=True)
+        pb = torch.where(ok, points, torch.zeros_like(points)) @ R.t() + t
+        pb = torch.where(ok, pb, torch.full_like(pb, FAR_M))  # (N, P, 3) base frame
+        h = torch.cat([pb, torch.ones_like(pb[..., :1]), (pb * pb).sum(-1, keepdim=True)], -1).transpose(1, 2)
+        d_caps, d_tool = self._capsule_parts_block(proprio, h, h[:, :3])
         return d_caps.amin(dim=1), d_tool
 
     def _capsule_parts_block(

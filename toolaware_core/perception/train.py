@@ -57,19 +57,39 @@ HEAD_PREFIXES = ("dec.", "cell1.", "cell2.", "critic.")
 """Parameters that ``heads_only`` trains: the occupancy decoder and the critic (the latent's encoder stays)."""
 
 
-def default_world_factory(wc: Workcell, num_envs: int, device: str, seed: int) -> Any:
-    """The batched world with random scenes (held-out evaluation)."""
-    from toolaware_core.world import BatchedWorld
+def default_world_factory(
+    wc: Workcell, num_envs: int, device: str, seed: int, near_points: bool = False
+) -> Any:
+    """The batched world with random scenes (held-out evaluation); ``near_points``: it also keeps the
+    obstacle returns next to the robot (``WorldConfig.near_points``, for a model that reads them)."""
+    from toolaware_core.perception.near_points import NearPointsConfig
+    from toolaware_core.world import BatchedWorld, WorldConfig
 
-    return BatchedWorld(wc, num_envs=num_envs, device=device, seed=seed)
+    cfg = WorldConfig(near_points=NearPointsConfig() if near_points else None)
+    return BatchedWorld(wc, num_envs=num_envs, device=device, seed=seed, config=cfg)
 
 
-def training_world_factory(wc: Workcell, num_envs: int, device: str, seed: int) -> Any:
+def training_world_factory(
+    wc: Workcell, num_envs: int, device: str, seed: int, near_points: bool = False
+) -> Any:
     """The batched world perception trains in: random scenes plus static obstacles across the EE
-    path (:func:`toolaware_core.world.training_world_config`)."""
+    path (:func:`toolaware_core.world.training_world_config`); ``near_points`` as
+    :func:`default_world_factory`."""
+    from toolaware_core.perception.near_points import NearPointsConfig
     from toolaware_core.world import BatchedWorld, training_world_config
 
-    return BatchedWorld(wc, num_envs=num_envs, device=device, seed=seed, config=training_world_config())
+    cfg = training_world_config(near_points=NearPointsConfig() if near_points else None)
+    return BatchedWorld(wc, num_envs=num_envs, device=device, seed=seed, config=cfg)
+
+
+def world_factory_for(model: Any, factory: Any) -> Any:
+    """``factory`` as given, or for a default factory and a model that reads the near points
+    (``PerceptionModel.near``) the same factory with the near points on."""
+    import functools
+
+    if getattr(model, "near", False) and factory in (default_world_factory, training_world_factory):
+        return functools.partial(factory, near_points=True)
+    return factory
 
 
 def resolve_device(device: str) -> str:
@@ -121,7 +141,9 @@ def losses(
     vox = batch.voxels[t, n].float()
     mem = batch.memory[t, n].float()
     pro = batch.proprio[t, n]
-    out = model(vox, mem, pro, batch.lagged_at(t, n), batch.target_velocity_at(t, n))
+    out = model(
+        vox, mem, pro, batch.lagged_at(t, n), batch.target_velocity_at(t, n), batch.near_points_at(t, n)
+    )
     lab_occ = batch.occupancy[t, n]
     cell_weight = None
     self_near = cfg.occ_self_weight != 1.0 and self_near_m > 0
@@ -150,6 +172,7 @@ def losses(
             batch.proprio[t + 1, n],
             batch.lagged_at(t + 1, n),
             batch.target_velocity_at(t + 1, n),
+            batch.near_points_at(t + 1, n),
         )
     l_body, l_tool = _critic_bce(out.v_body_logit, out.v_tool_logit, nxt.v_body, nxt.v_tool, batch, t, n, cfg)
     with torch.no_grad():
@@ -361,7 +384,7 @@ def train_perception(
             cfg.occ_near_pos_weight,
             "none for a model without the distances to its own body (PerceptionConfig.self_distance)",
         )
-    world = make_world(workcell, cfg.num_envs, dev, cfg.seed + 1009 * state.runs)
+    world = world_factory_for(model, make_world)(workcell, cfg.num_envs, dev, cfg.seed + 1009 * state.runs)
     rollouts = NominalRollouts(
         world, cfg.memory_dropout, seed=cfg.seed + state.runs, stagger=cfg.stagger_episodes
     )
@@ -500,7 +523,7 @@ def train_perception(
             steps=cfg.eval_steps,
             seed=cfg.seed + 100_003,
             device=dev,
-            world_factory=world_factory or default_world_factory,
+            world_factory=world_factory_for(model, world_factory or default_world_factory),
             measure_speed=False,
         )
         metrics = res.metrics

@@ -166,7 +166,11 @@ def run_episodes(
         if needs_policy and policy is not None and "closing" in policy.inputs:
             perception.track_closing(workcell.workspace.resolution, dt, CLOSING_TAU_S)
         feat = perception.observe(
-            obs.voxels, obs.proprio, clearance=need_clearance, target_velocity=obs.target_velocity
+            obs.voxels,
+            obs.proprio,
+            clearance=need_clearance,
+            target_velocity=getattr(obs, "target_velocity", None),
+            near_points=getattr(obs, "near_points", None),
         )
     alive = torch.ones(N, dtype=torch.bool, device=device)
     collided = torch.zeros(N, dtype=torch.bool, device=device)
@@ -267,7 +271,11 @@ def run_episodes(
         if perception is not None and needs_perception:
             perception.reset(out.dones.bool())
             feat = perception.observe(
-                obs.voxels, obs.proprio, clearance=need_clearance, target_velocity=obs.target_velocity
+                obs.voxels,
+                obs.proprio,
+                clearance=need_clearance,
+                target_velocity=getattr(obs, "target_velocity", None),
+                near_points=getattr(obs, "near_points", None),
             )
     success = (~collided) & (within_run >= min(hold, steps)) & alive
     reach_t = first_reach.float() * dt

@@ -18,15 +18,15 @@ runtime controller's inputs every tick.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import numpy as np
 import torch
 
 from toolaware_core.errors import ToolawareError
+from toolaware_core.perception.cloud_near_points import CloudNearPoints, robot_world
 from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE
-from toolaware_core.perception.near_points import NearPointsConfig, crop_near, near_obstacle_points
+from toolaware_core.perception.near_points import NearPointsConfig
 from toolaware_core.policy.perceived_scene import PerceivedScene, PerceivedSceneConfig
 from toolaware_core.policy.teacher import SamplingTeacher, TeacherConfig
 from toolaware_core.workcell.schema import ToolBox, Workcell
@@ -120,12 +120,7 @@ class RuntimeGuard:
         hold_s: float = 0.0,
         near_points: NearPointsConfig | None = None,
     ) -> None:
-        from toolaware_core.world import BatchedWorld, WorldConfig
-
-        wc = dataclasses.replace(
-            workcell, obstacles=dataclasses.replace(workcell.obstacles, count_min=0, count_max=0)
-        )
-        self.world = BatchedWorld(wc, 1, device=device, config=WorldConfig(target_pool=16, labels=False))
+        self.world = robot_world(workcell, device)
         self.guard = SwitchGuard(
             self.world, perception_model, workcell, bound.to(device), teacher, cost, hold_s
         )
@@ -133,6 +128,7 @@ class RuntimeGuard:
         self.near_points = near_points
         """With it, :meth:`unsafe` also takes the cloud and counts its obstacle returns next to the robot
         (:mod:`toolaware_core.perception.near_points`); None: the cells alone."""
+        self._near = CloudNearPoints(workcell, near_points, device, self.world) if near_points else None
 
     def reset(self) -> None:
         """Restart the closing-speed estimate (a new episode or a jump in the scene)."""
@@ -162,18 +158,8 @@ class RuntimeGuard:
         w.tool.size = torch.as_tensor(tool_box.size, dtype=torch.float32, device=dev)[None]
         w.tool.offset = torch.as_tensor(tool_box.offset, dtype=torch.float32, device=dev)[None]
         near = None
-        if self.near_points is not None and points is not None:
-            qp = w.q if q_points is None else torch.as_tensor(q_points, dtype=torch.float32, device=dev)[None]
-            a, b, T_we = w.capsules_at(qp)
-            corners = w.tool.corners() @ T_we[:, :3, :3].transpose(-1, -2) + T_we[:, None, :3, 3]
-            cloud = np.asarray(points, np.float32).reshape(-1, 3)
-            step = max(1, -(-cloud.shape[0] // self.near_points.cloud_points_max))  # ceil: thinned evenly
-            pts = torch.as_tensor(cloud[::step][None], device=dev)
-            reach = float(w.cap_r.max()) + self.near_points.radius_m
-            near = near_obstacle_points(
-                crop_near(pts, torch.cat([a, b, corners], 1), reach),
-                a, b, w.cap_r, T_we, w.tool.size, w.tool.offset, w.fixtures, self.near_points,
-            )  # fmt: skip
+        if self._near is not None and points is not None:
+            near = self._near(points, q if q_points is None else q_points)
         m = torch.full((1,), float(MODE_PROTECTIVE if mode == "protective" else MODE_ENGAGE), device=dev)
         T_ee = w.kin.frame_transforms(w.q)[:, 0]
         err = (T_ee[:, :3, 3] - w.T_base_target[:, :3, 3]).norm(dim=-1)

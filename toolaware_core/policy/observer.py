@@ -119,12 +119,28 @@ class PerceptionMemory:
         proprio: torch.Tensor,
         clearance: bool = False,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> Perceived:
         """One tick: run the model on (voxels (N, nx, ny, nz), memory, proprio (N, P)) and update the memory;
         ``clearance``: also the perceived clearances (the model needs its ``self_distance``);
-        ``target_velocity`` (N, 3) [m/s]: for a model whose path look-ahead moves the target."""
+        ``target_velocity`` (N, 3) [m/s]: for a model whose path look-ahead moves the target;
+        ``near_points`` (N, K, 3) world frame: for a model that reads them."""
+        if getattr(self.model, "near", False) and (near_points is None or near_points.shape[1] == 0):
+            raise ToolawareError(
+                "the perception model reads the near points (critic_near_points); the world computes none: "
+                "run the policy's world with near points (eval policy --near-points; "
+                "WorldConfig(near_points=NearPointsConfig()))"
+            )
         prev = self.memory
-        out = perceive(self.model, self.history, voxels, prev, proprio, target_velocity=target_velocity)
+        out = perceive(
+            self.model,
+            self.history,
+            voxels,
+            prev,
+            proprio,
+            target_velocity=target_velocity,
+            near_points=near_points,
+        )
         occ = torch.sigmoid(out.occ_logits)
         self.memory = next_memory(self._hold, occ, voxels, prev)
         clr = closing = None

@@ -230,7 +230,11 @@ def train_policy(
     if "closing" in policy.inputs:
         perception.track_closing(workcell.workspace.resolution, workcell.dt, CLOSING_TAU_S)
     feat = perception.observe(
-        obs.voxels, obs.proprio, clearance=need_clearance, target_velocity=obs.target_velocity
+        obs.voxels,
+        obs.proprio,
+        clearance=need_clearance,
+        target_velocity=getattr(obs, "target_velocity", None),
+        near_points=getattr(obs, "near_points", None),
     )
     ep_return = torch.zeros(N, device=device)
     ep_len = torch.zeros(N, device=device)
@@ -313,7 +317,11 @@ def train_policy(
                 fresh = done
                 obs = out.obs
                 feat = perception.observe(
-                    obs.voxels, obs.proprio, clearance=need_clearance, target_velocity=obs.target_velocity
+                    obs.voxels,
+                    obs.proprio,
+                    clearance=need_clearance,
+                    target_velocity=getattr(obs, "target_velocity", None),
+                    near_points=getattr(obs, "near_points", None),
                 )
             q_ik_last = world.nominal_action() if "ik_step" in policy.inputs else None
             extra = policy_inputs(policy.inputs, q=obs.q, q_ik=q_ik_last, action_scale=policy.action_scale,
