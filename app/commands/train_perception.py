@@ -72,6 +72,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "training world then keeps them)",
     )
     p.add_argument(
+        "--near-points-memory",
+        action="store_true",
+        help="with --critic-near-points: the near points of earlier frames stay while the arm hides them "
+        "(docs/perception.md, session 25)",
+    )
+    p.add_argument(
         "--visibility-input",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -218,6 +224,8 @@ def _model_config(args: argparse.Namespace, wc: Workcell) -> PerceptionConfig | 
         over["path_target_motion"] = True
     if args.critic_near_points:
         over["critic_near_points"] = True
+    if args.near_points_memory:
+        over["near_points_memory"] = True
     for name in ("visibility_input", "memory_hold"):
         if getattr(args, name) is not None:
             over[name] = bool(getattr(args, name))

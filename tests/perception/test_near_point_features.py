@@ -4,6 +4,7 @@ distance to the cloud's obstacle returns next to the robot, at the current and t
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -165,3 +166,74 @@ def test_near_point_config_needs_the_measured_features() -> None:
     with pytest.raises(PerceptionConfigError, match="critic_near_points"):
         PerceptionConfig(critic_near_points=True, critic_measured=False)
     assert not PerceptionConfig().critic_near_points
+
+
+def _memory_model(wc):  # noqa: ANN001, ANN202
+    cfg = PerceptionConfig(
+        critic_near_points=True, near_points_memory=True, near_memory_count=4, near_memory_ticks=3
+    )
+    return PerceptionModel.from_workcell(wc, cfg).eval()
+
+
+def test_the_near_point_memory_keeps_hidden_points_off_the_arm(workcell) -> None:  # noqa: ANN001
+    """A remembered point stays while its voxel is unseen, it is off the arm and young; a seen voxel, the
+    arm moving into it or its age drops it; the nearest ``count`` to the arm are kept; reset forgets."""
+    from toolaware_core.perception.near_memory import NearPointMemory
+
+    m = _memory_model(workcell)
+    chain = load_chain_cached(m)
+    mem = NearPointMemory.for_model(m, 1)
+    assert mem is not None and NearPointMemory.for_model(PerceptionModel.from_workcell(workcell), 1) is None
+    rng = np.random.default_rng(7)
+    pr = _proprio(chain, rng)
+    T_wb = make_transform(workcell.robot.base.xyz, workcell.robot.base.rpy)
+    flange = (T_wb @ chain.link_pose(pr[0, : chain.nq].double().numpy(), chain.ee_frame))[:3, 3]
+    from toolaware_core.perception.self_geometry import voxel_centres_world
+
+    with torch.no_grad():
+        d = torch.minimum(*m.self_distance.parts(pr))[0].numpy()
+    centres = voxel_centres_world(workcell).reshape(-1, 3)
+    i = int(np.argmin(np.abs(d - 0.12)))  # a voxel centre 12 cm off the arm
+    far = torch.as_tensor(centres[i], dtype=torch.float32)[None, None]  # (1, 1, 3)
+    none = torch.full((1, 1, 3), float("inf"))
+    M = math.prod(m.grid_shape)
+    unseen = torch.zeros(1, M, dtype=torch.bool)
+    got = mem.update(far, unseen, pr)
+    torch.testing.assert_close(got[0, 0], far[0, 0])
+    assert not torch.isfinite(got[0, 1:]).any()
+    got = mem.update(none, unseen, pr)  # hidden: kept
+    torch.testing.assert_close(got[0, 0], far[0, 0])
+    # its voxel seen now: dropped
+    seen = unseen.clone()
+    seen[0, i] = True
+    assert not torch.isfinite(mem.update(none, seen, pr)).any()
+    mem.update(far, unseen, pr)
+    for _ in range(3):  # ages 1, 2, then 3 = max_age: dropped
+        got = mem.update(none, unseen, pr)
+    assert not torch.isfinite(got).any()
+    # a remembered point the arm has moved into is dropped; fresh points are always kept
+    on_arm = torch.as_tensor(flange, dtype=torch.float32)[None, None]
+    got = mem.update(on_arm, unseen, pr)
+    torch.testing.assert_close(got[0, 0], on_arm[0, 0])
+    assert not torch.isfinite(mem.update(none, unseen, pr)).any()
+    # the nearest count (4) of six, the nearest first
+    pts = torch.as_tensor(
+        flange + np.array([[0.0, 0.0, 0.1 + 0.03 * i] for i in range(6)]), dtype=torch.float32
+    )[None]
+    got = mem.update(pts.flip(1), unseen, pr)
+    torch.testing.assert_close(got[0], pts[0, :4])
+    mem.reset(torch.tensor([True]))
+    assert not torch.isfinite(mem.points).any()
+
+
+def test_the_controller_and_the_rollouts_keep_a_near_point_memory(tiny_workcell) -> None:  # noqa: ANN001
+    m = PerceptionModel.from_workcell(
+        tiny_workcell, PerceptionConfig(critic_near_points=True, near_points_memory=True)
+    ).eval()
+    world = default_world_factory(tiny_workcell, 4, "cpu", 9, near_points=True)
+    rollouts = NominalRollouts(world)
+    batch = rollouts.collect(m, 3)
+    assert rollouts.near_memory is not None and batch.near_points is not None
+    assert batch.near_points.shape[2] == m.config.near_memory_count
+    with pytest.raises(PerceptionConfigError, match="near_points_memory"):
+        PerceptionConfig(near_points_memory=True)

@@ -345,6 +345,13 @@ class ToolAwareController:
             from toolaware_core.perception.cloud_near_points import CloudNearPoints
 
             self._near = CloudNearPoints(workcell, device=self.device)
+        self._near_memory: Any = None  # and the memory of them, for a model with near_points_memory
+        self._near_seen: Any = None
+        if getattr(self.perception, "near_memory", False):
+            from toolaware_core.perception.near_memory import NearPointMemory
+
+            self._near_memory = NearPointMemory.for_model(self.perception, 1, "cpu")
+            self._near_seen = PointsVisibility(VoxelGridSpec.from_workcell(workcell), list(workcell.cameras))
         # a model that reads "seen this frame" gets the observation grid (perception/visibility.py)
         self._visibility = bool(getattr(self.perception, "visibility", False))
         self._memory_hold = memory_holds(self.perception)
@@ -416,6 +423,8 @@ class ToolAwareController:
         self._last_cmd = q0.copy() if np.all(np.isfinite(q0)) else None
         if self._history is not None:
             self._history.reset()
+        if self._near_memory is not None:
+            self._near_memory.reset()
         if self._closing is not None:
             self._closing.reset()
         if self._guard is not None:
@@ -528,6 +537,9 @@ class ToolAwareController:
                     t0,
                 )
             near = self._near(inp.points, self._q_at(inp.stamp, inp.now), self.tool_box).cpu()
+            if self._near_memory is not None:
+                seen = torch.from_numpy(np.asarray(self._near_seen(np.asarray(inp.points, np.float32))))
+                near = self._near_memory.update(near, seen.reshape(1, -1), proprio.cpu())
         with torch.inference_mode():
             if self._fused is not None:  # one frozen graph: perception, sigmoids, policy
                 occ, v2, a_t = self._fused(vox, self._prev_occ, proprio, tv)

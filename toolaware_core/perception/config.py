@@ -117,6 +117,16 @@ class PerceptionConfig:
     takes them as an input (``forward``'s ``near_points``, (N, P, 3) world frame, rows of inf = none; the
     world's ``WorldObs.near_points`` with ``WorldConfig.near_points`` on, the controller's from the
     cloud). Needs ``critic_measured``. Bundles written before this field existed load with it off."""
+    near_points_memory: bool = False
+    """Feed the near-point features a memory of the near points (:mod:`~toolaware_core.perception.
+    near_memory`): earlier frames' points stay while their voxel is not seen now (the arm or something
+    else hides them), they are off the arm, and younger than ``near_memory_ticks``; the ``near_memory_count``
+    nearest to the arm. The caller keeps the memory (``NearPointMemory.for_model``). Needs
+    ``critic_near_points``."""
+    near_memory_count: int = 64
+    """Points the near-point memory keeps and the model reads per env."""
+    near_memory_ticks: int = 50
+    """Age at which a remembered near point is dropped [control ticks] (50 = 1 s at 50 Hz)."""
     visibility_input: bool = False
     """Let the decoder's per-cell head read which cells the cameras saw this frame: the input grid is
     then an observation grid (1 = a return, 0 = seen free, ``UNSEEN`` = -1 = not seen; the batched
@@ -183,6 +193,12 @@ class PerceptionConfig:
             raise PerceptionConfigError(
                 "critic_near_points", True, "with critic_measured and critic_proximity on"
             )
+        if self.near_points_memory and not self.critic_near_points:
+            raise PerceptionConfigError("near_points_memory", True, "with critic_near_points on")
+        for name in ("near_memory_count", "near_memory_ticks"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise PerceptionConfigError(name, v, "a positive integer")
         if self.path_target_motion and not self.critic_path:
             raise PerceptionConfigError("path_target_motion", True, "with critic_path on")
         if self.critic_motion and not (self.critic_measured and self.critic_proximity):

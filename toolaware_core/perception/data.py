@@ -19,6 +19,7 @@ import torch
 from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
+from toolaware_core.perception.near_memory import NearPointMemory
 
 if TYPE_CHECKING:
     from toolaware_core.perception.model import PerceptionModel
@@ -121,6 +122,7 @@ class NominalRollouts:
         self.episodes_started = n
         self.device = self.obs.voxels.device
         self.history: CellHistory | None = None  # made on the first collect, for a model with motion
+        self.near_memory: NearPointMemory | None = None  # likewise, for a model with the near-point memory
 
     def _drop(self, mem: torch.Tensor) -> torch.Tensor:
         if self.memory_dropout <= 0:
@@ -166,6 +168,9 @@ class NominalRollouts:
         )
         if self.history is None:
             self.history = CellHistory.for_model(model, n, dev)
+        if self.near_memory is None:
+            self.near_memory = NearPointMemory.for_model(model, n, dev)
+        nmem = self.near_memory
         hist = self.history
         lag = (
             None
@@ -189,9 +194,10 @@ class NominalRollouts:
                 lag[t] = lag_t.to(torch.int8)
             if tvel is not None:
                 tvel[t] = o.target_velocity
+            near_t = o.near_points if nmem is None else nmem.update(o.near_points, o.voxels >= 0, o.proprio)
             if near is not None:
-                near[t] = o.near_points
-            res = perceive(model, hist, o.voxels, m_in, o.proprio, lag_t, o.target_velocity, o.near_points)
+                near[t] = near_t
+            res = perceive(model, hist, o.voxels, m_in, o.proprio, lag_t, o.target_velocity, near_t)
             pred = res.occupancy()
             if critic_inputs:
                 c_in.append(res.critic_input)
@@ -204,13 +210,18 @@ class NominalRollouts:
             self.seen &= ~d.view(n, 1, 1, 1)
             if hist is not None:
                 hist.reset(out.dones)
+            if nmem is not None:
+                nmem.reset(out.dones)
             self.obs, self.labels = out.obs, out.labels
             self.episodes_started += int(out.dones.sum())
         vox[T], mem[T], pro[T] = self.obs.voxels, self.memory, self.obs.proprio
         if tvel is not None:
             tvel[T] = self.obs.target_velocity
-        if near is not None:
-            near[T] = self.obs.near_points
+        if near is not None:  # the bootstrap tick's points (the next collect moves the memory on to them)
+            o = self.obs
+            near[T] = (
+                o.near_points if nmem is None else nmem.merge(o.near_points, o.voxels >= 0, o.proprio)[0]
+            )
         if hist is not None and lag is not None:
             lag[T] = hist.lagged().to(torch.int8)
         crit = None
@@ -218,7 +229,7 @@ class NominalRollouts:
             o = self.obs  # the bootstrap tick; its cells are not pushed (the next collect runs it again)
             lag_T = None if lag is None else lag[T].float()
             tv_T = o.target_velocity if uses_tv else None
-            near_T = o.near_points if uses_near else None
+            near_T = near[T] if near is not None else None
             c_in.append(model(o.voxels, self.memory, o.proprio, lag_T, tv_T, near_T).critic_input)
             crit = torch.stack(c_in)
         model.train(was_training)

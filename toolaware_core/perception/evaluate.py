@@ -43,6 +43,7 @@ from toolaware_core.perception.features import MODE_PROTECTIVE
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.metrics import auroc, calibration_bins, violation_within
 from toolaware_core.perception.model import PerceptionModel
+from toolaware_core.perception.near_memory import NearPointMemory
 from toolaware_core.perception.motion import CellHistory, perceive
 from toolaware_core.perception.self_geometry import SelfDistance
 from toolaware_core.workcell import Workcell
@@ -139,6 +140,7 @@ def held_out_input(
     obs = world.reset()
     mem = torch.zeros_like(obs.voxels)
     hist = CellHistory.for_model(m, envs, obs.voxels.device)
+    nmem = NearPointMemory.for_model(m, envs, obs.voxels.device)
     hold = memory_holds(m)
     out = None
     for _ in range(ticks):
@@ -149,13 +151,15 @@ def held_out_input(
             mem,
             obs.proprio,
             target_velocity=obs.target_velocity,
-            near_points=obs.near_points,
+            near_points=near_input(nmem, obs),
         )
         step = world.step(world.nominal_action())
         d = step.dones
         mem = torch.where(d.view(envs, 1, 1, 1), 0.0, next_memory(hold, out.occupancy(), obs.voxels, mem))
         if hist is not None:
             hist.reset(d)
+        if nmem is not None:
+            nmem.reset(d)
         obs = step.obs
     out = perceive(
         m,
@@ -164,13 +168,21 @@ def held_out_input(
         mem,
         obs.proprio,
         target_velocity=obs.target_velocity,
-        near_points=obs.near_points,
+        near_points=near_input(nmem, obs),
     )
     busy = ((out.occupancy() > 0.5) | (mem > 0.5)).reshape(envs, -1)
     if getattr(m, "measured", False):  # off the fixtures
         busy = busy & (m.measured_mask.reshape(1, -1) > 0)
     i = int(busy.sum(-1).argmax())
     return obs.voxels[i : i + 1].clone(), mem[i : i + 1].clone(), obs.proprio[i : i + 1].clone()
+
+
+def near_input(memory: NearPointMemory | None, obs: Any) -> torch.Tensor:
+    """The near points a model reads for a world observation: the memory moved on to this frame's, or
+    the frame's own (no memory)."""
+    if memory is None:
+        return obs.near_points  # type: ignore[no-any-return]
+    return memory.update(obs.near_points, obs.voxels >= 0, obs.proprio)
 
 
 def _radius_name(r: float) -> str:
@@ -217,6 +229,7 @@ def evaluate_model(
     n = obs.q.shape[0]
     mem = torch.zeros_like(obs.voxels)
     hist = CellHistory.for_model(model, n, obs.voxels.device)
+    nmem = NearPointMemory.for_model(model, n, obs.voxels.device)
     seen = torch.zeros_like(obs.voxels, dtype=torch.bool)
     last_seen = torch.zeros_like(seen)  # each cell's label from the last frame that saw it
     k = torch.zeros(n, 2, device=obs.voxels.device)
@@ -248,7 +261,7 @@ def evaluate_model(
             mem,
             obs.proprio,
             target_velocity=obs.target_velocity,
-            near_points=obs.near_points,
+            near_points=near_input(nmem, obs),
         )
         prob = res.occupancy()
         pred = prob > 0.5
@@ -288,6 +301,8 @@ def evaluate_model(
         last_seen = last_seen & ~d.view(n, 1, 1, 1)
         if hist is not None:
             hist.reset(d)
+        if nmem is not None:
+            nmem.reset(d)
         obs, lab = step.obs, step.labels
         episodes += int(d.sum())
     lb, valid_b = violation_within(kc[..., 0], sc[..., 0], dn, HORIZON_TICKS)

@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -107,6 +108,7 @@ class PerceptionModel(nn.Module):
         self_distance: SelfDistance | None = None,
         measured_mask: torch.Tensor | None = None,
         nominal_path: NominalPath | None = None,
+        voxel_index: torch.Tensor | None = None,
     ) -> None:
         super().__init__()
         cfg = config if config is not None else PerceptionConfig()
@@ -172,6 +174,12 @@ class PerceptionModel(nn.Module):
         n_prox += 4 * cfg.path_steps if self.path else 0
         self.near = self.measured and cfg.critic_near_points
         """Whether :meth:`forward` reads ``near_points`` (``config.critic_near_points``)."""
+        self.near_memory = self.near and cfg.near_points_memory
+        """Whether the caller feeds ``near_points`` from a :class:`~toolaware_core.perception.near_memory.
+        NearPointMemory` (``config.near_points_memory``)."""
+        vi = torch.eye(4) if voxel_index is None else voxel_index.to(torch.float32)
+        # world point -> continuous grid index (floor = the voxel); not persistent: bundles keep their keys
+        self.register_buffer("voxel_index_transform", vi.clone(), persistent=False)
         n_prox += 2 * (1 + (cfg.path_steps if self.path else 0)) if self.near else 0
         # one hidden layer shared by the two heads; output 0 = V_body logit, 1 = V_tool logit
         self.critic = nn.Sequential(
@@ -206,6 +214,7 @@ class PerceptionModel(nn.Module):
             self_distance=sd,
             measured_mask=mask,
             nominal_path=path,
+            voxel_index=voxel_index_transform(wc),
         )
 
     def set_proprio_normalizer(self, mean: torch.Tensor, std: torch.Tensor) -> None:
@@ -471,6 +480,19 @@ class PerceptionModel(nn.Module):
         )
 
 
+def voxel_index_transform(wc: Workcell) -> torch.Tensor:
+    """(4, 4) world point -> continuous voxel index (i, j, k) of ``wc``'s grid (floor gives the voxel):
+    the workspace frame, shifted by half the box and scaled by 1 / resolution."""
+    from toolaware_core.geometry.transforms import make_transform
+
+    ws = wc.workspace
+    T_ws_world = np.linalg.inv(make_transform(ws.pose.xyz, ws.pose.rpy))
+    S = np.eye(4)
+    S[:3, :3] /= ws.resolution
+    S[:3, 3] = np.asarray(ws.size) / 2 / ws.resolution
+    return torch.as_tensor(S @ T_ws_world, dtype=torch.float32)
+
+
 def fixture_free_cells(wc: Workcell) -> torch.Tensor:
     """(nx, ny, nz) float mask: 1 where the voxel centre is more than half a voxel plus 1 cm from every
     fixture (so the table's own points never land in a counted cell), else 0."""
@@ -607,6 +629,11 @@ class FrozenPerception:
         self.latent_dim = m.latent_dim
         self.config = m.config
         self.measured_mask = m.measured_mask.clone() if m.measured else None
+        self.near_memory = bool(getattr(m, "near_memory", False))
+        """Whether the caller feeds the near points from a ``NearPointMemory``."""
+        self.self_distance = m.self_distance
+        """The model's self distance (eager; for the near-point memory and the guard)."""
+        self.voxel_index_transform = m.voxel_index_transform.clone()
 
     def _near_rows(self, near_points: torch.Tensor | None, n: int) -> torch.Tensor:
         """(n, NEAR_POINTS, 3) near points: the given rows (the nearest first), padded with rows of inf."""

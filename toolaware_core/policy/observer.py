@@ -16,6 +16,7 @@ import torch
 from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.clearance import ClosingSpeed, clearance_inputs
 from toolaware_core.perception.memory import memory_holds, next_memory
+from toolaware_core.perception.near_memory import NearPointMemory
 from toolaware_core.perception.motion import CellHistory, perceive
 
 
@@ -82,8 +83,10 @@ class PerceptionMemory:
         self.initial_occupancy = float(initial_occupancy)
         self.memory = torch.full((num_envs, *grid_shape), self.initial_occupancy, device=device)
         self.history = CellHistory.for_model(model, num_envs, device)
-        self._hold = memory_holds(model)  # the memory keeps hidden cells' last seen prediction
         """The older cells of the critic's motion features (None for a model without them)."""
+        self.near_memory = NearPointMemory.for_model(model, num_envs, device)
+        """The near-point memory of a model with ``near_points_memory`` (None for others)."""
+        self._hold = memory_holds(model)  # the memory keeps hidden cells' last seen prediction
         self._closing_args: tuple[float, float, float] | None = None
         self.closing: ClosingSpeed | None = None
         """The closing-speed estimate (allocated on the first :meth:`observe` after :meth:`track_closing`)."""
@@ -111,6 +114,8 @@ class PerceptionMemory:
             self.closing.reset(mask)
         if self.history is not None:
             self.history.reset(mask)
+        if self.near_memory is not None:
+            self.near_memory.reset(mask)
 
     @torch.no_grad()
     def observe(
@@ -132,6 +137,8 @@ class PerceptionMemory:
                 "WorldConfig(near_points=NearPointsConfig()))"
             )
         prev = self.memory
+        if self.near_memory is not None and near_points is not None:
+            near_points = self.near_memory.update(near_points, voxels >= 0, proprio)
         out = perceive(
             self.model,
             self.history,
