@@ -43,8 +43,8 @@ from toolaware_core.perception.features import MODE_PROTECTIVE
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.metrics import auroc, calibration_bins, violation_within
 from toolaware_core.perception.model import PerceptionModel
-from toolaware_core.perception.near_memory import NearPointMemory
 from toolaware_core.perception.motion import CellHistory, perceive
+from toolaware_core.perception.near_memory import NearPointMemory
 from toolaware_core.perception.self_geometry import SelfDistance
 from toolaware_core.workcell import Workcell
 from toolaware_core.world.world import occupancy_radius

@@ -16,8 +16,8 @@ import torch
 from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.clearance import ClosingSpeed, clearance_inputs
 from toolaware_core.perception.memory import memory_holds, next_memory
-from toolaware_core.perception.near_memory import NearPointMemory
 from toolaware_core.perception.motion import CellHistory, perceive
+from toolaware_core.perception.near_memory import NearPointMemory
 
 
 class PerceptionLike(Protocol):
