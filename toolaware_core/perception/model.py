@@ -97,6 +97,7 @@ class PerceptionModel(nn.Module):
     proximity_radii: torch.Tensor
     measured_radii: torch.Tensor
     measured_mask: torch.Tensor
+    voxel_index_transform: torch.Tensor
 
     def __init__(
         self,

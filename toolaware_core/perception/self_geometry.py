@@ -67,6 +67,7 @@ class SelfDistance(nn.Module):
     cells: torch.Tensor
     cells_t: torch.Tensor
     cells_h: torch.Tensor
+    T_base_world: torch.Tensor
 
     def __init__(
         self, chain: KinematicChain, cells_base: np.ndarray, T_base_world: np.ndarray | None = None
