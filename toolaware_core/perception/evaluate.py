@@ -144,15 +144,7 @@ def held_out_input(
     hold = memory_holds(m)
     out = None
     for _ in range(ticks):
-        out = perceive(
-            m,
-            hist,
-            obs.voxels,
-            mem,
-            obs.proprio,
-            target_velocity=obs.target_velocity,
-            near_points=near_input(nmem, obs),
-        )
+        out = perceive_world(m, hist, nmem, obs, mem)
         step = world.step(world.nominal_action())
         d = step.dones
         mem = torch.where(d.view(envs, 1, 1, 1), 0.0, next_memory(hold, out.occupancy(), obs.voxels, mem))
@@ -161,20 +153,32 @@ def held_out_input(
         if nmem is not None:
             nmem.reset(d)
         obs = step.obs
-    out = perceive(
-        m,
-        hist,
-        obs.voxels,
-        mem,
-        obs.proprio,
-        target_velocity=obs.target_velocity,
-        near_points=near_input(nmem, obs),
-    )
+    out = perceive_world(m, hist, nmem, obs, mem)
     busy = ((out.occupancy() > 0.5) | (mem > 0.5)).reshape(envs, -1)
     if getattr(m, "measured", False):  # off the fixtures
         busy = busy & (m.measured_mask.reshape(1, -1) > 0)
     i = int(busy.sum(-1).argmax())
     return obs.voxels[i : i + 1].clone(), mem[i : i + 1].clone(), obs.proprio[i : i + 1].clone()
+
+
+def perceive_world(
+    model: Any,
+    history: CellHistory | None,
+    near_memory: NearPointMemory | None,
+    obs: Any,
+    memory: torch.Tensor,
+) -> Any:
+    """:func:`~toolaware_core.perception.motion.perceive` of a world observation with the occupancy
+    ``memory``: its voxels, proprio and target velocity, and its near points through ``near_memory``."""
+    return perceive(
+        model,
+        history,
+        obs.voxels,
+        memory,
+        obs.proprio,
+        target_velocity=obs.target_velocity,
+        near_points=near_input(near_memory, obs),
+    )
 
 
 def near_input(memory: NearPointMemory | None, obs: Any) -> torch.Tensor:
@@ -254,15 +258,7 @@ def evaluate_model(
     hold = memory_holds(model)
     ticks = tqdm(range(T), desc="eval perception", file=sys.stderr, disable=not show_progress, leave=False)
     for t in ticks:
-        res = perceive(
-            model,
-            hist,
-            obs.voxels,
-            mem,
-            obs.proprio,
-            target_velocity=obs.target_velocity,
-            near_points=near_input(nmem, obs),
-        )
+        res = perceive_world(model, hist, nmem, obs, mem)
         prob = res.occupancy()
         pred = prob > 0.5
         y = lab.occupancy.bool()

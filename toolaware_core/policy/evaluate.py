@@ -165,13 +165,7 @@ def run_episodes(
         perception.reset()
         if needs_policy and policy is not None and "closing" in policy.inputs:
             perception.track_closing(workcell.workspace.resolution, dt, CLOSING_TAU_S)
-        feat = perception.observe(
-            obs.voxels,
-            obs.proprio,
-            clearance=need_clearance,
-            target_velocity=getattr(obs, "target_velocity", None),
-            near_points=getattr(obs, "near_points", None),
-        )
+        feat = perception.observe_world(obs, clearance=need_clearance)
     alive = torch.ones(N, dtype=torch.bool, device=device)
     collided = torch.zeros(N, dtype=torch.bool, device=device)
     tool = torch.zeros(N, dtype=torch.bool, device=device)
@@ -270,13 +264,7 @@ def run_episodes(
             tool_p = torch.where(reset, tool_c, tool_p)
         if perception is not None and needs_perception:
             perception.reset(out.dones.bool())
-            feat = perception.observe(
-                obs.voxels,
-                obs.proprio,
-                clearance=need_clearance,
-                target_velocity=getattr(obs, "target_velocity", None),
-                near_points=getattr(obs, "near_points", None),
-            )
+            feat = perception.observe_world(obs, clearance=need_clearance)
     success = (~collided) & (within_run >= min(hold, steps)) & alive
     reach_t = first_reach.float() * dt
     return {

@@ -117,6 +117,17 @@ class PerceptionMemory:
         if self.near_memory is not None:
             self.near_memory.reset(mask)
 
+    def observe_world(self, obs: Any, clearance: bool = False) -> Perceived:
+        """:meth:`observe` of a batched world's observation (``WorldObs``: its voxels, proprio, target
+        velocity and near points; a stand-in without the last two gives none)."""
+        return self.observe(
+            obs.voxels,
+            obs.proprio,
+            clearance=clearance,
+            target_velocity=getattr(obs, "target_velocity", None),
+            near_points=getattr(obs, "near_points", None),
+        )
+
     @torch.no_grad()
     def observe(
         self,

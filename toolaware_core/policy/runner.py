@@ -229,13 +229,7 @@ def train_policy(
     need_clearance = "clearance" in policy.inputs
     if "closing" in policy.inputs:
         perception.track_closing(workcell.workspace.resolution, workcell.dt, CLOSING_TAU_S)
-    feat = perception.observe(
-        obs.voxels,
-        obs.proprio,
-        clearance=need_clearance,
-        target_velocity=getattr(obs, "target_velocity", None),
-        near_points=getattr(obs, "near_points", None),
-    )
+    feat = perception.observe_world(obs, clearance=need_clearance)
     ep_return = torch.zeros(N, device=device)
     ep_len = torch.zeros(N, device=device)
     # The bar counts iterations when they bound the run, else seconds of the time budget.
@@ -316,13 +310,7 @@ def train_policy(
                 perception.reset(done)
                 fresh = done
                 obs = out.obs
-                feat = perception.observe(
-                    obs.voxels,
-                    obs.proprio,
-                    clearance=need_clearance,
-                    target_velocity=getattr(obs, "target_velocity", None),
-                    near_points=getattr(obs, "near_points", None),
-                )
+                feat = perception.observe_world(obs, clearance=need_clearance)
             q_ik_last = world.nominal_action() if "ik_step" in policy.inputs else None
             extra = policy_inputs(policy.inputs, q=obs.q, q_ik=q_ik_last, action_scale=policy.action_scale,
                                   clearance=feat.clearance, closing=feat.closing)  # fmt: skip
