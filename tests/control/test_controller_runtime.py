@@ -396,6 +396,24 @@ def test_a_near_point_critic_reads_the_clouds_near_points(workcell: Workcell, mo
     near = CloudNearPoints(workcell)(points, q, c.tool_box)
     assert int(torch.isfinite(near).all(-1).sum()) > 0  # the cloud has returns next to the arm
     torch.testing.assert_close(seen["kw"]["near_points"], near)
+    # with the near-point memory: the model reads the memory, which holds this cloud's points; reset clears it
+    cfg_m = dataclasses.replace(cfg, near_points_memory=True)
+    mm = PerceptionModel.from_workcell(workcell, cfg_m)
+    mm.load_state_dict(m.state_dict())
+    c = ToolAwareController(
+        workcell, dataclasses.replace(b, perception=mm.eval()), config=ControllerConfig(critic_threshold=0.0)
+    )
+    assert c._near_memory is not None
+    c.reset(q)
+    c.step(points, q, np.zeros(6), c.kin.fk(q), stamp=0.0, now=0.0)
+    got = seen["kw"]["near_points"]
+    assert got.shape[1] == cfg_m.near_memory_count
+    torch.testing.assert_close(got, c._near_memory.points)
+    fresh = near[torch.isfinite(near).all(-1)]
+    kept = got[torch.isfinite(got).all(-1)]
+    assert kept.shape == fresh.shape  # the first frame: its own points, the nearest first
+    c.reset(q)
+    assert not torch.isfinite(c._near_memory.points).any()
 
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")

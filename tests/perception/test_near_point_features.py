@@ -226,7 +226,7 @@ def test_the_near_point_memory_keeps_hidden_points_off_the_arm(workcell) -> None
     assert not torch.isfinite(mem.points).any()
 
 
-def test_the_controller_and_the_rollouts_keep_a_near_point_memory(tiny_workcell) -> None:  # noqa: ANN001
+def test_the_rollouts_keep_a_near_point_memory(tiny_workcell) -> None:  # noqa: ANN001
     m = PerceptionModel.from_workcell(
         tiny_workcell, PerceptionConfig(critic_near_points=True, near_points_memory=True)
     ).eval()

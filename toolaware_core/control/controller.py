@@ -350,7 +350,7 @@ class ToolAwareController:
         if getattr(self.perception, "near_memory", False):
             from toolaware_core.perception.near_memory import NearPointMemory
 
-            self._near_memory = NearPointMemory.for_model(self.perception, 1, "cpu")
+            self._near_memory = NearPointMemory.for_model(self.perception, 1, self.device)
             self._near_seen = PointsVisibility(VoxelGridSpec.from_workcell(workcell), list(workcell.cameras))
         # a model that reads "seen this frame" gets the observation grid (perception/visibility.py)
         self._visibility = bool(getattr(self.perception, "visibility", False))
@@ -536,10 +536,10 @@ class ToolAwareController:
                     timings,
                     t0,
                 )
-            near = self._near(inp.points, self._q_at(inp.stamp, inp.now), self.tool_box).cpu()
+            near = self._near(inp.points, self._q_at(inp.stamp, inp.now), self.tool_box)  # on the device
             if self._near_memory is not None:
                 seen = torch.from_numpy(np.asarray(self._near_seen(np.asarray(inp.points, np.float32))))
-                near = self._near_memory.update(near, seen.reshape(1, -1), proprio.cpu())
+                near = self._near_memory.update(near, seen.reshape(1, -1).to(near.device), proprio)
         with torch.inference_mode():
             if self._fused is not None:  # one frozen graph: perception, sigmoids, policy
                 occ, v2, a_t = self._fused(vox, self._prev_occ, proprio, tv)

@@ -2,7 +2,7 @@
 
 The near points (:mod:`~toolaware_core.perception.near_points`) are one camera frame's. An arm that
 approaches an obstacle hides the obstacle's near side from the cameras: in Table I's ``dynamic_static``
-(seed 0, session 25) the near points on the obstacle vanished 30 ticks (0.6 s) before the contact, while
+(seed 0, session 25) the near points on the obstacle vanished about 30 ticks (0.6 s) before the contact, while
 the clearance fell from 5.7 to 0.6 cm. :class:`NearPointMemory` keeps each env's near points of earlier
 frames while
 
