@@ -228,7 +228,8 @@ def test_the_near_point_memory_keeps_hidden_points_off_the_arm(workcell) -> None
 
 def test_the_rollouts_keep_a_near_point_memory(tiny_workcell) -> None:  # noqa: ANN001
     m = PerceptionModel.from_workcell(
-        tiny_workcell, PerceptionConfig(critic_near_points=True, near_points_memory=True)
+        tiny_workcell,
+        PerceptionConfig(critic_near_points=True, near_points_memory=True, near_memory_count=16),
     ).eval()
     world = default_world_factory(tiny_workcell, 4, "cpu", 9, near_points=True)
     rollouts = NominalRollouts(world)

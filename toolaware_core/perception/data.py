@@ -161,16 +161,13 @@ class NominalRollouts:
                 "the perception model reads the near points (critic_near_points); the world computes none: "
                 "build it with WorldConfig(near_points=NearPointsConfig())"
             )
-        near = (
-            torch.empty((T + 1, n, *obs0.near_points.shape[1:]), dtype=torch.float32, device=dev)
-            if uses_near
-            else None
-        )
         if self.history is None:
             self.history = CellHistory.for_model(model, n, dev)
         if self.near_memory is None:
             self.near_memory = NearPointMemory.for_model(model, n, dev)
         nmem = self.near_memory
+        rows = int(obs0.near_points.shape[1]) if nmem is None else nmem.count  # what the model reads
+        near = torch.empty((T + 1, n, rows, 3), dtype=torch.float32, device=dev) if uses_near else None
         hist = self.history
         lag = (
             None
