@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from toolaware_core.errors import ToolawareError
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
 from toolaware_core.perception.near_memory import NearPointMemory
+from toolaware_core.perception.near_points import require_near_points
 
 if TYPE_CHECKING:
     from toolaware_core.perception.model import PerceptionModel
@@ -156,11 +156,9 @@ class NominalRollouts:
         uses_tv = bool(getattr(model, "target_motion", False))
         tvel = torch.empty((T + 1, n, 3), dtype=torch.float32, device=dev) if uses_tv else None
         uses_near = bool(getattr(model, "near", False))
-        if uses_near and obs0.near_points.shape[1] == 0:
-            raise ToolawareError(
-                "the perception model reads the near points (critic_near_points); the world computes none: "
-                "build it with WorldConfig(near_points=NearPointsConfig())"
-            )
+        require_near_points(
+            model, obs0.near_points, "build it with WorldConfig(near_points=NearPointsConfig())"
+        )
         if self.history is None:
             self.history = CellHistory.for_model(model, n, dev)
         if self.near_memory is None:

@@ -18,6 +18,7 @@ from toolaware_core.perception.clearance import ClosingSpeed, clearance_inputs
 from toolaware_core.perception.memory import memory_holds, next_memory
 from toolaware_core.perception.motion import CellHistory, perceive
 from toolaware_core.perception.near_memory import NearPointMemory
+from toolaware_core.perception.near_points import require_near_points
 
 
 class PerceptionLike(Protocol):
@@ -141,12 +142,12 @@ class PerceptionMemory:
         ``clearance``: also the perceived clearances (the model needs its ``self_distance``);
         ``target_velocity`` (N, 3) [m/s]: for a model whose path look-ahead moves the target;
         ``near_points`` (N, K, 3) world frame: for a model that reads them."""
-        if getattr(self.model, "near", False) and (near_points is None or near_points.shape[1] == 0):
-            raise ToolawareError(
-                "the perception model reads the near points (critic_near_points); the world computes none: "
-                "run the policy's world with near points (eval policy --near-points; "
-                "WorldConfig(near_points=NearPointsConfig()))"
-            )
+        require_near_points(
+            self.model,
+            near_points,
+            "run the policy's world with near points (eval policy --near-points; "
+            "WorldConfig(near_points=NearPointsConfig()))",
+        )
         prev = self.memory
         if self.near_memory is not None and near_points is not None:
             near_points = self.near_memory.update(near_points, voxels >= 0, proprio)
