@@ -117,8 +117,18 @@ def load_chain_cached(m: PerceptionModel):  # noqa: ANN201
         PerceptionConfig(critic_motion=True),
         PerceptionConfig(visibility_input=True),
         PerceptionConfig(critic_path=True, path_steps=3),
+        PerceptionConfig(critic_path=True, path_steps=1),
     ],
-    ids=["default", "no_proximity", "no_self_distance", "narrow", "motion", "visibility", "path"],
+    ids=[
+        "default",
+        "no_proximity",
+        "no_self_distance",
+        "narrow",
+        "motion",
+        "visibility",
+        "path",
+        "path_one_pose",
+    ],
 )
 @pytest.mark.parametrize("cell", ["tiny_workcell", "workcell"])
 def test_batch1_graph_equals_eager_model(config: PerceptionConfig, cell: str, request) -> None:  # noqa: ANN001

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from toolaware_core.geometry.transforms import make_transform
+from toolaware_core.perception.batch1 import Batch1Graph
 from toolaware_core.perception.config import PerceptionConfig, PerceptionConfigError
 from toolaware_core.perception.data import NominalRollouts
 from toolaware_core.perception.model import FrozenPerception, PerceptionModel
@@ -117,15 +118,23 @@ def test_a_near_point_model_warm_started_from_one_without_computes_the_same_valu
     assert b.critic_input.shape[1] == a.critic_input.shape[1] + 2 * (1 + src.config.path_steps)
 
 
-def test_the_frozen_model_takes_the_near_points(workcell) -> None:  # noqa: ANN001
-    """The traced forward (the batch-1 graph does not take points) equals the eager model; a call's
-    points are padded with rows of inf (fewer) or cut (more) to the traced count, and none reads 1."""
-    cfg = PerceptionConfig(critic_near_points=True, critic_path=True, path_target_motion=True, path_steps=2)
+@pytest.mark.parametrize("path_steps", [0, 1, 2], ids=["current_pose", "one_path_pose", "two_path_poses"])
+def test_the_frozen_model_takes_the_near_points(workcell, path_steps: int) -> None:  # noqa: ANN001
+    """The batch-1 graph (warp kinematics) and the traced forward (torch kinematics) equal the eager
+    model; a call's points are padded with rows of inf (fewer) or cut (more) to the frozen count, and
+    none reads 1."""
+    path = path_steps > 0
+    cfg = PerceptionConfig(
+        critic_near_points=True, critic_path=path, path_target_motion=path, path_steps=max(path_steps, 1)
+    )
     m = _randomize(PerceptionModel.from_workcell(workcell, cfg), 6)
+    n_near = 2 * (1 + path_steps)
     with torch.no_grad():
-        m.critic[0].weight[:, -6:].normal_(0, 2.0)  # the near-point inputs count
-    f = FrozenPerception(m)
-    assert f.graph == "traced_forward" and f.near
+        m.critic[0].weight[:, -n_near:].normal_(0, 2.0)  # the near-point inputs count
+    fast, slow = FrozenPerception(m), FrozenPerception(m, warp_kinematics=False)
+    assert (fast.graph, fast.kinematics) == ("batch1", "warp") and fast.near
+    assert slow.graph == "traced_forward" and slow.near
+    b1 = Batch1Graph(m).eval()
     chain = load_chain_cached(m)
     rng = np.random.default_rng(5)
     T_wb = make_transform(workcell.robot.base.xyz, workcell.robot.base.rpy)
@@ -137,14 +146,19 @@ def test_the_frozen_model_takes_the_near_points(workcell) -> None:  # noqa: ANN0
         pts = torch.as_tensor(flange[:3, 3] + rng.normal(0, 0.1, (1, count, 3)), dtype=torch.float32)
         tv = torch.as_tensor(rng.normal(0, 0.2, (1, 3)), dtype=torch.float32)
         keep = pts[:, : FrozenPerception.NEAR_POINTS]
+        pts[0, 1] = float("inf")  # a missing point among them
         with torch.no_grad():
             ref = m(vox, prev, pr, None, tv, keep)
-            got = f(vox, prev, pr, None, tv, pts)
             none_ref = m(vox, prev, pr, None, tv, None)
-            none = f(vox, prev, pr, None, tv)
-        torch.testing.assert_close(got.v_body_logit, ref.v_body_logit, atol=1e-5, rtol=1e-5)
-        torch.testing.assert_close(got.v_tool_logit, ref.v_tool_logit, atol=1e-5, rtol=1e-5)
-        torch.testing.assert_close(none.v_body_logit, none_ref.v_body_logit, atol=1e-5, rtol=1e-5)
+            _, _, gb, gt = b1(vox, prev, pr, None, None, tv, keep)
+            torch.testing.assert_close(gb, ref.v_body_logit, atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(gt, ref.v_tool_logit, atol=1e-5, rtol=1e-5)
+            for f in (fast, slow):
+                got = f(vox, prev, pr, None, tv, pts)
+                none = f(vox, prev, pr, None, tv)
+                torch.testing.assert_close(got.v_body_logit, ref.v_body_logit, atol=1e-5, rtol=1e-5)
+                torch.testing.assert_close(got.v_tool_logit, ref.v_tool_logit, atol=1e-5, rtol=1e-5)
+                torch.testing.assert_close(none.v_body_logit, none_ref.v_body_logit, atol=1e-5, rtol=1e-5)
         assert float((ref.v_body_logit - none_ref.v_body_logit).abs()) > 1e-4
 
 

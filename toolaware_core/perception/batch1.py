@@ -17,7 +17,10 @@ thread the model's cost is per-op overhead, not arithmetic:
 - the critic's path look-ahead (``config.critic_path``): the path poses' capsule and box rows come with
   the self distance's (:meth:`Batch1Graph.self_coefficients`, or the warp launch of
   :class:`~toolaware_core.perception.self_kinematics.SelfKinematics`), and only the cells of the two
-  measured sets are measured, as ``path_lookahead.path_clearances`` does at batch 1.
+  measured sets are measured, as ``path_lookahead.path_clearances`` does at batch 1;
+- the critic's near-point features (``config.critic_near_points``): the 64 points in the base frame as
+  homogeneous columns [x; y; z; 1; |p|^2], measured by the same rows as the cells, at the current pose
+  and at each path pose (``PerceptionModel.near_point_features``).
 
 :class:`~toolaware_core.perception.model.FrozenPerception` traces and freezes this graph when the
 model is one it supports (:func:`supports`), else the model's own forward.
@@ -34,6 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from toolaware_core.perception.features import JOINT_HISTORY
+from toolaware_core.perception.self_geometry import FAR_M
 
 if TYPE_CHECKING:
     from toolaware_core.perception.model import PerceptionModel
@@ -51,8 +55,6 @@ def supports(model: PerceptionModel) -> bool:
     if getattr(model, "measured", False) and not hasattr(model, "measured_radii"):
         return False
     if getattr(model, "path", False) and getattr(model, "motion", False):  # both: the model's forward
-        return False
-    if getattr(model, "near", False):  # the near points: the model's forward
         return False
     if len(model.mlp) != 3 or not isinstance(model.mlp[1], nn.ELU) or len(model.critic) != 3:
         return False
@@ -149,6 +151,9 @@ class Batch1Graph(nn.Module):
     path_axes: torch.Tensor
     path_limits: torch.Tensor
     cell_zero: torch.Tensor
+    near_R: torch.Tensor
+    near_t: torch.Tensor
+    far: torch.Tensor
 
     def __init__(self, model: PerceptionModel) -> None:
         super().__init__()
@@ -297,6 +302,14 @@ class Batch1Graph(nn.Module):
             self.nominal_path = path  # the torch kinematics of the path (traced where warp is not used)
             self.target_motion = bool(getattr(m, "target_motion", False))
             self.geometry = sd
+        self.near = bool(getattr(m, "near", False))
+        """Whether the critic reads the near points (``config.critic_near_points``; an input then)."""
+        if self.near:
+            assert sd is not None
+            reg("near_R", sd.T_base_world[:3, :3].t().clone())  # row vectors: p_base = p R^T + t
+            reg("near_t", sd.T_base_world[:3, 3].clone())
+            reg("far", torch.tensor(FAR_M))
+            self.near_clip = float(m.config.path_clip_m)
         self.coefficients_len = (5 * n_rows + 3 + 5 * n_rows * self.path_steps) if self.has_self else 0
         """Length of :meth:`self_coefficients`'s vector: the self distance's, then the path poses'."""
 
@@ -393,6 +406,7 @@ class Batch1Graph(nn.Module):
         n_self = 5 * (2 * self.n_caps + 3)
         half = k[n_self : n_self + 3]
         d_body, d_tool = self._distances(k[n_self + 3 :], half, self.cells_h.index_select(1, idx))  # (K, L)
+        d_body, d_tool = d_body.reshape(self.path_steps, -1), d_tool.reshape(self.path_steps, -1)  # K = 1 too
         clip = self.path_clip
         out = []
         for cells in (now, mem):
@@ -400,6 +414,28 @@ class Batch1Graph(nn.Module):
             for d in (d_body, d_tool):
                 out.append(torch.where(ok, d, clip).amin(-1).clamp(0.0, clip) / clip)
         return torch.cat(out)
+
+    def _near_features(self, k: torch.Tensor, near_points: torch.Tensor | None) -> torch.Tensor:
+        """(2 (1 + K),) ``PerceptionModel.near_point_features`` at batch 1: the body's distance to the
+        nearest of the points (1, P, 3) (world frame, rows of inf: none) at the current pose and at each
+        path pose, then the tool box's, clipped and divided by the clip. The points are homogeneous
+        columns measured by the rows of :meth:`self_coefficients` (a missing one sits at ``FAR_M``)."""
+        n_p = 1 + self.path_steps
+        if near_points is None or near_points.shape[1] == 0:
+            return torch.ones(2 * n_p)
+        p = near_points.reshape(-1, 3)
+        ok = torch.isfinite(p).all(-1, keepdim=True)
+        pb = torch.where(ok, torch.addmm(self.near_t, torch.where(ok, p, self.zero1), self.near_R), self.far)
+        h = torch.cat([pb.t(), torch.ones(1, pb.shape[0]), (pb * pb).sum(-1)[None]])  # (5, P)
+        n_self = 5 * (2 * self.n_caps + 3)
+        half = k[n_self : n_self + 3]
+        body, tool = self._distances(k[:n_self], half, h)  # (P,), (P,)
+        body, tool = body.amin()[None], tool.amin()[None]
+        if self.path_steps:
+            pb_k, pt_k = self._distances(k[n_self + 3 :], half, h)  # (K, P) ((P,) for K = 1)
+            body = torch.cat([body, pb_k.reshape(self.path_steps, -1).amin(-1)])
+            tool = torch.cat([tool, pt_k.reshape(self.path_steps, -1).amin(-1)])
+        return torch.cat([body, tool]).clamp(0.0, self.near_clip) / self.near_clip
 
     def forward(
         self,
@@ -409,10 +445,12 @@ class Batch1Graph(nn.Module):
         lagged_cells: torch.Tensor | None = None,
         self_coefficients: torch.Tensor | None = None,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
         """voxels, prev_occ (1, nx, ny, nz), proprio (1, P) -> latent, occ_logits, v_body / v_tool logits
         (then V_body, V_tool with ``with_values``);
-        ``lagged_cells`` (1, M) and ``target_velocity`` (1, 3) as ``PerceptionModel.forward``;
+        ``lagged_cells`` (1, M), ``target_velocity`` (1, 3) and ``near_points`` (1, P', 3) as
+        ``PerceptionModel.forward``;
         ``self_coefficients`` as :meth:`self_coefficients` of this proprio (and target velocity),
         computed outside (else in the graph, from ``target_velocity``)."""
         pr = proprio.reshape(-1)
@@ -493,6 +531,8 @@ class Batch1Graph(nn.Module):
                             speed * self.motion_lag,
                         ]
                     )
+                if self.near:  # the near points at the current and the path poses
+                    c_in = torch.cat([c_in, self._near_features(k, near_points)])
         v = torch.addmv(self.b_crit1, self.w_crit1, F.elu(torch.addmv(self.b_crit0, self.w_crit0, c_in)))
         out: tuple[torch.Tensor, ...] = (z[None], occ.reshape(1, *self.grid_shape), v[0:1], v[1:2])
         if self.with_values:  # V_body, V_tool too: one sigmoid here, not two outside
@@ -503,9 +543,10 @@ class Batch1Graph(nn.Module):
 
 class Batch1WithCoefficients(nn.Module):
     """A :class:`Batch1Graph` whose self-distance kinematics come in as an input: ``forward(voxels,
-    prev_occ, proprio, lagged_cells, self_coefficients)``, ``lagged_cells`` read only by a model with
-    motion features (the others get any (1, M) tensor), so one traced signature serves both. Returns the
-    graph's four outputs and V_body, V_tool (their sigmoids: one op in the graph, not two outside)."""
+    prev_occ, proprio, lagged_cells, self_coefficients[, near_points])``, ``lagged_cells`` read only by a
+    model with motion features (the others get any (1, M) tensor), so one traced signature serves both;
+    ``near_points`` (1, P', 3) only for a model that reads them. Returns the graph's four outputs and
+    V_body, V_tool (their sigmoids: one op in the graph, not two outside)."""
 
     def __init__(self, graph: Batch1Graph) -> None:
         super().__init__()
@@ -519,6 +560,7 @@ class Batch1WithCoefficients(nn.Module):
         proprio: torch.Tensor,
         lagged_cells: torch.Tensor,
         self_coefficients: torch.Tensor,
+        near_points: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
         lag = lagged_cells if self.graph.motion else None
-        return self.graph(voxels, prev_occ, proprio, lag, self_coefficients)  # type: ignore[no-any-return]
+        return self.graph(voxels, prev_occ, proprio, lag, self_coefficients, None, near_points)  # type: ignore[no-any-return]

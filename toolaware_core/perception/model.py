@@ -601,8 +601,8 @@ class FrozenPerception:
         warp_kin = (
             use_b1 and warp_kinematics is not False and (bool(warp_kinematics) or self_kinematics.available())
         )
-        if self.target_motion and not warp_kin:  # the batch-1 graph takes the target velocity in warp only
-            use_b1 = False
+        if (self.target_motion or self.near) and not warp_kin:
+            use_b1 = False  # the batch-1 graph takes the target velocity and the near points in warp only
         self._extras = (self.target_motion or self.near) and not use_b1
         """The traced forward takes (lagged cells, target velocity, near points) after the proprio."""
         if self._extras:
@@ -617,6 +617,8 @@ class FrozenPerception:
                 if len(ex) == 3:
                     ex = (*ex, torch.zeros(1, math.prod(g)))  # an unused lagged-cells input
                 ex = (*ex, self._kin(ex[2]).clone())
+                if self.near:
+                    ex = (*ex, torch.rand(1, self.NEAR_POINTS, 3))
                 module = Batch1WithCoefficients(module)
         self.kinematics = "warp" if self._kin is not None else "torch"
         """Where the batch-1 self distance's kinematics run: ``warp`` (one launch) or ``torch``."""
@@ -688,8 +690,14 @@ class FrozenPerception:
         if self.target_motion:
             tv = torch.zeros(n, 3) if target_velocity is None else target_velocity
         if self._kin is not None:
+            args = (voxels, prev_occ, proprio, lag)
+            if self.near:
+                near = self._near_rows(near_points, 1)
+                with self._lock:
+                    z, occ, vb, vt, sb, st = self._fn(*args, self._kin(proprio, tv), near)
+                return PerceptionOutput(z, occ, sb, st, vb, vt)
             with self._lock:
-                z, occ, vb, vt, sb, st = self._fn(voxels, prev_occ, proprio, lag, self._kin(proprio, tv))
+                z, occ, vb, vt, sb, st = self._fn(*args, self._kin(proprio, tv))
             return PerceptionOutput(z, occ, sb, st, vb, vt)
         if self._extras:
             if not self.motion:
