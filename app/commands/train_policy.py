@@ -70,6 +70,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--guarded does (default: the student acts on every tick)",
     )
     p.add_argument(
+        "--rollout-switch",
+        action="store_true",
+        help="the rollouts run ours' critic switch (the IK refinement where the frozen critic's V is under "
+        "the switch threshold, the policy's action elsewhere) and the policy terms of the loss count only "
+        "the ticks where the policy acted (default: the policy acts on every tick)",
+    )
+    p.add_argument(
         "--no-stagger",
         action="store_true",
         help="start every env's first episode together with the full time limit (default: the first "
@@ -300,6 +307,8 @@ def run(args: argparse.Namespace) -> int:
         changes["teacher"] = teacher
     if args.rollout_guard is not None:
         changes["rollout_guard_cost"] = float(args.rollout_guard)
+    if args.rollout_switch:
+        changes["rollout_switch"] = True
     if args.no_stagger:
         changes["stagger_episodes"] = False
     cfg = dataclasses.replace(cfg, **changes)  # type: ignore[arg-type]

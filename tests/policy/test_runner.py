@@ -156,3 +156,138 @@ def test_training_staggers_the_first_episodes(tiny_workcell: Workcell, tmp_path:
         assert 0 < first <= 16 and max(ends[:32]) < 16
     else:
         assert first == 0
+
+
+def _switch_run(
+    wc: Workcell, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, v_of_env: torch.Tensor, sub: str
+) -> tuple[
+    dict[str, float], list[tuple[torch.Tensor, torch.Tensor]], list[torch.Tensor], dict[str, torch.Tensor]
+]:
+    """One iteration with ``rollout_switch``, the critic's V replaced by ``v_of_env`` (N,): the last
+    scalars, the switch's (V, command) per tick, the world's executed commands, the policy's weights
+    before the update."""
+    import toolaware_core.policy.runner as runner_mod
+    from toolaware_core.policy.switch import switch_command
+
+    calls: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def spy(*args: object, **kw: object) -> tuple[torch.Tensor, torch.Tensor]:
+        out = switch_command(*args, **kw)  # type: ignore[arg-type]
+        calls.append((args[4].clone(), out[0].clone()))  # type: ignore[union-attr]
+        return out
+
+    monkeypatch.setattr(runner_mod, "switch_command", spy)
+    monkeypatch.setattr(runner_mod, "critic_value", lambda vb, vt, mode: v_of_env.clone())
+    world, perc = _setup(wc)
+    stepped: list[torch.Tensor] = []
+    real_step = world.step
+
+    def step(q_des: torch.Tensor) -> object:
+        stepped.append(q_des.clone())
+        return real_step(q_des)
+
+    world.step = step  # type: ignore[method-assign]
+    before: dict[str, torch.Tensor] = {}
+    cfg = _cfg(rollout_switch=True, imitation_coef=0.0, num_steps=4, desired_kl=0.0)
+    seen: list[dict[str, float]] = []
+
+    def first(it: int, s: dict[str, float]) -> None:
+        seen.append(dict(s))
+
+    real_update = runner_mod._update
+
+    def update(policy, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+        before.update({n: p.detach().clone() for n, p in policy.named_parameters()})
+        return real_update(policy, *a, **k)
+
+    monkeypatch.setattr(runner_mod, "_update", update)
+    res = train_policy(world, perc, wc, cfg, tmp_path / sub, max_iterations=1, show_progress=False,
+                       on_iteration=first)  # fmt: skip
+    after = {n: p.detach().clone() for n, p in res.policy.named_parameters()}
+    return seen[-1], calls, stepped, {n: before[n] - after[n] for n in before}
+
+
+def test_rollout_switch_runs_ours_switch_and_trains_the_actor_only_where_it_acted(
+    tiny_workcell: Workcell, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``rollout_switch``: every rollout tick executes the critic switch's command, the policy acting
+    exactly where V >= the threshold (here half the envs); where it never acts, the update leaves the
+    actor (mean and std) as it was and trains only the critics; where it acts everywhere, the actor
+    moves."""
+    n = 16
+    half = (torch.arange(n) % 2 == 0).float()  # V = 1 on even envs, 0 on odd ones
+    scalars, calls, stepped, delta = _switch_run(tiny_workcell, tmp_path, monkeypatch, half, "half")
+    assert len(calls) == len(stepped) == 4
+    for (v, cmd), q_des in zip(calls, stepped, strict=True):
+        torch.testing.assert_close(q_des, cmd)  # the world executes the switch's command
+        assert torch.equal(v, half)
+    assert scalars["train/policy_share"] == pytest.approx(0.5)
+    actor = [k for k in delta if k.startswith("ac.actor") or k == "ac.log_std"]
+    critic = [k for k in delta if k.startswith("ac.critic")]
+    assert actor and critic
+    _, _, _, never = _switch_run(tiny_workcell, tmp_path, monkeypatch, torch.zeros(n), "never")
+    assert all(float(never[k].abs().max()) == 0.0 for k in actor)
+    assert any(float(never[k].abs().max()) > 0.0 for k in critic)
+    s_all, _, _, always = _switch_run(tiny_workcell, tmp_path, monkeypatch, torch.ones(n), "always")
+    assert s_all["train/policy_share"] == pytest.approx(1.0)
+    assert any(float(always[k].abs().max()) > 0.0 for k in actor)
+
+
+def test_the_update_ignores_what_happened_on_the_ik_ticks(tiny_workcell: Workcell) -> None:
+    """The policy terms read only the acted ticks: two rollouts that differ only in the actions and
+    advantages of the ticks the IK executed give the same actor after an update."""
+    from toolaware_core.policy.p3o import log_prob
+    from toolaware_core.policy.runner import _update, make_policy
+    from toolaware_core.policy.storage import RolloutStorage
+
+    chain = _setup(tiny_workcell)[0].chain
+
+    cfg = _cfg(num_minibatches=1, num_epochs=1, max_grad_norm=1e9, desired_kl=0.0)
+    T, N, nq = 4, 8, 6
+    acted = torch.rand(T, N, generator=torch.Generator().manual_seed(3)) < 0.5
+    actors = []
+    for noise_seed in (1, 2):
+        torch.manual_seed(0)
+        policy = make_policy(tiny_workcell, chain, 8, proprio_dim(6), cfg)
+        opt = torch.optim.Adam(policy.ac.parameters(), lr=1e-3)
+        st = RolloutStorage(T, N, policy.obs_dim, nq, 4, "cpu")
+        g = torch.Generator().manual_seed(0)
+        gn = torch.Generator().manual_seed(noise_seed)
+        for t in range(T):
+            o = torch.randn(N, policy.obs_dim, generator=g)
+            u = torch.randn(N, nq, generator=g)
+            other = torch.randn(N, nq, generator=gn)  # differs between the two rollouts
+            u = torch.where(acted[t][:, None], u, other)
+            with torch.no_grad():
+                dist = policy.ac.distribution(o)
+                value, cost_values = policy.ac.values(o)
+                lp = log_prob(dist, u)
+            r = torch.where(acted[t], torch.randn(N, generator=g), torch.randn(N, generator=gn))
+            st.add(o, u, lp, dist.mean, dist.stddev, r, torch.rand(N, 4, generator=g), torch.zeros(N),
+                   value, cost_values, torch.zeros(N, nq), None, acted[t])  # fmt: skip
+        st.compute_returns(torch.zeros(N), torch.zeros(N, 4), cfg.gamma, cfg.lam)
+        # the advantages of the IK ticks differ too, through their rewards (GAE runs over every tick);
+        # the acted ticks' advantages must match, so give both rollouts the first one's there
+        if noise_seed == 1:
+            adv, cadv = st.advantages.clone(), st.cost_advantages.clone()
+        else:
+            st.advantages = torch.where(acted, adv, st.advantages)
+            st.cost_advantages = torch.where(acted[..., None], cadv, st.cost_advantages)
+        kappa = torch.ones(4)
+        j = st.cost_returns.mean(dim=(0, 1))
+        _update(
+            policy, opt, st, cfg, kappa, j * 0, torch.zeros(4), 0.0, 1e-3, torch.Generator().manual_seed(0)
+        )
+        actors.append(
+            {k: v.detach().clone() for k, v in policy.named_parameters() if "actor" in k or "log_std" in k}
+        )
+    for k in actors[0]:
+        torch.testing.assert_close(actors[0][k], actors[1][k], atol=0, rtol=0)
+
+
+def test_rollout_switch_and_the_rollout_guard_exclude_each_other() -> None:
+    from toolaware_core.errors import ToolawareError
+
+    P3OConfig(rollout_switch=True)
+    with pytest.raises(ToolawareError, match="rollout_switch"):
+        P3OConfig(imitation_target="teacher", rl_loss_weight=0.0, rollout_guard_cost=0.0, rollout_switch=True)

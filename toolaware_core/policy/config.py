@@ -92,6 +92,15 @@ class P3OConfig:
     (:func:`~toolaware_core.policy.switch.switch_command`) wherever the teacher's cost of the nominal step
     is at most this, the student's action elsewhere; the labels stay the teacher's everywhere. The student
     then learns in the states the guarded switch visits. None: the student's action on every tick."""
+    rollout_switch: bool = False
+    """The rollouts execute the critic switch of ``ours`` (``eval policy``'s controller): where the frozen
+    perception's V (``max(V_body, V_tool)`` in Protective mode, ``V_body`` in Engage) is below
+    ``switch_threshold``, the IK refinement seeded by the policy's action
+    (:func:`~toolaware_core.policy.switch.switch_command`), elsewhere the action itself. The policy terms
+    of the loss (the reward and cost surrogates, the entropy bonus, the KL of the adaptive learning rate)
+    count only the ticks where the action was executed; the reward and cost critics learn on every tick,
+    so their advantages are those of the switched system. The policy then learns where it acts at run
+    time: next to the obstacles, where the critic fires. False: the policy acts on every tick."""
     stagger_episodes: bool = True
     """Start training (and every resume) with the world's first episodes cut to random lengths
     (:meth:`~toolaware_core.world.BatchedWorld.stagger_time_limits`), so the envs' resets spread over
@@ -205,6 +214,12 @@ class P3OConfig:
                     "rollout_guard_cost", self.rollout_guard_cost,
                     "none unless distilling from the teacher (imitation_target teacher, rl_loss_weight 0)",
                 )  # fmt: skip
+        if self.rollout_switch and self.rollout_guard_cost is not None:
+            raise PolicyConfigError(
+                "rollout_switch",
+                self.rollout_switch,
+                "False when rollout_guard_cost is set (one executes the rollouts)",
+            )
         if not 0.0 < self.switch_threshold < 1.0:
             raise PolicyConfigError("switch_threshold", self.switch_threshold, "a value in (0, 1)")
 

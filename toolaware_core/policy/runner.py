@@ -28,6 +28,7 @@ from toolaware_core.policy.config import COST_NAMES, P3OConfig
 from toolaware_core.policy.inputs import CLOSING_TAU_S, check_inputs, inputs_dim, policy_inputs
 from toolaware_core.policy.observer import Perceived, PerceptionMemory
 from toolaware_core.policy.p3o import (
+    P3OLossTerms,
     gaussian_kl,
     imitation_loss,
     kappa_schedule,
@@ -37,7 +38,7 @@ from toolaware_core.policy.p3o import (
 )
 from toolaware_core.policy.perceived_scene import PerceivedScene, PerceivedSceneConfig
 from toolaware_core.policy.storage import RolloutStorage
-from toolaware_core.policy.switch import switch_command
+from toolaware_core.policy.switch import critic_value, switch_command
 from toolaware_core.policy.teacher import SamplingTeacher
 from toolaware_core.workcell.schema import Workcell
 
@@ -215,6 +216,7 @@ def train_policy(
     )
     if cfg.rollout_guard_cost is not None:  # the guarded switch executes the rollouts (P3OConfig)
         assert teacher is not None  # checked by P3OConfig
+    if cfg.rollout_guard_cost is not None or cfg.rollout_switch:  # a switch executes the rollouts
         dq_max = torch.as_tensor(world.chain.dq_max, dtype=torch.float32, device=device)
         max_joint_step = workcell.limits.joint_speed_fraction * dq_max * workcell.dt
         max_ee_step = workcell.limits.ee_speed * workcell.dt
@@ -251,6 +253,7 @@ def train_policy(
         fin = torch.zeros(3, device=device)  # finished episodes: sum of returns, sum of lengths, count
         departures = torch.zeros((), device=device)  # ticks where the teacher left the IK step
         guarded = torch.zeros((), device=device)  # ticks the guarded switch gave to the student
+        acted_ticks = torch.zeros((), device=device)  # ticks the critic switch gave to the policy
         # ---------------- rollout: buffers (num_steps, num_envs, ...) ----------------
         storage.clear()
         with torch.no_grad():
@@ -281,6 +284,15 @@ def train_policy(
                     departures += departed.sum()
                     imitation_w = 1.0 + cfg.imitation_evasion_weight * departed.float()
                 q_des = torch.minimum(torch.maximum(obs.q + policy.to_residual(u), q_lower), q_upper)
+                acted = None
+                if cfg.rollout_switch:  # ours: the critic decides who acts (P3OConfig.rollout_switch)
+                    v_crit = critic_value(feat.v_body, feat.v_tool, obs.mode)
+                    q_des, use_ik = switch_command(
+                        world.kin, obs.q, policy.to_residual(u), obs.T_base_target, v_crit, cfg.switch_threshold,
+                        q_lower, q_upper, max_joint_step, max_ee_step, cfg.ik_iterations,
+                    )  # fmt: skip
+                    acted = ~use_ik
+                    acted_ticks += acted.sum()
                 if cfg.rollout_guard_cost is not None:
                     unsafe = nominal_cost > cfg.rollout_guard_cost  # the teacher's own cost of the IK step
                     guarded += unsafe.sum()
@@ -297,7 +309,7 @@ def train_policy(
                 costs_b = costs + cfg.gamma * cost_values * timeouts[:, None]
                 storage.add(
                     o, u, log_prob(dist, u), dist.mean, dist.stddev, reward_b, costs_b, out.dones,
-                    value, cost_values, u_nominal, imitation_w,
+                    value, cost_values, u_nominal, imitation_w, acted,
                 )  # fmt: skip
                 _accumulate(sums, out, costs)
                 ep_return += reward
@@ -349,6 +361,8 @@ def train_policy(
             scalars["train/teacher_departure_share"] = float(departures) / steps
         if cfg.rollout_guard_cost is not None:
             scalars["train/guarded_share"] = float(guarded) / steps
+        if cfg.rollout_switch:
+            scalars["train/policy_share"] = float(acted_ticks) / steps
         scalars["perf/steps_per_s"] = steps / dt_iter
         scalars["perf/collect_s"] = t_collect
         scalars["perf/update_s"] = dt_iter - t_collect
@@ -383,6 +397,8 @@ def train_policy(
             postfix["evade"] = f"{scalars['train/teacher_departure_share']:.3f}"
         if cfg.rollout_guard_cost is not None:
             postfix["guard"] = f"{scalars['train/guarded_share']:.3f}"
+        if cfg.rollout_switch:
+            postfix["policy"] = f"{scalars['train/policy_share']:.3f}"
         bar.set_postfix(postfix)
         if it % cfg.log_interval == 0:
             lo, hi = progress_span
@@ -446,8 +462,20 @@ def _update(
     for mb in storage.minibatches(cfg.num_minibatches, cfg.num_epochs, gen):
         dist = policy.ac.distribution(mb.obs)
         new_logp = log_prob(dist, mb.actions)
+        # the policy terms count the ticks where its action was executed (P3OConfig.rollout_switch)
+        mask = mb.acted > 0.5
+        n_acted = int(mask.sum())
+        sel = None if n_acted == mask.numel() else mask
+
+        def pick(t: torch.Tensor, sel: torch.Tensor | None = sel) -> torch.Tensor:
+            return t if sel is None else t[sel]
+
         with torch.no_grad():
-            kl = gaussian_kl(mb.old_mu, mb.old_std, dist.mean, dist.stddev)
+            kl = (
+                gaussian_kl(pick(mb.old_mu), pick(mb.old_std), pick(dist.mean), pick(dist.stddev))
+                if n_acted
+                else torch.zeros((), device=mb.obs.device)
+            )
             kl_val = float(kl)
             if cfg.desired_kl > 0:
                 # Adaptive learning rate (rsl_rl): shrink when the policy moved too far, grow when too little.
@@ -457,14 +485,20 @@ def _update(
                     lr = min(cfg.max_learning_rate, lr * 1.5)
                 for g in optimizer.param_groups:
                     g["lr"] = lr
-        terms = p3o_policy_loss(
-            new_logp, mb.old_logp, mb.advantages, mb.cost_advantages, j_costs, cost_limits_j, kappa,
-            cfg.clip, cfg.gamma,
-        )  # fmt: skip
+        if n_acted >= 2:  # (advantage normalization needs two samples)
+            terms = p3o_policy_loss(
+                pick(new_logp), pick(mb.old_logp), pick(mb.advantages), pick(mb.cost_advantages), j_costs,
+                cost_limits_j, kappa, cfg.clip, cfg.gamma,
+            )  # fmt: skip
+            entropy = pick(dist.entropy().sum(-1)).mean()
+        else:  # the policy acted nowhere in this minibatch: only the critics (and imitation) learn
+            zero = new_logp.sum() * 0.0
+            zeros = zero.expand(len(cost_limits_j))
+            terms = P3OLossTerms(zero, zero, zeros, zeros, zero)
+            entropy = zero
         value, cost_values = policy.ac.values(mb.obs)
         value_loss = (mb.returns - value).square().mean()
         cost_value_loss = (mb.cost_returns - cost_values).square().sum(-1).mean()
-        entropy = dist.entropy().sum(-1).mean()
         imitation = imitation_loss(dist.mean, mb.nominal, mb.imitation_weight)
         loss = (
             cfg.rl_loss_weight * (terms.total - cfg.entropy_coef * entropy)

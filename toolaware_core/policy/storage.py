@@ -74,6 +74,9 @@ class Minibatch:
     ``P3OConfig.imitation_target``)."""
     imitation_weight: torch.Tensor
     """(B,) weight of each sample in the imitation loss (``P3OConfig.imitation_evasion_weight``)."""
+    acted: torch.Tensor
+    """(B,) 1 where the policy's action was executed, 0 where the switch's IK was
+    (``P3OConfig.rollout_switch``); the policy terms of the loss count only the first."""
 
 
 class RolloutStorage:
@@ -101,6 +104,7 @@ class RolloutStorage:
         self.cost_values = z(T, N, num_costs)
         self.nominal = z(T, N, nq)
         self.imitation_weight = torch.ones(T, N, device=device)
+        self.acted = torch.ones(T, N, device=device)
         self.advantages = z(T, N)
         self.returns = z(T, N)
         self.cost_advantages = z(T, N, num_costs)
@@ -121,8 +125,10 @@ class RolloutStorage:
         cost_values: torch.Tensor,
         nominal: torch.Tensor,
         imitation_weight: torch.Tensor | None = None,
+        acted: torch.Tensor | None = None,
     ) -> None:
-        """Store one tick of N transitions (``imitation_weight`` (N,): None = 1 for every env)."""
+        """Store one tick of N transitions (``imitation_weight`` (N,): None = 1 for every env; ``acted``
+        (N,) bool: where the policy's action was executed, None = everywhere)."""
         t = self.step
         if t >= self.num_steps:
             raise IndexError(f"rollout storage is full ({self.num_steps} steps); call clear()")
@@ -141,6 +147,7 @@ class RolloutStorage:
             self.imitation_weight[t] = 1.0
         else:
             self.imitation_weight[t] = imitation_weight
+        self.acted[t] = 1.0 if acted is None else acted.float()
         self.step += 1
 
     def clear(self) -> None:
@@ -174,6 +181,7 @@ class RolloutStorage:
         b_cret = self.cost_returns.reshape(B, -1)
         b_nom = self.nominal.reshape(B, -1)
         b_imw = self.imitation_weight.reshape(B)
+        b_acted = self.acted.reshape(B)
         mb_size = B // num_minibatches
         for _ in range(num_epochs):
             perm = torch.randperm(B, generator=generator, device="cpu").to(b_obs.device)
@@ -191,4 +199,5 @@ class RolloutStorage:
                     cost_returns=b_cret[idx],
                     nominal=b_nom[idx],
                     imitation_weight=b_imw[idx],
+                    acted=b_acted[idx],
                 )
