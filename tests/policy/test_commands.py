@@ -202,3 +202,29 @@ def test_eval_policy_only_picks_the_controllers(
         err = capsys.readouterr().err
         assert "--only" in err and "perceived_teacher" in err
     assert len(seen) == 2
+
+
+def test_rollout_switch_flag_reaches_the_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--rollout-switch`` sets ``P3OConfig.rollout_switch`` (off without it); with ``--rollout-guard``
+    it is refused with the config's error."""
+    import toolaware_core.jobs.train_pipeline as tp
+
+    seen: list[object] = []
+
+    class Stop(Exception):
+        pass
+
+    def capture(wc, bundle, cfg, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+        seen.append(cfg)
+        raise Stop
+
+    monkeypatch.setattr(tp, "train_policy_phase", capture)
+    base = ["train", "policy", "--workcell", str(DEFAULT_WORKCELL_PATH), "--device", "cpu", "--run-dir",
+            str(tmp_path)]  # fmt: skip
+    for extra, want in (([], False), (["--rollout-switch"], True)):
+        with pytest.raises(Stop):
+            main([*base, *extra])
+        assert seen[-1].rollout_switch is want  # type: ignore[attr-defined]
+    n = len(seen)
+    argv = _train_teacher(tmp_path, "--distill", "--rollout-guard", "0", "--rollout-switch")
+    assert main(argv) == 2 and len(seen) == n
