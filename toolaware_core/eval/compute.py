@@ -3,7 +3,9 @@
 Each method runs in its own subprocess (so that peak memory is its own): a lock-step MuJoCo trial of
 ``ticks`` control ticks of ``dynamic_0.2``; the controller's ``total_ms`` is collected every tick
 (perception + planning + limits; the camera and the physics are not included). Peak memory is the
-subprocess's peak resident set size (``ru_maxrss``), MuJoCo and the camera included; the ``ik``
+subprocess's peak resident set size (:func:`peak_rss_kb`: its own memory's high-water mark ``VmHWM``, not
+``ru_maxrss``, which on Linux carries the spawning process's peak across the exec), MuJoCo and the camera
+included; the ``ik``
 controller (no perception) is run the same way as the reference, and ``rss_over_ik_mb`` is the
 difference. MPPI's planning step alone is also timed at the paper's 4,000 samples x 25 steps.
 """
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 
 _CHILD = r"""
-import json, resource, sys, time
+import json, sys, time
 import numpy as np, torch
 torch.set_num_threads(int(sys.argv[4]))
 from toolaware_core.workcell import load_workcell
@@ -39,8 +41,27 @@ for _ in range(ticks):
     ms.append(snap.timings.get("total_ms", float("nan")))
     if loop.done:
         break
-print(json.dumps({"total_ms": ms, "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+from toolaware_core.eval.compute import peak_rss_kb
+print(json.dumps({"total_ms": ms, "maxrss_kb": peak_rss_kb()}))
 """
+
+
+def peak_rss_kb() -> float:
+    """This process's peak resident set size [KiB]: ``VmHWM`` of ``/proc/self/status`` (the high-water
+    mark of the process's own memory, restarted by an exec), else ``ru_maxrss`` (KiB on Linux). On Linux
+    ``ru_maxrss`` keeps the largest of the process's memories across exec, and a child that Python's
+    ``subprocess`` spawns starts in its parent's memory (vfork): every child then reports at least the
+    parent's peak (session 26: 1,479 MB for every method of ``bench paper``)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1])  # "VmHWM:   123456 kB"
+    except OSError:
+        pass
+    import resource
+
+    return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 def _run_child(
