@@ -348,8 +348,8 @@ def test_a_path_that_moves_the_target_reads_the_targets_velocity(workcell: Workc
 @pytest.mark.skipif(not SHIPPED.exists(), reason="shipped bundle not present")
 def test_a_near_point_critic_reads_the_clouds_near_points(workcell: Workcell, monkeypatch) -> None:  # noqa: ANN001
     """``critic_near_points``: the controller hands the model the near points of each cloud (those of
-    ``CloudNearPoints`` at the capture joints), frozen (the traced forward) and eager alike; a depth image
-    alone holds the robot with ``no_cloud``."""
+    ``CloudNearPoints`` at the capture joints), frozen (perception and policy in one batch-1 graph where
+    warp runs the kinematics) and eager alike; a depth image alone holds the robot with ``no_cloud``."""
     from toolaware_core.control.bench import bench_frames
     from toolaware_core.perception.bundle import ModelBundle
     from toolaware_core.perception.cloud_near_points import CloudNearPoints
@@ -369,6 +369,10 @@ def test_a_near_point_critic_reads_the_clouds_near_points(workcell: Workcell, mo
     runs = []
     for freeze in (False, True):
         c = ToolAwareController(workcell, b2, config=ControllerConfig(freeze=freeze, critic_threshold=0.0))
+        if freeze:
+            from toolaware_core.perception import self_kinematics
+
+            assert (c._fused is not None) == self_kinematics.available()  # the fused graph takes the points
         q = c.kin.chain.q_home.copy()
         c.reset(q)
         T = c.kin.fk(q)

@@ -176,7 +176,7 @@ class _FusedStep(torch.nn.Module):
     """Perception (batch-1 graph) and the deterministic policy in one frozen graph: one call per
     tick, returning occupancy probabilities (1, nx, ny, nz), [V_body, V_tool] (2,) and a (1, nq).
     ``self_coefficients``: the self distance's kinematics computed outside (warp), or an empty tensor
-    (the graph computes them)."""
+    (the graph computes them); ``near_points`` (1, K, 3): for a critic that reads them (warp only)."""
 
     def __init__(self, graph: torch.nn.Module, policy_mean: torch.nn.Module, external: bool) -> None:
         super().__init__()
@@ -190,9 +190,10 @@ class _FusedStep(torch.nn.Module):
         prev_occ: torch.Tensor,
         proprio: torch.Tensor,
         self_coefficients: torch.Tensor,
+        near_points: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         k = self_coefficients if self.external else None
-        z, occ, vb, vt = self.graph(voxels, prev_occ, proprio, None, k)
+        z, occ, vb, vt = self.graph(voxels, prev_occ, proprio, None, k, None, near_points)
         a = self.policy_mean(z, proprio, z[:, :0])
         return torch.sigmoid(occ), torch.sigmoid(torch.cat([vb, vt])), a
 
@@ -203,11 +204,15 @@ class _FusedCall:
     builds), with the self distance's kinematics in one warp launch first where warp loads (one lock
     around both)."""
 
-    def __init__(self, fn: Any, kinematics: Any) -> None:
+    def __init__(self, fn: Any, kinematics: Any, near_rows: int = 0) -> None:
         import threading
 
         self._fn = fn
         self._kin = kinematics
+        self._near_rows = near_rows  # rows of near points the graph takes (0: it reads none)
+        from toolaware_core.perception.model import near_rows as pad_near_rows
+
+        self._pad_near = pad_near_rows
         self._none = torch.zeros(0)
         self._lock = threading.Lock()
 
@@ -217,14 +222,19 @@ class _FusedCall:
         prev_occ: torch.Tensor,
         proprio: torch.Tensor,
         target_velocity: torch.Tensor | None = None,
+        near_points: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``target_velocity`` (1, 3): for a path look-ahead that moves the target (warp kinematics)."""
+        """``target_velocity`` (1, 3): for a path look-ahead that moves the target (warp kinematics);
+        ``near_points`` (1, K, 3) world frame: for a critic that reads them (padded or cut to the graph's
+        rows)."""
         if self._kin is None:
             return self._fn(voxels, prev_occ, proprio, self._none)  # type: ignore[no-any-return]
         with self._lock:
-            return self._fn(  # type: ignore[no-any-return]
-                voxels, prev_occ, proprio, self._kin(proprio, target_velocity)
-            )
+            k = self._kin(proprio, target_velocity)
+            if self._near_rows:
+                near = self._pad_near(near_points, 1, self._near_rows)
+                return self._fn(voxels, prev_occ, proprio, k, near)  # type: ignore[no-any-return]
+            return self._fn(voxels, prev_occ, proprio, k)  # type: ignore[no-any-return]
 
 
 def _fused_step(perception: Any, policy: Any) -> Any:
@@ -234,7 +244,7 @@ def _fused_step(perception: Any, policy: Any) -> Any:
     try:
         from toolaware_core.perception import self_kinematics
         from toolaware_core.perception.batch1 import Batch1Graph, supports
-        from toolaware_core.perception.model import PerceptionModel
+        from toolaware_core.perception.model import FrozenPerception, PerceptionModel
         from toolaware_core.policy.actor_critic import Policy
     except ImportError:  # pragma: no cover
         return None
@@ -249,14 +259,17 @@ def _fused_step(perception: Any, policy: Any) -> Any:
     pm = _PolicyMean(copy.deepcopy(policy).cpu().eval()).eval()
     graph = Batch1Graph(copy.deepcopy(perception).cpu().eval())
     kin = self_kinematics.SelfKinematics(graph) if graph.has_self and self_kinematics.available() else None
-    if graph.target_motion and kin is None:  # the target velocity enters through the warp kernel only
+    if (graph.target_motion or graph.near) and kin is None:  # they enter with the warp kinematics only
         return None
     m = _FusedStep(graph, pm, kin is not None).eval()
     g = perception.grid_shape
     pr = torch.zeros(1, perception.proprio_dim)
     coef = kin(pr).clone() if kin is not None else torch.zeros(0)
-    ex = (torch.zeros(1, *g), torch.zeros(1, *g), pr, coef)
-    return _FusedCall(freeze(m, ex), kin)
+    ex: tuple[torch.Tensor, ...] = (torch.zeros(1, *g), torch.zeros(1, *g), pr, coef)
+    rows = FrozenPerception.NEAR_POINTS if graph.near else 0
+    if rows:
+        ex = (*ex, torch.rand(1, rows, 3))
+    return _FusedCall(freeze(m, ex), kin, rows)
 
 
 def _untrained(workcell: Workcell) -> object:
@@ -542,7 +555,7 @@ class ToolAwareController:
                 near = self._near_memory.update(near, seen.reshape(1, -1).to(near.device), proprio)
         with torch.inference_mode():
             if self._fused is not None:  # one frozen graph: perception, sigmoids, policy
-                occ, v2, a_t = self._fused(vox, self._prev_occ, proprio, tv)
+                occ, v2, a_t = self._fused(vox, self._prev_occ, proprio, tv, near)
                 v_body, v_tool = v2.tolist()
                 a = a_t.reshape(-1).numpy().astype(np.float64)
             else:

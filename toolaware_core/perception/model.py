@@ -549,6 +549,16 @@ class _TupleForward(nn.Module):
         return o.latent, o.occ_logits, o.v_body_logit, o.v_tool_logit
 
 
+def near_rows(near_points: torch.Tensor | None, n: int, k: int) -> torch.Tensor:
+    """(n, k, 3) near points for a frozen graph of k rows: the given rows (the nearest first; None: none),
+    padded with rows of inf or cut to k."""
+    out = torch.full((n, k, 3), float("inf"))
+    if near_points is not None and near_points.shape[1] > 0:
+        m = min(k, int(near_points.shape[1]))
+        out[:, :m] = near_points[:, :m]
+    return out
+
+
 class FrozenPerception:
     """A traced and frozen (TorchScript) copy of a model for low-latency CPU inference.
 
@@ -639,13 +649,7 @@ class FrozenPerception:
         self.voxel_index_transform = m.voxel_index_transform.clone()
 
     def _near_rows(self, near_points: torch.Tensor | None, n: int) -> torch.Tensor:
-        """(n, NEAR_POINTS, 3) near points: the given rows (the nearest first), padded with rows of inf."""
-        k = self.NEAR_POINTS
-        out = torch.full((n, k, 3), float("inf"))
-        if near_points is not None and near_points.shape[1] > 0:
-            m = min(k, int(near_points.shape[1]))
-            out[:, :m] = near_points[:, :m]
-        return out
+        return near_rows(near_points, n, self.NEAR_POINTS)
 
     def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:
         """As :meth:`PerceptionModel.motion_cells`."""
