@@ -164,3 +164,32 @@ class TinyPerception(nn.Module):
             v_body=torch.sigmoid(h[:, -2]),
             v_tool=torch.sigmoid(h[:, -1]),
         )
+
+
+def record_steps(world: object) -> list[torch.Tensor]:
+    """Wrap ``world.step`` so that each executed command (q_des) is appended to the returned list."""
+    stepped: list[torch.Tensor] = []
+    real_step = world.step  # type: ignore[attr-defined]
+
+    def step(q_des: torch.Tensor) -> object:
+        stepped.append(q_des.clone())
+        return real_step(q_des)
+
+    world.step = step  # type: ignore[attr-defined]
+    return stepped
+
+
+def record_switch(monkeypatch: object, module: object) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Patch ``module.switch_command`` so that each call's (V given to the switch, its command) is
+    appended to the returned list (the real switch still runs)."""
+    from toolaware_core.policy.switch import switch_command
+
+    calls: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def spy(*args: object, **kw: object) -> tuple[torch.Tensor, torch.Tensor]:
+        out = switch_command(*args, **kw)  # type: ignore[arg-type]
+        calls.append((args[4].clone(), out[0].clone()))  # type: ignore[attr-defined]
+        return out
+
+    monkeypatch.setattr(module, "switch_command", spy)  # type: ignore[attr-defined]
+    return calls

@@ -13,7 +13,7 @@ from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.runner import CHECKPOINT_NAME, train_policy
 from toolaware_core.workcell import Workcell
 
-from .reach_world import ReachWorld, TinyPerception
+from .reach_world import ReachWorld, TinyPerception, record_steps, record_switch
 
 
 def _setup(wc: Workcell, n: int = 16) -> tuple[ReachWorld, PerceptionMemory]:
@@ -167,26 +167,11 @@ def _switch_run(
     scalars, the switch's (V, command) per tick, the world's executed commands, the policy's weights
     before the update."""
     import toolaware_core.policy.runner as runner_mod
-    from toolaware_core.policy.switch import switch_command
 
-    calls: list[tuple[torch.Tensor, torch.Tensor]] = []
-
-    def spy(*args: object, **kw: object) -> tuple[torch.Tensor, torch.Tensor]:
-        out = switch_command(*args, **kw)  # type: ignore[arg-type]
-        calls.append((args[4].clone(), out[0].clone()))  # type: ignore[union-attr]
-        return out
-
-    monkeypatch.setattr(runner_mod, "switch_command", spy)
+    calls = record_switch(monkeypatch, runner_mod)
     monkeypatch.setattr(runner_mod, "critic_value", lambda vb, vt, mode: v_of_env.clone())
     world, perc = _setup(wc)
-    stepped: list[torch.Tensor] = []
-    real_step = world.step
-
-    def step(q_des: torch.Tensor) -> object:
-        stepped.append(q_des.clone())
-        return real_step(q_des)
-
-    world.step = step  # type: ignore[method-assign]
+    stepped = record_steps(world)
     before: dict[str, torch.Tensor] = {}
     cfg = _cfg(rollout_switch=True, imitation_coef=0.0, num_steps=4, desired_kl=0.0)
     seen: list[dict[str, float]] = []

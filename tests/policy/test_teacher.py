@@ -14,7 +14,6 @@ from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE, pro
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.observer import PerceptionMemory
 from toolaware_core.policy.runner import imitation_weight, train_policy
-from toolaware_core.policy.switch import switch_command
 from toolaware_core.policy.teacher import (
     SamplingTeacher,
     TeacherConfig,
@@ -27,7 +26,7 @@ from toolaware_core.workcell import Workcell
 from toolaware_core.world import BatchedWorld, WorldConfig
 from toolaware_core.world.scene import pack_prism
 
-from .reach_world import ReachWorld, TinyPerception
+from .reach_world import ReachWorld, TinyPerception, record_steps, record_switch
 
 
 def test_costs_by_hand() -> None:
@@ -409,27 +408,13 @@ def test_rollout_guard_runs_the_ik_branch_where_the_nominal_step_is_safe(
     guarded share 0; cost 0: the branch follows the cost). Outside teacher distillation it is refused."""
     import toolaware_core.policy.runner as runner_mod
 
-    calls: list[tuple[torch.Tensor, torch.Tensor]] = []  # (v given to the switch, its command)
-
-    def spy(*args: object, **kw: object) -> tuple[torch.Tensor, torch.Tensor]:
-        out = switch_command(*args, **kw)  # type: ignore[arg-type]
-        calls.append((args[4].clone(), out[0].clone()))  # type: ignore[union-attr]
-        return out
-
-    monkeypatch.setattr(runner_mod, "switch_command", spy)
+    calls = record_switch(monkeypatch, runner_mod)  # (v given to the switch, its command)
 
     def run(guard: float, sub: str) -> tuple[dict[str, float], list[torch.Tensor], list[torch.Tensor]]:
         calls.clear()
         world = BatchedWorld(tiny_workcell, 8, seed=2, config=WorldConfig(target_pool=64, labels=False))
-        stepped: list[torch.Tensor] = []
+        stepped = record_steps(world)
         costs: list[torch.Tensor] = []
-        real_step = world.step
-
-        def step(q_des: torch.Tensor) -> object:
-            stepped.append(q_des.clone())
-            return real_step(q_des)
-
-        world.step = step  # type: ignore[method-assign]
         perc = PerceptionMemory(
             TinyPerception(proprio_dim(6), workcell=tiny_workcell), 8, tiny_workcell.grid_shape, "cpu"
         )
