@@ -259,9 +259,17 @@ def test_the_update_ignores_what_happened_on_the_ik_ticks(tiny_workcell: Workcel
             st.advantages = torch.where(acted, adv, st.advantages)
             st.cost_advantages = torch.where(acted[..., None], cadv, st.cost_advantages)
         kappa = torch.ones(4)
-        j = st.cost_returns.mean(dim=(0, 1))
         _update(
-            policy, opt, st, cfg, kappa, j * 0, torch.zeros(4), 0.0, 1e-3, torch.Generator().manual_seed(0)
+            policy,
+            opt,
+            st,
+            cfg,
+            kappa,
+            torch.zeros(4),
+            torch.zeros(4),
+            0.0,
+            1e-3,
+            torch.Generator().manual_seed(0),
         )
         actors.append(
             {k: v.detach().clone() for k, v in policy.named_parameters() if "actor" in k or "log_std" in k}

@@ -648,9 +648,6 @@ class FrozenPerception:
         """The model's self distance (eager; for the near-point memory and the guard)."""
         self.voxel_index_transform = m.voxel_index_transform.clone()
 
-    def _near_rows(self, near_points: torch.Tensor | None, n: int) -> torch.Tensor:
-        return near_rows(near_points, n, self.NEAR_POINTS)
-
     def motion_cells(self, occ_logits: torch.Tensor) -> torch.Tensor:
         """As :meth:`PerceptionModel.motion_cells`."""
         assert self.measured_mask is not None
@@ -696,7 +693,7 @@ class FrozenPerception:
         if self._kin is not None:
             args = (voxels, prev_occ, proprio, lag)
             if self.near:
-                near = self._near_rows(near_points, 1)
+                near = near_rows(near_points, 1, self.NEAR_POINTS)
                 with self._lock:
                     z, occ, vb, vt, sb, st = self._fn(*args, self._kin(proprio, tv), near)
                 return PerceptionOutput(z, occ, sb, st, vb, vt)
@@ -707,7 +704,9 @@ class FrozenPerception:
             if not self.motion:
                 lag = torch.zeros(n, math.prod(self.grid_shape))  # unused by the model
             tv = torch.zeros(n, 3) if tv is None else tv
-            z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag, tv, self._near_rows(near_points, n))
+            z, occ, vb, vt = self._fn(
+                voxels, prev_occ, proprio, lag, tv, near_rows(near_points, n, self.NEAR_POINTS)
+            )
         elif self.motion:
             z, occ, vb, vt = self._fn(voxels, prev_occ, proprio, lag)
         else:

@@ -283,12 +283,13 @@ def train_policy(
                     departed = teacher_departure(u_nominal, u_ik)
                     departures += departed.sum()
                     imitation_w = 1.0 + cfg.imitation_evasion_weight * departed.float()
-                q_des = torch.minimum(torch.maximum(obs.q + policy.to_residual(u), q_lower), q_upper)
+                residual = policy.to_residual(u)
+                q_des = torch.minimum(torch.maximum(obs.q + residual, q_lower), q_upper)
                 acted = None
                 if cfg.rollout_switch:  # ours: the critic decides who acts (P3OConfig.rollout_switch)
                     v_crit = critic_value(feat.v_body, feat.v_tool, obs.mode)
                     q_des, use_ik = switch_command(
-                        world.kin, obs.q, policy.to_residual(u), obs.T_base_target, v_crit, cfg.switch_threshold,
+                        world.kin, obs.q, residual, obs.T_base_target, v_crit, cfg.switch_threshold,
                         q_lower, q_upper, max_joint_step, max_ee_step, cfg.ik_iterations,
                     )  # fmt: skip
                     acted = ~use_ik
@@ -297,7 +298,7 @@ def train_policy(
                     unsafe = nominal_cost > cfg.rollout_guard_cost  # the teacher's own cost of the IK step
                     guarded += unsafe.sum()
                     q_des, _ = switch_command(
-                        world.kin, obs.q, policy.to_residual(u), obs.T_base_target, unsafe.float(), 0.5,
+                        world.kin, obs.q, residual, obs.T_base_target, unsafe.float(), 0.5,
                         q_lower, q_upper, max_joint_step, max_ee_step, cfg.ik_iterations,
                     )  # fmt: skip
                 out = world.step(q_des)
