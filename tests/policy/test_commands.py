@@ -228,3 +228,34 @@ def test_rollout_switch_flag_reaches_the_config(tmp_path: Path, monkeypatch: pyt
     n = len(seen)
     argv = _train_teacher(tmp_path, "--distill", "--rollout-guard", "0", "--rollout-switch")
     assert main(argv) == 2 and len(seen) == n
+
+
+def test_a_near_point_critic_gets_a_world_with_near_points(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Policy training and ``eval policy`` on a bundle whose critic reads the near points
+    (``critic_near_points``) build their worlds with near points, without ``--teacher-near-points`` or
+    ``--near-points``; other bundles without them (``make_world`` is replaced by a recorder)."""
+    import dataclasses
+
+    import toolaware_core.jobs.train_pipeline as pipeline
+    from toolaware_core.perception.model import PerceptionModel
+    from toolaware_core.workcell import load_workcell
+
+    seen: list[bool] = []
+
+    def record(wc, n, device, seed, mode=None, training=False, near_points=False):  # noqa: ANN001, ANN202
+        seen.append(near_points)
+        raise RuntimeError("recorded")
+
+    monkeypatch.setattr(pipeline, "make_world", record)
+    wc = load_workcell(DEFAULT_WORKCELL_PATH)
+    shipped = ModelBundle.load(Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt", wc)
+    cfg = dataclasses.replace(shipped.perception.config, critic_near_points=True)
+    near = dataclasses.replace(shipped, perception=PerceptionModel.from_workcell(wc, cfg))
+    assert near.perception.near and not shipped.perception.near
+    p3o = pipeline.policy_config(True, 0.1, num_envs=2)
+    for b in (near, shipped):
+        with pytest.raises(RuntimeError, match="recorded"):
+            pipeline.train_policy_phase(wc, b, p3o, Path("unused"), "cpu")
+        with pytest.raises(RuntimeError, match="recorded"):
+            pipeline.evaluate_bundle(wc, b, 2, "cpu", show_progress=False)
+    assert seen == [True, True, False, False]

@@ -107,6 +107,12 @@ def resolve_device(device: str) -> str:
     return device
 
 
+def reads_near_points(model: object) -> bool:
+    """Whether a perception model's critic reads the near points (``PerceptionModel.near``): its world
+    must keep them."""
+    return bool(getattr(model, "near", False))
+
+
 def make_world(
     workcell: Workcell,
     num_envs: int,
@@ -169,9 +175,9 @@ def train_policy_phase(
 ) -> TrainResult:
     """P3O on the batched world with the bundle's perception frozen (``init_section``: a policy
     section to fine-tune when no checkpoint is resumed, see :func:`train_policy`)."""
-    world = make_world(
-        workcell, cfg.num_envs, device, cfg.seed + 17, training=True, near_points=cfg.teacher.near_points
-    )
+    # the world keeps the near points where the teacher or the frozen perception's critic reads them
+    near = cfg.teacher.near_points or reads_near_points(bundle.perception)
+    world = make_world(workcell, cfg.num_envs, device, cfg.seed + 17, training=True, near_points=near)
     perception = PerceptionMemory(bundle.perception.to(device), cfg.num_envs, workcell.grid_shape, device)
     return train_policy(
         world, perception, workcell, cfg, run_dir, device=device, resume=resume,
@@ -206,7 +212,7 @@ def evaluate_bundle(
     ``guard_cost``: the ``guarded``
     switch's cost threshold; ``guard_hold_s``: how long its guard stays on once fired [s];
     ``near_points``: the perceived teacher and the guard also see the measured obstacle points next to
-    the robot (:func:`make_world`)."""
+    the robot (:func:`make_world`); the world keeps them anyway where the bundle's critic reads them."""
     policy = load_policy(bundle, device)
     model = bundle.perception.to(device)
     sec = bundle.policy or {}
@@ -234,7 +240,9 @@ def evaluate_bundle(
         cfg = dataclasses.replace(cfg, teacher=dataclasses.replace(cfg.teacher, **teacher))
     t0 = time.perf_counter()
     res = evaluate(
-        lambda n, seed, mode: make_world(workcell, n, device, seed, mode, near_points=near_points),
+        lambda n, seed, mode: make_world(
+            workcell, n, device, seed, mode, near_points=near_points or reads_near_points(model)
+        ),
         workcell, cfg, policy=policy,
         make_perception=lambda n: PerceptionMemory(model, n, workcell.grid_shape, device),
         controllers=controllers, show_progress=show_progress,
