@@ -122,3 +122,27 @@ def test_shelled_clearances_match_brute_force(tiny_workcell: Workcell) -> None:
         if dense:  # every cell occupied: the shell leaves the nearest ones out
             unshelled = _reference(chain, q, size, offset, cells, (occ,), np.zeros(shape), shell, 0.3, 0.05)
             assert np.any(pred[0].numpy() > unshelled[:C1] + 1e-3)
+
+
+def test_closing_speed_resets_after_an_update_in_inference_mode() -> None:
+    """The runtime controller updates the estimate under ``torch.inference_mode`` and resets it between
+    ticks, outside: the reset must not write those tensors in place (torch refuses), and it restarts the
+    estimate (speed 0, the next update only sets the reference)."""
+    import torch
+
+    from toolaware_core.perception.clearance import ClosingSpeed
+
+    cs = ClosingSpeed(2, 3, 0.05, 0.02)
+    with torch.inference_mode():
+        cs.update(torch.full((2, 3), 0.2), torch.full((2, 3), 0.2))
+        cs.update(torch.full((2, 3), 0.19), torch.full((2, 3), 0.2))
+    assert float(cs.speed.abs().max()) > 0
+    cs.reset()
+    assert float(cs.speed.abs().max()) == 0
+    assert (
+        float(cs.update(torch.full((2, 3), 0.1), torch.full((2, 3), 0.2)).abs().max()) == 0
+    )  # reference only
+    with torch.inference_mode():
+        cs.update(torch.full((2, 3), 0.19), torch.full((2, 3), 0.2))
+    cs.reset(torch.tensor([True, False]))
+    assert float(cs.speed[0].abs().max()) == 0 and float(cs.speed[1].abs().max()) > 0

@@ -176,10 +176,12 @@ class ClosingSpeed:
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Restart the envs where mask (N,) is true (all when None): speed 0, and their next update only
-        sets the reference (an episode's first memory is empty, not a far obstacle)."""
+        sets the reference (an episode's first memory is empty, not a far obstacle). New tensors, not
+        in-place writes: an :meth:`update` under ``torch.inference_mode`` leaves inference tensors, which
+        may not be written outside it (the runtime controller resets between its ticks)."""
         if mask is None:
-            self.speed.zero_()
-            self._fresh.fill_(True)
+            self.speed = torch.zeros_like(self.speed)
+            self._fresh = torch.ones_like(self._fresh)
         else:
             self.speed = torch.where(mask[:, None], torch.zeros_like(self.speed), self.speed)
             self._fresh = self._fresh | mask

@@ -78,10 +78,11 @@ class NearPointMemory:
         )
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
-        """Forget the points of the envs where ``mask`` (N,) is true (all when None)."""
+        """Forget the points of the envs where ``mask`` (N,) is true (all when None); new tensors, not
+        in-place writes (tensors an update made under ``torch.inference_mode`` may not be written outside)."""
         if mask is None:
-            self.points.fill_(float("inf"))
-            self.age.zero_()
+            self.points = torch.full_like(self.points, float("inf"))
+            self.age = torch.zeros_like(self.age)
             return
         m = mask.to(self.points.device).reshape(-1, 1)
         self.points = torch.where(m[..., None], float("inf"), self.points)
