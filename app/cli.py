@@ -18,6 +18,7 @@ import app.commands
 
 GROUP_HELP = {
     "bench": "speed and accuracy benchmarks (print JSON)",
+    "bundle": "compose model bundles",
     "eval": "evaluate trained models",
     "train": "train models for a workcell",
     "workcell": "validate and inspect workcell files",
