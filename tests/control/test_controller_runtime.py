@@ -15,7 +15,8 @@ from toolaware_core.perception.features import MODE_ENGAGE, MODE_PROTECTIVE, bui
 from toolaware_core.robot import RobotModel
 from toolaware_core.workcell import ToolBox, Workcell
 
-SHIPPED = Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt"
+# the P3O bundle whose critic reads no near points (perception and policy fuse into one graph)
+SHIPPED = Path(__file__).resolve().parents[2] / "models" / "indy7_paper_fast.pt"
 
 
 def test_numpy_proprio_equals_build_proprio(tiny_workcell: Workcell, robot: RobotModel) -> None:
@@ -349,7 +350,7 @@ def test_a_path_that_moves_the_target_reads_the_targets_velocity(workcell: Workc
 def test_a_near_point_critic_reads_the_clouds_near_points(workcell: Workcell, monkeypatch) -> None:  # noqa: ANN001
     """``critic_near_points``: the controller hands the model the near points of each cloud (those of
     ``CloudNearPoints`` at the capture joints), frozen (perception and policy in one batch-1 graph where
-    warp runs the kinematics) and eager alike; a depth image alone holds the robot with ``no_cloud``."""
+    warp runs the kinematics) and eager alike; from a depth image alone, those of its unprojected pixels."""
     from toolaware_core.control.bench import bench_frames
     from toolaware_core.perception.bundle import ModelBundle
     from toolaware_core.perception.cloud_near_points import CloudNearPoints
@@ -379,8 +380,6 @@ def test_a_near_point_critic_reads_the_clouds_near_points(workcell: Workcell, mo
         cmd = c.step(points, q, np.zeros(6), T, stamp=0.0, now=0.0)
         assert not cmd.hold
         runs.append((cmd.diag.v_body, cmd.diag.v_tool))
-        held = c.step(None, q, np.zeros(6), T, stamp=0.0, now=0.0, depth=depth)
-        assert held.hold and held.diag.fault == "no_cloud" and "near points" in held.diag.fault_message
     np.testing.assert_allclose(runs[1], runs[0], atol=1e-5)
     # what the eager controller hands the model: the near points of CloudNearPoints
     import toolaware_core.control.controller as controller_module
@@ -400,16 +399,41 @@ def test_a_near_point_critic_reads_the_clouds_near_points(workcell: Workcell, mo
     near = CloudNearPoints(workcell)(points, q, c.tool_box)
     assert int(torch.isfinite(near).all(-1).sum()) > 0  # the cloud has returns next to the arm
     torch.testing.assert_close(seen["kw"]["near_points"], near)
+    # a depth image alone: the near points of its pixels (4 i, 4 j), unprojected (<= 20,000 of 640 x 480)
+    from toolaware_core.perception.voxelizer import depth_to_points
+
+    c.reset(q)
+    c.step(None, q, np.zeros(6), c.kin.fk(q), stamp=0.0, now=0.0, depth=depth)
+    pix = depth_to_points(depth, workcell.cameras[0], 4)
+    assert len(pix) <= 20_000
+    torch.testing.assert_close(seen["kw"]["near_points"], CloudNearPoints(workcell)(pix, q, c.tool_box))
     # with the near-point memory: the model reads the memory, which holds this cloud's points; reset clears it
     cfg_m = dataclasses.replace(cfg, near_points_memory=True)
     mm = PerceptionModel.from_workcell(workcell, cfg_m)
     mm.load_state_dict(m.state_dict())
     c = ToolAwareController(
-        workcell, dataclasses.replace(b, perception=mm.eval()), config=ControllerConfig(critic_threshold=0.0)
+        workcell,
+        dataclasses.replace(b, perception=mm.eval()),
+        config=ControllerConfig(freeze=False, critic_threshold=0.0),  # eager: perceive (the spy) runs
     )
-    assert c._near_memory is not None
+    assert c._near_memory is not None and mm.visibility
     c.reset(q)
+    seen.clear()
+    frames: list = []
+    real_update = c._near_memory.update
+    c._near_memory.update = lambda near, saw, pr: (frames.append(saw), real_update(near, saw, pr))[1]
     c.step(points, q, np.zeros(6), c.kin.fk(q), stamp=0.0, now=0.0)
+    # the voxels the memory is told this frame saw: the observation grid >= 0, as in training
+    from toolaware_core.perception.visibility import PointsVisibility, observation_grid
+    from toolaware_core.perception.voxelizer import VoxelGridSpec, Voxelizer
+
+    spec = VoxelGridSpec.from_workcell(workcell)
+    pts32 = np.asarray(points, np.float32)
+    obs = observation_grid(
+        Voxelizer(spec, "numpy")(pts32), PointsVisibility(spec, list(workcell.cameras))(pts32)
+    )
+    np.testing.assert_array_equal(frames[0].reshape(-1).numpy(), (obs >= 0).reshape(-1))
+    assert 0 < int(frames[0].sum()) < frames[0].numel()
     got = seen["kw"]["near_points"]
     assert got.shape[1] == cfg_m.near_memory_count
     torch.testing.assert_close(got, c._near_memory.points)
@@ -464,3 +488,40 @@ def test_visibility_model_reads_the_observation_grid(workcell: Workcell) -> None
     assert frozen._fused is not None
     _drive(frozen, depth, 1)
     np.testing.assert_allclose(frozen._occ_np, eager, atol=1e-5)
+
+
+DEFAULT = Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt"
+
+
+@pytest.mark.skipif(not DEFAULT.exists(), reason="default bundle not present")
+def test_default_bundle_runs_frozen_and_eager_alike_on_a_cloud(workcell: Workcell) -> None:
+    """The default bundle (a critic that reads the cloud's near points, a policy with inputs): the frozen
+    path (batch-1 graph, frozen policy) and the eager modules give the same commands, critics and
+    occupancy over a few ticks on a point cloud; a depth image alone runs as well."""
+    from toolaware_core.control.bench import bench_frames
+    from toolaware_core.perception.bundle import ModelBundle
+
+    b = ModelBundle.load(DEFAULT, workcell)
+    assert b.perception.near and b.policy is not None
+    depth, points = bench_frames(workcell, 1)[0]
+    runs = []
+    for freeze in (False, True):
+        c = ToolAwareController(workcell, b, config=ControllerConfig(freeze=freeze, critic_threshold=0.0))
+        q = c.kin.chain.q_home.copy()
+        c.reset(q)
+        T = c.kin.fk(q)
+        T[1, 3] += 0.05
+        cmds = []
+        for k in range(4):
+            cmd = c.step(points, q, np.zeros(6), T, stamp=0.02 * k, now=0.02 * k)
+            assert not cmd.hold
+            q = cmd.q_des
+            cmds.append((cmd.q_des.copy(), cmd.diag.v_body, cmd.diag.v_tool, cmd.diag.occupancy.copy()))
+        runs.append(cmds)
+        c.reset(c.kin.chain.q_home.copy())  # a depth image alone runs too (its pixels give the near points)
+        cmd = c.step(None, c.kin.chain.q_home, np.zeros(6), T, stamp=0.1, now=0.1, depth=depth)
+        assert not cmd.hold and np.isfinite(cmd.q_des).all()
+    for a, f in zip(*runs):
+        np.testing.assert_allclose(f[0], a[0], atol=1e-6)
+        assert f[1] == pytest.approx(a[1], abs=1e-5) and f[2] == pytest.approx(a[2], abs=1e-5)
+        np.testing.assert_allclose(f[3], a[3], atol=1e-5)

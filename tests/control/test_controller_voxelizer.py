@@ -139,3 +139,22 @@ def test_auto_pixel_stride_keeps_four_rays_per_voxel_at_the_far_corner(tiny_work
     assert k > 1  # the 8x finer camera is decimated
     with pytest.raises(Exception, match="pixel_stride"):
         DepthVoxelizer(spec, cam, "torch", pixel_stride=0)
+
+
+def test_depth_to_points_stride_unprojects_every_kth_pixel(tiny_workcell: Workcell) -> None:
+    """``depth_to_points(depth, cam, k)``: the points of the pixels (k i, k j) only, in the same order and
+    values as the full unprojection of an image with every other pixel blanked; a bad stride is refused."""
+    from toolaware_core.errors import ToolawareError
+
+    cam = tiny_workcell.cameras[0]
+    w, h = cam.resolution
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(0.3, 2.5, (h, w)).astype(np.float32)
+    depth[rng.random((h, w)) < 0.2] = 0.0  # no return
+    for k in (1, 2, 3):
+        kept = np.zeros_like(depth)
+        kept[::k, ::k] = depth[::k, ::k]
+        np.testing.assert_array_equal(depth_to_points(depth, cam, k), depth_to_points(kept, cam))
+    for bad in (0, 1.5):
+        with pytest.raises(ToolawareError, match="pixel_stride"):
+            depth_to_points(depth, cam, bad)  # type: ignore[arg-type]

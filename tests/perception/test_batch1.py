@@ -17,7 +17,8 @@ from toolaware_core.perception.self_kinematics import SelfKinematics
 from toolaware_core.perception.voxelizer import UNSEEN
 from toolaware_core.robot import load_chain
 
-SHIPPED = Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt"
+# the P3O bundle whose critic reads no near points (perception and policy fuse into one graph)
+SHIPPED = Path(__file__).resolve().parents[2] / "models" / "indy7_paper_fast.pt"
 
 
 def _proprio(chain, rng: np.random.Generator) -> torch.Tensor:  # noqa: ANN001

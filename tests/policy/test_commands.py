@@ -248,7 +248,7 @@ def test_a_near_point_critic_gets_a_world_with_near_points(monkeypatch: pytest.M
 
     monkeypatch.setattr(pipeline, "make_world", record)
     wc = load_workcell(DEFAULT_WORKCELL_PATH)
-    shipped = ModelBundle.load(Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt", wc)
+    shipped = ModelBundle.load(Path(__file__).resolve().parents[2] / "models" / "indy7_paper_fast.pt", wc)
     cfg = dataclasses.replace(shipped.perception.config, critic_near_points=True)
     near = dataclasses.replace(shipped, perception=PerceptionModel.from_workcell(wc, cfg))
     assert near.perception.near and not shipped.perception.near
@@ -259,3 +259,44 @@ def test_a_near_point_critic_gets_a_world_with_near_points(monkeypatch: pytest.M
         with pytest.raises(RuntimeError, match="recorded"):
             pipeline.evaluate_bundle(wc, b, 2, "cpu", show_progress=False)
     assert seen == [True, True, False, False]
+
+
+def test_bundle_compose_keeps_the_policy_and_takes_the_perception(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``toolaware bundle compose``: the written bundle has the policy bundle's policy tensors and the
+    perception bundle's perception tensors, exactly; an existing ``--out``, a bundle without a policy and a
+    perception with another encoder are refused with the reason, and nothing is written."""
+    import dataclasses
+
+    import torch
+
+    from toolaware_core.perception.model import PerceptionModel
+    from toolaware_core.workcell import load_workcell
+
+    wc = load_workcell(DEFAULT_WORKCELL_PATH)
+    shipped = ModelBundle.load(Path(__file__).resolve().parents[2] / "models" / "indy7_paper.pt", wc)
+    heads = PerceptionModel.from_workcell(wc, shipped.perception.config)
+    heads.load_state_dict(shipped.perception.state_dict())
+    with torch.no_grad():
+        heads.critic[-1].bias.add_(1.0)  # another critic on the same encoder
+    perc = dataclasses.replace(shipped, perception=heads, policy=None).save(tmp_path / "heads.pt")
+    pol = shipped.save(tmp_path / "pol.pt")
+    out = tmp_path / "out.pt"
+    argv = ["bundle", "compose", "--policy", str(pol), "--perception", str(perc), "--out", str(out)]
+    assert main(argv) == 0
+    got = ModelBundle.load(out, wc)
+    assert got.policy is not None
+    for k, v in shipped.policy["state_dict"].items():
+        assert torch.equal(got.policy["state_dict"][k], v)
+    for k, v in heads.state_dict().items():
+        assert torch.equal(got.perception.state_dict()[k].cpu(), v.cpu())
+    assert "bundle compose" in got.command
+    assert main(argv) == 2 and "exists" in capsys.readouterr().err
+    assert main([*argv[:3], str(perc), *argv[4:-1], str(tmp_path / "b.pt")]) == 2
+    assert "no trained policy" in capsys.readouterr().err
+    other = PerceptionModel.from_workcell(wc, shipped.perception.config)  # a fresh encoder
+    bad = dataclasses.replace(shipped, perception=other, policy=None).save(tmp_path / "other.pt")
+    assert main([*argv[:5], str(bad), "--out", str(tmp_path / "c.pt")]) == 2
+    assert "encoder differs" in capsys.readouterr().err
+    assert not (tmp_path / "b.pt").exists() and not (tmp_path / "c.pt").exists()

@@ -54,6 +54,7 @@ from toolaware_core.perception.voxelizer import (
     VoxelGridSpec,
     Voxelizer,
     auto_pixel_stride,
+    depth_to_points,
     voxelize_torch,
 )
 from toolaware_core.policy.inputs import CLOSING_TAU_S, NominalStep, policy_inputs
@@ -364,9 +365,10 @@ class ToolAwareController:
             from toolaware_core.perception.near_memory import NearPointMemory
 
             self._near_memory = NearPointMemory.for_model(self.perception, 1, self.device)
-            self._near_seen = PointsVisibility(VoxelGridSpec.from_workcell(workcell), list(workcell.cameras))
         # a model that reads "seen this frame" gets the observation grid (perception/visibility.py)
         self._visibility = bool(getattr(self.perception, "visibility", False))
+        if self._near_memory is not None and not self._visibility:  # else the observation grid says it
+            self._near_seen = PointsVisibility(VoxelGridSpec.from_workcell(workcell), list(workcell.cameras))
         self._memory_hold = memory_holds(self.perception)
         self._depth_seen: dict[str, DepthVisibility] = {}
         self._points_seen = (
@@ -541,18 +543,17 @@ class ToolAwareController:
         tv = self._target_velocity(inp.T_base_target)
         near = None
         if self._near is not None:
-            if inp.points is None:
-                return self._hold(
-                    "no_cloud",
-                    "the perception model reads the near points (critic_near_points): it needs the point "
-                    "cloud, not a depth image alone",
-                    timings,
-                    t0,
-                )
-            near = self._near(inp.points, self._q_at(inp.stamp, inp.now), self.tool_box)  # on the device
-            if self._near_memory is not None:
-                seen = torch.from_numpy(np.asarray(self._near_seen(np.asarray(inp.points, np.float32))))
-                near = self._near_memory.update(near, seen.reshape(1, -1).to(near.device), proprio)
+            cloud = inp.points if inp.points is not None else self._depth_points(inp.depth, inp.camera)
+            near = self._near(cloud, self._q_at(inp.stamp, inp.now), self.tool_box)  # on the device
+            if (
+                self._near_memory is not None
+            ):  # the voxels this frame saw: the observation grid >= 0 (training's)
+                if self._visibility:
+                    seen = vox.reshape(1, -1) >= 0
+                else:
+                    seen = torch.from_numpy(np.asarray(self._near_seen(np.asarray(cloud, np.float32))))
+                    seen = seen.reshape(1, -1) | (vox.reshape(1, -1) > 0.5)
+                near = self._near_memory.update(near, seen.to(near.device), proprio)
         with torch.inference_mode():
             if self._fused is not None:  # one frozen graph: perception, sigmoids, policy
                 occ, v2, a_t = self._fused(vox, self._prev_occ, proprio, tv, near)
@@ -724,6 +725,16 @@ class ToolAwareController:
             except ImportError:  # no warp-lang
                 self._depth_vox[name] = DepthVoxelizer(spec, cams[name], "torch", str(self.device), k)
         return self._depth_vox[name]
+
+    def _depth_points(self, depth: Any, camera: str | None) -> np.ndarray:
+        """World points of a depth image for the near points (``critic_near_points``): every k-th row and
+        column, k the smallest that leaves at most the near points' ``cloud_points_max`` pixels (the
+        number a cloud is thinned to there)."""
+        cam = next(c for c in self.workcell.cameras if c.name == (camera or self.workcell.cameras[0].name))
+        d = depth.detach().cpu().numpy() if isinstance(depth, torch.Tensor) else np.asarray(depth)
+        w, h = cam.resolution
+        k = max(1, math.ceil(math.sqrt(w * h / self._near.config.cloud_points_max)))
+        return depth_to_points(d, cam, k)
 
     def _depth_visibility(self, camera: str | None, depth: Any) -> DepthVisibility:
         """The (cached) seen-cell test of a workcell camera's depth images (on the depth's device)."""

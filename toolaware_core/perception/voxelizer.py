@@ -247,12 +247,13 @@ class Voxelizer:
         return (c >= self.min_points).astype(np.float32).reshape(self.spec.shape)
 
 
-def depth_to_points(depth: np.ndarray, camera: CameraConfig) -> np.ndarray:
+def depth_to_points(depth: np.ndarray, camera: CameraConfig, pixel_stride: int = 1) -> np.ndarray:
     """Unproject a depth image into world points.
 
     Args:
         depth: (H, W) float depth along the optical z axis [m]; 0 or negative marks no return.
         camera: the camera (pose T_world_camera, intrinsics from its fov or ``intrinsics``).
+        pixel_stride: unproject only every k-th row and column (the pixels (k i, k j)).
 
     Returns:
         (M, 3) float32 world points of the pixels with depth > 0 (NaN/inf depths are kept, as NaN
@@ -262,9 +263,14 @@ def depth_to_points(depth: np.ndarray, camera: CameraConfig) -> np.ndarray:
     w, h = camera.resolution
     if d.shape != (h, w):
         raise ToolawareError(f"depth shape: got {d.shape}; allowed: ({h}, {w}) for camera {camera.name!r}")
+    if int(pixel_stride) != pixel_stride or pixel_stride < 1:
+        raise ToolawareError(f"pixel_stride: got {pixel_stride!r}; allowed: an integer >= 1")
+    k = int(pixel_stride)
     fx, fy, cx, cy = camera.focal_lengths()
+    d = d[::k, ::k]
     v, u = np.nonzero(~(d <= 0))  # keeps NaN pixels
     z = d[v, u]
+    v, u = v * k, u * k
     pc = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
     T = make_transform(camera.pose.xyz, camera.pose.rpy)
     return (pc @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32)).astype(np.float32)
