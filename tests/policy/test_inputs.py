@@ -116,3 +116,31 @@ def test_nominal_step_is_the_training_worlds_nominal_controller(tiny_workcell: W
         got = step(w.q, w.T_base_target)
         torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
         w.step(want)
+
+
+def test_frozen_nominal_step_equals_the_eager_step(workcell: Workcell) -> None:
+    """``NominalStep(freeze=True)`` (the runtime controller's, traced at batch 1) gives the eager step's
+    q_des for one robot: random joints and targets, targets half a turn of roll away (the unwound wrist
+    roll) and joints at their limits; batches of several robots take the eager step."""
+    from toolaware_core.robot import load_chain
+
+    chain = load_chain(workcell)
+    step = NominalStep(workcell, chain, freeze=True)
+    assert step.frozen is not None
+    g = torch.Generator().manual_seed(4)
+    lo = torch.as_tensor(chain.q_lower, dtype=torch.float32)
+    hi = torch.as_tensor(chain.q_upper, dtype=torch.float32)
+    home = torch.as_tensor(chain.q_home, dtype=torch.float32)
+    roll = torch.eye(4)
+    roll[:2, :2] = torch.tensor([[-1.0, 0.0], [0.0, -1.0]])  # half a turn about the flange z axis
+    for k in range(12):
+        q = (home + torch.randn(6, generator=g) * 0.6).clamp(lo, hi)[None]
+        if k % 4 == 3:
+            q[0, -1] = hi[-1]  # the last joint at its limit
+        T = step.kin.jacobian(q + torch.randn(6, generator=g) * 0.3)[0]
+        if k % 3 == 2:
+            T = T @ roll
+        torch.testing.assert_close(step(q, T), step.eager(q, T), atol=1e-6, rtol=0)
+    q3 = home.repeat(3, 1)
+    T3 = step.kin.jacobian(q3 + 0.1)[0]
+    torch.testing.assert_close(step(q3, T3), step.eager(q3, T3), atol=0, rtol=0)

@@ -385,7 +385,11 @@ class ToolAwareController:
             robot = _load_runtime_robot(workcell)
         self.kin: RuntimeKinematics = runtime_kinematics(robot)
         chain = self.kin.chain
-        self._nominal = NominalStep(workcell, chain) if "ik_step" in self._inputs else None
+        self._nominal = (
+            NominalStep(workcell, chain, freeze=self.cfg.freeze and self.device.type == "cpu")
+            if "ik_step" in self._inputs
+            else None
+        )
         self._closing = (
             ClosingSpeed(
                 1, len(chain.capsules) + 1, workcell.workspace.resolution, workcell.dt, CLOSING_TAU_S,

@@ -105,6 +105,17 @@ def policy_inputs(
     return torch.cat(parts, dim=-1) if parts else None
 
 
+class _NominalStepModule(torch.nn.Module):
+    """:class:`NominalStep`'s eager step as a module, to trace."""
+
+    def __init__(self, step: NominalStep) -> None:
+        super().__init__()
+        self.step = step
+
+    def forward(self, q: torch.Tensor, T_base_target: torch.Tensor) -> torch.Tensor:
+        return self.step.eager(q, T_base_target)
+
+
 class NominalStep:
     """The training world's nominal differential-IK step, for the ``ik_step`` input at run time.
 
@@ -112,9 +123,13 @@ class NominalStep:
         workcell: the cell (its speed limits set the IK's caps, as in the training world).
         chain: its :class:`~toolaware_core.robot.chain.KinematicChain`.
         cfg: the IK's gains; default: those of the default training world (``WorldConfig``).
+        freeze: also trace the step at batch 1 into a frozen graph (``perception.frozen_graph``), which
+            serves calls of one robot (the runtime controller's; about half the eager time on a CPU).
     """
 
-    def __init__(self, workcell: Workcell, chain: Any, cfg: NominalIKConfig | None = None) -> None:
+    def __init__(
+        self, workcell: Workcell, chain: Any, cfg: NominalIKConfig | None = None, freeze: bool = False
+    ) -> None:
         self.kin = BatchedKinematics(chain, device="cpu", dtype=torch.float32)
         world = WorldConfig()
         self.cfg = (
@@ -125,10 +140,25 @@ class NominalStep:
         self.q_lower = torch.as_tensor(chain.q_lower, dtype=f)
         self.q_upper = torch.as_tensor(chain.q_upper, dtype=f)
         self.dq_max = torch.as_tensor(chain.dq_max, dtype=f)
+        self.frozen: Any = None
+        """The batch-1 frozen graph (``freeze``), else None."""
+        if freeze:
+            from toolaware_core.perception.frozen_graph import freeze as freeze_graph
+
+            q0 = torch.as_tensor(chain.q_home, dtype=f)[None]
+            T0 = self.kin.jacobian(q0)[0]
+            self.frozen = freeze_graph(_NominalStepModule(self), (q0, T0))
 
     @torch.no_grad()
     def __call__(self, q: torch.Tensor, T_base_target: torch.Tensor) -> torch.Tensor:
         """q_des (N, nq) of the nominal IK from q (N, nq) toward T_base_target (N, 4, 4) (base frame)."""
+        if self.frozen is not None and q.shape[0] == 1:
+            return self.frozen(q.float(), T_base_target.float())  # type: ignore[no-any-return]
+        return self.eager(q, T_base_target)
+
+    @torch.no_grad()
+    def eager(self, q: torch.Tensor, T_base_target: torch.Tensor) -> torch.Tensor:
+        """The step by the torch ops themselves (any N)."""
         return diff_ik_step_batched(
             self.kin,
             q.float(),
