@@ -549,9 +549,8 @@ class ToolAwareController:
         if self._near is not None:
             cloud = inp.points if inp.points is not None else self._depth_points(inp.depth, inp.camera)
             near = self._near(cloud, self._q_at(inp.stamp, inp.now), self.tool_box)  # on the device
-            if (
-                self._near_memory is not None
-            ):  # the voxels this frame saw: the observation grid >= 0 (training's)
+            if self._near_memory is not None:
+                # the voxels this frame saw: the observation grid >= 0, as the training world tells it
                 if self._visibility:
                     seen = vox.reshape(1, -1) >= 0
                 else:
