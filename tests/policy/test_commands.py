@@ -248,12 +248,12 @@ def test_a_near_point_critic_gets_a_world_with_near_points(monkeypatch: pytest.M
 
     monkeypatch.setattr(pipeline, "make_world", record)
     wc = load_workcell(DEFAULT_WORKCELL_PATH)
-    shipped = ModelBundle.load(Path(__file__).resolve().parents[2] / "models" / "indy7_paper_fast.pt", wc)
-    cfg = dataclasses.replace(shipped.perception.config, critic_near_points=True)
-    near = dataclasses.replace(shipped, perception=PerceptionModel.from_workcell(wc, cfg))
-    assert near.perception.near and not shipped.perception.near
+    fast = ModelBundle.load(Path(__file__).resolve().parents[2] / "models" / "indy7_paper_fast.pt", wc)
+    cfg = dataclasses.replace(fast.perception.config, critic_near_points=True)
+    near = dataclasses.replace(fast, perception=PerceptionModel.from_workcell(wc, cfg))
+    assert near.perception.near and not fast.perception.near
     p3o = pipeline.policy_config(True, 0.1, num_envs=2)
-    for b in (near, shipped):
+    for b in (near, fast):
         with pytest.raises(RuntimeError, match="recorded"):
             pipeline.train_policy_phase(wc, b, p3o, Path("unused"), "cpu")
         with pytest.raises(RuntimeError, match="recorded"):
