@@ -68,10 +68,10 @@ def run(args: argparse.Namespace) -> int:
         src = str(shipped_bundle_path(args.workcell))
     factory = None
     if args.sweep_fraction != 0.0:
-        from toolaware_core.perception.near_points import NearPointsConfig
+        from toolaware_core.perception.near_points import NearPointsConfig, reads_near_points
         from toolaware_core.world import BatchedWorld, WorldConfig
 
-        near = NearPointsConfig() if getattr(bundle.perception, "near", False) else None
+        near = NearPointsConfig() if reads_near_points(bundle.perception) else None
         world_cfg = WorldConfig(
             sweep_fraction=args.sweep_fraction, near_points=near
         )  # refuses a bad fraction

@@ -36,6 +36,7 @@ import torch
 from toolaware_core.errors import ToolawareError
 from toolaware_core.jobs.progress import emit_artifact, emit_progress, job_dir
 from toolaware_core.jobs.train_options import add_pipeline_arguments
+from toolaware_core.perception.near_points import reads_near_points
 from toolaware_core.policy.bundle_io import flatten_metrics, load_policy, policy_section
 from toolaware_core.policy.config import P3OConfig
 from toolaware_core.policy.evaluate import CONTROLLERS, EvalConfig, evaluate
@@ -105,12 +106,6 @@ def resolve_device(device: str) -> str:
             raise ToolawareError(f"{THREADS_ENV}: got {threads!r}; allowed: an integer >= 1")
         torch.set_num_threads(int(threads))
     return device
-
-
-def reads_near_points(model: object) -> bool:
-    """Whether a perception model's critic reads the near points (``PerceptionModel.near``): its world
-    must keep them."""
-    return bool(getattr(model, "near", False))
 
 
 def make_world(

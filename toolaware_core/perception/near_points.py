@@ -167,10 +167,16 @@ def near_obstacle_points(
     return out
 
 
+def reads_near_points(model: object) -> bool:
+    """Whether a perception model's critic reads the near points (``PerceptionModel.near``): its world
+    must keep them."""
+    return bool(getattr(model, "near", False))
+
+
 def require_near_points(model: object, near_points: torch.Tensor | None, how: str) -> None:
     """Refuse to run a perception model that reads the near points (``PerceptionModel.near``) on an
     observation without them (None, or no rows); ``how`` says how to get them."""
-    if getattr(model, "near", False) and (near_points is None or near_points.shape[1] == 0):
+    if reads_near_points(model) and (near_points is None or near_points.shape[1] == 0):
         raise ToolawareError(
             f"the perception model reads the near points (critic_near_points); the world computes none: {how}"
         )
@@ -180,6 +186,7 @@ __all__ = [
     "NearPointsConfig",
     "crop_near",
     "near_obstacle_points",
+    "reads_near_points",
     "require_near_points",
     "robot_surface_distance",
 ]

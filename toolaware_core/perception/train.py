@@ -87,7 +87,9 @@ def world_factory_for(model: Any, factory: Any) -> Any:
     (``PerceptionModel.near``) the same factory with the near points on."""
     import functools
 
-    if getattr(model, "near", False) and factory in (default_world_factory, training_world_factory):
+    from toolaware_core.perception.near_points import reads_near_points
+
+    if reads_near_points(model) and factory in (default_world_factory, training_world_factory):
         return functools.partial(factory, near_points=True)
     return factory
 
