@@ -555,7 +555,7 @@ class ToolAwareController:
                     seen = vox.reshape(1, -1) >= 0
                 else:
                     seen = torch.from_numpy(np.asarray(self._near_seen(np.asarray(cloud, np.float32))))
-                    seen = seen.reshape(1, -1) | (vox.reshape(1, -1) > 0.5)
+                    seen = seen.reshape(1, -1).to(vox.device) | (vox.reshape(1, -1) > 0.5)
                 near = self._near_memory.update(near, seen.to(near.device), proprio)
         with torch.inference_mode():
             if self._fused is not None:  # one frozen graph: perception, sigmoids, policy
